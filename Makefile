@@ -1,0 +1,27 @@
+# Every target bootstraps .venv on a fresh machine (python3 -m venv + pinned install).
+PYTHON ?= python3
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed-stamp
+
+.PHONY: demo test bench fuzz clean venv
+
+venv: $(STAMP)
+
+$(STAMP): pyproject.toml constraints.txt
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[test]"
+	touch $(STAMP)
+
+demo: $(STAMP)
+	$(VENV)/bin/rmp-can decode samples/rmp200_capture.log
+
+test: $(STAMP)
+	$(PY) -m pytest -q
+
+bench: $(STAMP)
+	mkdir -p out
+	$(PY) tools/bench_codec.py --out out/bench_codec.json
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .hypothesis
