@@ -1,0 +1,103 @@
+"""Observation geometry, angle wrapping and goal parsing."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, strategies as st
+
+from aopi_hw.errors import InvalidGoalError
+from aopi_hw.observation import (
+    PAPER_GOAL_BOUNDS,
+    Goal,
+    observe,
+    observe_batch,
+    parse_goal,
+    sample_goals,
+    wrap_angle,
+)
+
+PI = math.pi
+
+
+@pytest.mark.parametrize(
+    "a, expected",
+    [(0.0, 0.0), (0.5, 0.5), (PI, PI), (-PI, PI), (3 * PI, PI), (-3 * PI / 2, PI / 2), (2 * PI, 0.0), (7.0, 7.0 - 2 * PI)],
+)
+def test_wrap_angle_scalars(a: float, expected: float) -> None:
+    out = wrap_angle(a)
+    assert isinstance(out, float)
+    assert out == pytest.approx(expected, abs=1e-12)
+
+
+def test_wrap_angle_vectorised() -> None:
+    a = np.array([-PI, PI, 0.25, -4.0])
+    np.testing.assert_allclose(wrap_angle(a), [PI, PI, 0.25, -4.0 + 2 * PI], atol=1e-12)
+
+
+@given(st.floats(min_value=-1e4, max_value=1e4, allow_nan=False))
+def test_wrap_angle_range_and_equivalence(a: float) -> None:
+    w = wrap_angle(a)
+    assert -PI < w <= PI
+    assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-9)
+    assert math.sin(w) == pytest.approx(math.sin(a), abs=1e-9)
+
+
+def test_observe_hand_values() -> None:
+    z = observe([0.0, 0.0, 0.0], Goal(3.0, 4.0, PI / 2))
+    np.testing.assert_allclose(z, [25.0, math.atan2(4, 3), PI / 2], atol=1e-12)
+    # Facing away from the goal: bearing is pi (wrapped into (-pi, pi]).
+    z = observe([0.0, 0.0, PI], [1.0, 0.0, 0.0])
+    np.testing.assert_allclose(z, [1.0, PI, PI], atol=1e-12)
+    # Heading error wraps: thetag - theta = 3 - (-3) = 6 rad -> 6 - 2 pi.
+    z = observe([1.0, 1.0, -3.0], [1.0, 2.0, 3.0])
+    np.testing.assert_allclose(z, [1.0, wrap_angle(PI / 2 + 3.0), 6.0 - 2 * PI], atol=1e-12)
+    # CCW-positive: goal to the robot's left gives a positive bearing.
+    assert observe([0.0, 0.0, 0.0], [0.0, 1.0, 0.0])[1] == pytest.approx(PI / 2)
+
+
+def test_observe_at_goal_bearing_is_zero() -> None:
+    z = observe([2.0, -1.0, 1.3], [2.0, -1.0, 0.3])
+    np.testing.assert_allclose(z, [0.0, 0.0, -1.0], atol=1e-12)
+
+
+def test_observe_batch_matches_single() -> None:
+    rng = np.random.default_rng(3)
+    poses = rng.uniform(-3, 3, size=(20, 3))
+    goal = np.array([1.0, -2.0, 0.7])
+    z = observe_batch(poses, goal)
+    assert z.shape == (20, 3)
+    for p, zi in zip(poses, z):
+        np.testing.assert_allclose(observe(p, goal), zi)
+
+
+def test_observe_rejects_bad_shapes() -> None:
+    with pytest.raises(ValueError):
+        observe([0.0, 0.0], [1.0, 1.0, 0.0])
+    with pytest.raises(InvalidGoalError):
+        observe([0.0, 0.0, 0.0], [1.0, float("nan"), 0.0])
+
+
+def test_parse_goal_ok() -> None:
+    assert parse_goal("1.5, -2,0.25") == Goal(1.5, -2.0, 0.25)
+
+
+@pytest.mark.parametrize("text", ["", "1,2", "1,2,3,4", "a,2,3", "1,,3", "nan,0,0", "0,inf,0", "0,0,-inf"])
+def test_parse_goal_rejects(text: str) -> None:
+    with pytest.raises(InvalidGoalError) as info:
+        parse_goal(text)
+    assert "goal" in str(info.value)
+
+
+def test_goal_rejects_non_finite() -> None:
+    with pytest.raises(InvalidGoalError):
+        Goal(0.0, float("inf"), 0.0)
+
+
+def test_sample_goals_bounds_and_determinism() -> None:
+    g1 = sample_goals(np.random.default_rng(7), 500)
+    g2 = sample_goals(np.random.default_rng(7), 500)
+    np.testing.assert_array_equal(g1, g2)
+    b = np.array(PAPER_GOAL_BOUNDS)
+    assert np.all(g1 >= b[:, 0]) and np.all(g1 <= b[:, 1])
+    assert g1.shape == (500, 3)
