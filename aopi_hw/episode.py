@@ -1,0 +1,126 @@
+"""One episode: a source drives the robot to a goal through the control loop, and every tick
+is recorded in the dataset as the paper records it.
+
+What is stored per tick (``points``): the observation relative to the goal (from the
+robot's own odometry), the *learning target* action, the pose, the commanded action (after
+the safety layer) and the action measured from the wheel encoders, plus an audit record.
+The learning target is, as in the paper:
+
+- for a demonstration: the action sampled from the wheel encoders (section IV-A: "The robot
+  samples these values from wheel encoders at 30 Hz");
+- for a policy execution: the action the policy chose, a_t = pi(z_t) (Fig. 2, line 06),
+  which advice-operators later correct.
+
+A run ends as ``complete`` unless the source discarded it (``discarded``) or it was
+aborted (teacher abort, stop request, overrun, source error: ``aborted``).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+from aopi_hw.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
+from aopi_hw.observation import wrap_angle
+from aopi_hw.safety import SafetyLimits
+
+log = logging.getLogger(__name__)
+
+#: The paper's success rule (section IV-C): e_xy < 1.0 m and e_theta < pi/2.
+SUCCESS_POSITION_M = 1.0
+SUCCESS_HEADING_RAD = math.pi / 2
+
+
+@dataclass(frozen=True, slots=True)
+class EpisodeResult:
+    run_id: int | None
+    status: str
+    result: RunResult
+    final_pose: tuple[float, float, float]      # ground truth in simulation, else odometry
+    odometry_pose: tuple[float, float, float]
+    source: str
+
+    @property
+    def position_error_m(self) -> float:
+        g = self.result.goal
+        return math.hypot(g[0] - self.final_pose[0], g[1] - self.final_pose[1])
+
+    @property
+    def heading_error_rad(self) -> float:
+        return abs(float(wrap_angle(self.result.goal[2] - self.final_pose[2])))
+
+    @property
+    def success(self) -> bool:
+        return (self.position_error_m < SUCCESS_POSITION_M
+                and self.heading_error_rad < SUCCESS_HEADING_RAD)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "run_id": self.run_id, "status": self.status, "source": self.source,
+            "reason": self.result.reason, "ticks": self.result.ticks,
+            "duration_s": round(self.result.duration_s, 4),
+            "goal": list(self.result.goal), "final_pose": list(self.final_pose),
+            "odometry_pose": list(self.odometry_pose),
+            "position_error_m": self.position_error_m, "heading_error_rad": self.heading_error_rad,
+            "success": self.success, "loop": self.result.health,
+        }
+
+
+def _status_for(reason: str) -> str:
+    if reason == "source_done:discard":
+        return "discarded"
+    if reason.startswith(("stop_requested", "overrun", "source_done:abort",
+                          "source_done:source_error", "source_done:device_lost")):
+        return "aborted"
+    return "complete"
+
+
+def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
+                dataset: Any = None, teacher: str | None = None,
+                rules: TerminationRules | None = None, limits: SafetyLimits | None = None,
+                period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
+                on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
+                on_loop: Callable[[ControlLoop], None] | None = None) -> EpisodeResult:
+    """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given."""
+    kind = getattr(source, "kind", "execution")
+    state = session.driver.poll()
+    start = (float(state.x_m), float(state.y_m), float(state.theta_rad))
+    recorder = None
+    if dataset is not None:
+        recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
+                                     start, session.model, meta=meta or {})
+    demo = kind == "demonstration"
+
+    def on_tick(rec: TickRecord) -> None:
+        if recorder is None:
+            return
+        action = rec.measured if demo else rec.source_action
+        extra = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
+                 "safety": rec.safety_reason, "stale": rec.stale}
+        if rec.extra:
+            extra.update(rec.extra)
+        if session.ground_truth is not None:
+            extra["true_pose"] = [round(v, 6) for v in session.ground_truth()]
+        recorder.append(rec.t_s, rec.observation, action, rec.pose, rec.commanded,
+                        rec.measured, extra)
+
+    loop = ControlLoop(session.driver, source, goal, clock=session.clock, period_s=period_s,
+                       limits=limits, termination=rules, on_tick=on_tick, on_status=on_status,
+                       track_m=session.track_m)
+    if on_loop is not None:
+        on_loop(loop)
+    status = "aborted"
+    try:
+        result = loop.run()
+        status = _status_for(result.reason)
+    finally:
+        if recorder is not None:
+            recorder.finish(status)
+    odo = result.final_pose
+    final = session.ground_truth() if session.ground_truth is not None else odo
+    log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)
+    return EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
+                         getattr(source, "name", "?"))
