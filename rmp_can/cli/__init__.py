@@ -14,6 +14,12 @@ from rmp_can.errors import RMPError
 #: subcommand name -> module under rmp_can.cli (imported lazily so `decode` stays light)
 SUBCOMMANDS: dict[str, str] = {
     "decode": "rmp_can.cli.decode",
+    "status": "rmp_can.cli.status",
+    "monitor": "rmp_can.cli.monitor",
+    "record": "rmp_can.cli.record",
+    "send": "rmp_can.cli.send",
+    "config": "rmp_can.cli.config",
+    "doctor": "rmp_can.cli.doctor",
 }
 
 
