@@ -191,58 +191,178 @@ def _words(ws: tuple[int, ...], n: int, what: str) -> tuple[int, ...]:
     return tuple(_u16(w, what) for w in ws)
 
 
+# Fast status packers: SI fields in message-field order -> payload, without building a message.
+# Each tries one unchecked struct call (struct itself refuses out-of-field integers; round()
+# refuses NaN/inf) and only on failure re-runs the checked path, which raises the precise
+# CodecError. So the accepted set and the bytes are exactly those of the checked encoders.
+
+_PACK_ERRORS = (struct.error, ValueError, OverflowError, TypeError)
+
+
+def _pack_attitude(p: ModelProfile, pitch_rad: float, pitch_rate_radps: float,
+                   roll_rad: float, roll_rate_radps: float) -> bytes:
+    k = p.angle_counts_per_rad
+    try:
+        return _S4.pack(round(pitch_rad * k), round(pitch_rate_radps * k), round(roll_rad * k),
+                        round(roll_rate_radps * k))
+    except _PACK_ERRORS:
+        return _S4.pack(_s16(pitch_rad, k, "pitch_rad"),
+                        _s16(pitch_rate_radps, k, "pitch_rate_radps"),
+                        _s16(roll_rad, k, "roll_rad"),
+                        _s16(roll_rate_radps, k, "roll_rate_radps"))
+
+
+def _pack_wheel_speeds(p: ModelProfile, left_wheel_mps: float, right_wheel_mps: float,
+                       yaw_rate_radps: float, servo_frames: int) -> bytes:
+    k = p.wheel_speed_counts_per_mps
+    try:
+        return _SSSU.pack(round(left_wheel_mps * k), round(right_wheel_mps * k),
+                          round(-yaw_rate_radps * p.angle_counts_per_rad), servo_frames)
+    except _PACK_ERRORS:
+        return _SSSU.pack(_s16(left_wheel_mps, k, "left_wheel_mps"),
+                          _s16(right_wheel_mps, k, "right_wheel_mps"),
+                          _s16(-yaw_rate_radps, p.angle_counts_per_rad, "yaw_rate_radps"),
+                          _u16(servo_frames, "servo_frames"))
+
+
+def _pack_wheel_disp(p: ModelProfile, left_wheel_m: float, right_wheel_m: float) -> bytes:
+    k = p.displacement_counts_per_m
+    try:
+        lc, rc = round(left_wheel_m * k), round(right_wheel_m * k)
+        # the signed high word's struct range check is exactly the int32 range check
+        return _I32X2.pack(lc & 0xFFFF, lc >> 16, rc & 0xFFFF, rc >> 16)
+    except _PACK_ERRORS:
+        return _U4.pack(*_i32_words(left_wheel_m, k, "left_wheel_m"),
+                        *_i32_words(right_wheel_m, k, "right_wheel_m"))
+
+
+def _pack_body_disp(p: ModelProfile, fore_aft_m: float, yaw_rad: float) -> bytes:
+    try:
+        fc = round(fore_aft_m * p.displacement_counts_per_m)
+        yc = round(yaw_rad * p.yaw_counts_per_rad)
+        return _I32X2.pack(fc & 0xFFFF, fc >> 16, yc & 0xFFFF, yc >> 16)
+    except _PACK_ERRORS:
+        return _U4.pack(*_i32_words(fore_aft_m, p.displacement_counts_per_m, "fore_aft_m"),
+                        *_i32_words(yaw_rad, p.yaw_counts_per_rad, "yaw_rad"))
+
+
+def _pack_torque(p: ModelProfile, left_torque_nm: float, right_torque_nm: float,
+                 words: tuple[int, int] = (0x0080, 0)) -> bytes:
+    k = p.torque_counts_per_nm
+    try:
+        w2, w3 = words
+        return _SSUU.pack(round(left_torque_nm * k), round(right_torque_nm * k), w2, w3)
+    except _PACK_ERRORS:
+        return _SSUU.pack(_s16(left_torque_nm, k, "left_torque_nm"),
+                          _s16(right_torque_nm, k, "right_torque_nm"),
+                          *_words(words, 2, "motor_torque.words"))
+
+
+def _pack_power(p: ModelProfile, mode: str, gain_schedule: str, ui_battery_v: float,
+                base_battery_v: float) -> bytes:
+    try:
+        m = MODE_VALUES[mode]
+        g = GAIN_VALUES[gain_schedule]
+    except KeyError as exc:
+        raise CodecError(f"power: unknown mode or gain schedule {exc.args[0]!r}") from None
+    ui_k, base_k = 1.0 / p.ui_battery_v_per_count, 1.0 / p.base_battery_v_per_count
+    try:
+        return _U4.pack(m, g, round((ui_battery_v - p.ui_battery_offset_v) * ui_k),
+                        round(base_battery_v * base_k))
+    except _PACK_ERRORS:
+        return _U4.pack(m, g, _q(ui_battery_v - p.ui_battery_offset_v, ui_k, 0, 0xFFFF,
+                                 "ui_battery_v"),
+                        _q(base_battery_v, base_k, 0, 0xFFFF, "base_battery_v"))
+
+
+def _pack_echo(p: ModelProfile, velocity_counts: int, turn_counts: int,
+               words: tuple[int, int] = (0, 0)) -> bytes:
+    _s16(velocity_counts, 1, "velocity_counts")
+    _s16(turn_counts, 1, "turn_counts")
+    return _SSUU.pack(velocity_counts, turn_counts, *_words(words, 2, "command_echo.words"))
+
+
+def _pack_header(p: ModelProfile, build_id: int, words: tuple[int, int, int] = (0, 0, 0)) -> bytes:
+    try:
+        w1, w2, w3 = words
+        return _U4.pack(build_id, w1, w2, w3)
+    except _PACK_ERRORS:
+        return _U4.pack(_u16(build_id, "build_id"), *_words(words, 3, "header.words"))
+
+
+def _pack_cu(p: ModelProfile, mode_word: int, status_word_1: int, status_word_2: int,
+             word3: int = 0) -> bytes:
+    try:
+        return _U4.pack(mode_word, status_word_1, status_word_2, word3)
+    except _PACK_ERRORS:
+        return _U4.pack(_u16(mode_word, "mode_word"), _u16(status_word_1, "status_word_1"),
+                        _u16(status_word_2, "status_word_2"), _u16(word3, "word3"))
+
+
+def _pack_ui(p: ModelProfile, words: tuple[int, int, int, int]) -> bytes:
+    return _U4.pack(*_words(words, 4, "ui_heartbeat.words"))
+
+
+#: Status packers by CAN id, each ``(profile, *fields in message order) -> payload``.
+_PACKERS: dict[int, Callable[..., bytes]] = {
+    ids.HEADER: _pack_header,
+    ids.ATTITUDE: _pack_attitude,
+    ids.WHEEL_SPEEDS: _pack_wheel_speeds,
+    ids.WHEEL_DISPLACEMENT: _pack_wheel_disp,
+    ids.BODY_DISPLACEMENT: _pack_body_disp,
+    ids.MOTOR_TORQUE: _pack_torque,
+    ids.POWER: _pack_power,
+    ids.COMMAND_ECHO: _pack_echo,
+    ids.CU_STATUS: _pack_cu,
+    ids.UI_HEARTBEAT: _pack_ui,
+}
+
+
+def packer(can_id: int) -> Callable[..., bytes]:
+    """The fast encoder of one status message: ``packer(0x401)(profile, pitch_rad, ...)``
+    takes the message's fields, in dataclass order, as positional SI values and returns the
+    payload that ``encode`` would give for the equivalent message (same checks, same errors).
+    For emulators that send hundreds of frames per simulated second."""
+    try:
+        return _PACKERS[can_id]
+    except (KeyError, TypeError):
+        raise UnknownMessageError(can_id if isinstance(can_id, int) else -1,
+                                  f"no status packer for id {can_id!r}") from None
+
+
+def encode_fields(can_id: int, fields: tuple[Any, ...],
+                  profile: ModelProfile = DEFAULT_PROFILE) -> bytes:
+    """Encode a status message given as ``(can_id, fields in message order)``."""
+    return packer(can_id)(profile, *fields)
+
+
 def encode(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> bytes:
     """Encode a message to its 8-byte payload (its ID is ``type(msg).CAN_ID``)."""
     p = profile
     t = type(msg)
     if t is Attitude:
-        k = p.angle_counts_per_rad
-        return _S4.pack(_s16(msg.pitch_rad, k, "pitch_rad"),
-                        _s16(msg.pitch_rate_radps, k, "pitch_rate_radps"),
-                        _s16(msg.roll_rad, k, "roll_rad"),
-                        _s16(msg.roll_rate_radps, k, "roll_rate_radps"))
+        return _pack_attitude(p, msg.pitch_rad, msg.pitch_rate_radps, msg.roll_rad,
+                              msg.roll_rate_radps)
     if t is WheelSpeeds:
-        k = p.wheel_speed_counts_per_mps
-        return _SSSU.pack(_s16(msg.left_wheel_mps, k, "left_wheel_mps"),
-                          _s16(msg.right_wheel_mps, k, "right_wheel_mps"),
-                          _s16(-msg.yaw_rate_radps, p.angle_counts_per_rad, "yaw_rate_radps"),
-                          _u16(msg.servo_frames, "servo_frames"))
+        return _pack_wheel_speeds(p, msg.left_wheel_mps, msg.right_wheel_mps,
+                                  msg.yaw_rate_radps, msg.servo_frames)
     if t is WheelDisplacement:
-        k = p.displacement_counts_per_m
-        return _U4.pack(*_i32_words(msg.left_wheel_m, k, "left_wheel_m"),
-                        *_i32_words(msg.right_wheel_m, k, "right_wheel_m"))
+        return _pack_wheel_disp(p, msg.left_wheel_m, msg.right_wheel_m)
     if t is BodyDisplacement:
-        return _U4.pack(*_i32_words(msg.fore_aft_m, p.displacement_counts_per_m, "fore_aft_m"),
-                        *_i32_words(msg.yaw_rad, p.yaw_counts_per_rad, "yaw_rad"))
+        return _pack_body_disp(p, msg.fore_aft_m, msg.yaw_rad)
     if t is MotorTorque:
-        k = p.torque_counts_per_nm
-        return _SSUU.pack(_s16(msg.left_torque_nm, k, "left_torque_nm"),
-                          _s16(msg.right_torque_nm, k, "right_torque_nm"),
-                          *_words(msg.words, 2, "motor_torque.words"))
+        return _pack_torque(p, msg.left_torque_nm, msg.right_torque_nm, msg.words)
     if t is Power:
-        try:
-            mode = MODE_VALUES[msg.mode]
-            gain = GAIN_VALUES[msg.gain_schedule]
-        except KeyError as exc:
-            raise CodecError(f"power: unknown mode or gain schedule {exc.args[0]!r}") from None
-        ui = _q(msg.ui_battery_v - p.ui_battery_offset_v, 1.0 / p.ui_battery_v_per_count,
-                0, 0xFFFF, "ui_battery_v")
-        base = _q(msg.base_battery_v, 1.0 / p.base_battery_v_per_count, 0, 0xFFFF,
-                  "base_battery_v")
-        return _U4.pack(mode, gain, ui, base)
+        return _pack_power(p, msg.mode, msg.gain_schedule, msg.ui_battery_v, msg.base_battery_v)
     if t is CommandEcho:
-        _s16(msg.velocity_counts, 1, "velocity_counts")
-        _s16(msg.turn_counts, 1, "turn_counts")
-        return _SSUU.pack(msg.velocity_counts, msg.turn_counts,
-                          *_words(msg.words, 2, "command_echo.words"))
+        return _pack_echo(p, msg.velocity_counts, msg.turn_counts, msg.words)
     if t is Command:
         check_command(msg, p)
         return _SSUU.pack(msg.velocity_counts, msg.turn_counts, msg.config_id, msg.config_param)
     if t is Header:
-        return _U4.pack(_u16(msg.build_id, "build_id"), *_words(msg.words, 3, "header.words"))
+        return _pack_header(p, msg.build_id, msg.words)
     if t is CUStatus:
-        return _U4.pack(_u16(msg.mode_word, "mode_word"), _u16(msg.status_word_1, "status_word_1"),
-                        _u16(msg.status_word_2, "status_word_2"), _u16(msg.word3, "word3"))
+        return _pack_cu(p, msg.mode_word, msg.status_word_1, msg.status_word_2, msg.word3)
     if t in (UIHeartbeat, Shutdown):
         return _U4.pack(*_words(msg.words, 4, f"{msg.NAME}.words"))
     raise CodecError(f"cannot encode {msg!r}: not an RMP message")

@@ -1,0 +1,25 @@
+name: tests (with vcan when the runner allows)
+
+on:
+  push:
+  pull_request:
+
+jobs:
+  test:
+    runs-on: ubuntu-latest
+    timeout-minutes: 20
+    steps:
+      - uses: actions/checkout@v4
+      - uses: actions/setup-python@v5
+        with:
+          python-version: "3.11"
+      - name: Bring up vcan0 (best effort)
+        run: sudo tools/setup_vcan.sh vcan0
+      - name: Test suite
+        env:
+          CI: "1"
+        run: make test PYTHON=python
+      - name: SocketCAN tests (skip with a reason when vcan0 is absent)
+        env:
+          CI: "1"
+        run: .venv/bin/python -m pytest -m socketcan -rs -v

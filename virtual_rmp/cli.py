@@ -1,0 +1,182 @@
+"""``virtual-rmp``: run the emulated Segway RMP in real time on a bus, a pty or socketcand.
+
+Examples::
+
+    virtual-rmp --pty-link /tmp/rmp                     # RMP USB protocol on a pty
+    virtual-rmp --socketcand 127.0.0.1:29536             # python-can socketcand clients
+    virtual-rmp --interface socketcan --channel vcan0    # any python-can bus
+    virtual-rmp --pty-link /tmp/rmp --drop-fraction 0.2 --duration 30
+
+Prints one line ``ready <what> <where>`` on stdout once serving. Fault changes while
+running: one JSON object per line on stdin, e.g. ``{"drop_fraction": 0.5}`` or
+``{"estop": true}``. Stops on SIGINT/SIGTERM, at ``--duration``, or on ``{"quit": true}``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import os
+import selectors
+import signal
+import sys
+import threading
+import time
+from collections.abc import Sequence
+from typing import Any
+
+from rmp_can.errors import RMPError
+from rmp_can.units import PROFILES
+from virtual_rmp.faults import FaultConfig, burst
+from virtual_rmp.node import CanPort, RealTimeRunner, VirtualRMP
+
+log = logging.getLogger("virtual_rmp.cli")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(prog="virtual-rmp", description=__doc__.splitlines()[0],
+                                 formatter_class=argparse.RawDescriptionHelpFormatter,
+                                 epilog="\n".join(__doc__.splitlines()[2:]))
+    where = ap.add_argument_group("where to attach (one of)")
+    where.add_argument("--pty-link", metavar="PATH",
+                       help="serve the RMP USB protocol on a pty; PATH becomes a symlink to it")
+    where.add_argument("--socketcand", metavar="HOST:PORT",
+                       help="serve a socketcand endpoint (loopback only; port 0 = any)")
+    where.add_argument("--interface", "-i", help="python-can interface (e.g. socketcan, virtual)")
+    where.add_argument("--channel", "-c", help="python-can channel (e.g. vcan0)")
+    where.add_argument("--bitrate", "-b", type=int, help="python-can bitrate (the RMP: 500000)")
+    ap.add_argument("--socketcand-channel", default="can0", help="channel name socketcand serves")
+    ap.add_argument("--model", default="rmp200", choices=sorted(PROFILES))
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--mode", default="balance",
+                    choices=("disabled", "tractor", "balance", "power_down"))
+    ap.add_argument("--duration", type=float, help="stop after this many seconds")
+    ap.add_argument("--log-level", default="WARNING")
+    f = ap.add_argument_group("faults (also settable while running via JSON lines on stdin)")
+    f.add_argument("--drop-fraction", type=float, default=0.0)
+    f.add_argument("--duplicate-fraction", type=float, default=0.0)
+    f.add_argument("--reorder-fraction", type=float, default=0.0)
+    f.add_argument("--corrupt-fraction", type=float, default=0.0)
+    f.add_argument("--delay", type=float, default=0.0, metavar="SECONDS", dest="delay_s")
+    f.add_argument("--drop-burst", nargs=2, type=float, action="append", default=[],
+                   metavar=("START_S", "DURATION_S"))
+    f.add_argument("--silent", action="store_true", help="send no status, obey commands")
+    f.add_argument("--bus-off", action="store_true", help="send error frames instead of status")
+    f.add_argument("--stuck-encoder", choices=("left", "right"))
+    f.add_argument("--low-battery", action="store_true")
+    f.add_argument("--estop", action="store_true")
+    return ap
+
+
+def faults_from_args(args: argparse.Namespace) -> FaultConfig:
+    return FaultConfig(drop_fraction=args.drop_fraction,
+                       drop_bursts=[burst(s, d) for s, d in args.drop_burst],
+                       duplicate_fraction=args.duplicate_fraction,
+                       reorder_fraction=args.reorder_fraction,
+                       corrupt_fraction=args.corrupt_fraction, delay_s=args.delay_s,
+                       silent=args.silent, bus_off=args.bus_off,
+                       stuck_encoder=args.stuck_encoder, low_battery=args.low_battery,
+                       estop=args.estop)
+
+
+def open_port(args: argparse.Namespace) -> tuple[Any, str]:
+    """The transport and the ready-line description of where it is."""
+    chosen = [x for x in (args.pty_link, args.socketcand) if x] + \
+        (["bus"] if args.interface or args.channel else [])
+    if len(chosen) > 1:
+        raise SystemExit("virtual-rmp: choose one of --pty-link, --socketcand, --interface")
+    if args.pty_link:
+        from virtual_rmp.serve import PtyPort
+        port = PtyPort(os.path.abspath(args.pty_link))
+        return port, f"pty {port.path} {port.slave_name}"
+    if args.socketcand:
+        from virtual_rmp.serve import SocketcandPort, parse_hostport
+        host, p = parse_hostport(args.socketcand)
+        port = SocketcandPort(host, p, channel=args.socketcand_channel)
+        return port, f"socketcand {port.address[0]}:{port.address[1]} {args.socketcand_channel}"
+    import can
+    kwargs: dict[str, Any] = {}
+    if args.interface:
+        kwargs["interface"] = args.interface
+    if args.channel:
+        kwargs["channel"] = args.channel
+    if args.bitrate:
+        kwargs["bitrate"] = args.bitrate
+    bus = can.Bus(**kwargs)     # python-can's own config lookup fills in what is missing
+    return CanPort(bus, own=True), f"bus {bus.channel_info}"
+
+
+def _stdin_faults(runner: RealTimeRunner, node: VirtualRMP, stop: threading.Event) -> None:
+    """Apply JSON-line fault changes from stdin until EOF or stop."""
+    try:
+        sel = selectors.DefaultSelector()
+        sel.register(sys.stdin, selectors.EVENT_READ)
+    except (ValueError, OSError, PermissionError):
+        return
+    while not stop.is_set():
+        if not sel.select(timeout=0.2):
+            continue
+        line = sys.stdin.readline()
+        if not line:
+            return
+        line = line.strip()
+        if not line:
+            continue
+        try:
+            obj = json.loads(line)
+            if not isinstance(obj, dict):
+                raise ValueError("expected a JSON object")
+            if obj.pop("quit", False):
+                stop.set()
+                return
+            with runner.lock:
+                node.update_faults(obj)
+            print(f"faults {json.dumps(obj)}", flush=True)
+        except (ValueError, KeyError, TypeError) as exc:
+            print(f"error {exc}", file=sys.stderr, flush=True)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    logging.basicConfig(level=args.log_level.upper(),
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    try:
+        faults = faults_from_args(args)
+        port, where = open_port(args)
+    except (ValueError, RMPError) as exc:
+        print(f"virtual-rmp: {exc}", file=sys.stderr)
+        return 2
+    stop = threading.Event()
+
+    def on_signal(signum: int, frame: object) -> None:
+        stop.set()
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    node = VirtualRMP(port, profile=args.model, seed=args.seed, mode=args.mode, faults=faults,
+                      close_port=True)
+    runner = RealTimeRunner(node)
+    try:
+        runner.start()
+        print(f"ready {where}", flush=True)
+        reader = threading.Thread(target=_stdin_faults, args=(runner, node, stop), daemon=True)
+        reader.start()
+        t_end = None if args.duration is None else time.monotonic() + args.duration
+        while not stop.is_set():
+            if t_end is not None and time.monotonic() >= t_end:
+                break
+            if runner.error is not None:
+                print(f"virtual-rmp: emulator stopped: {runner.error}", file=sys.stderr)
+                return 1
+            stop.wait(0.05)
+    finally:
+        stop.set()
+        runner.stop()
+        node.close()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
