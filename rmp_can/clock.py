@@ -25,7 +25,9 @@ class MonotonicClock:
 
     ``spin_s``: sleep until ``deadline - spin_s``, then busy-wait the rest. The kernel's
     sleep wake-up jitter on a loaded laptop is often 0.1-2 ms; a 1 ms spin removes most of
-    it at the cost of ~3 % of one core at 30 Hz.
+    it at the cost of ~3 % of one core at 30 Hz. The spin yields the GIL on every turn
+    (``time.sleep(0)``): other Python threads (a logger, an in-process emulator) then run
+    *before* the deadline instead of preempting the tick's work after it.
     """
 
     def __init__(self, spin_s: float = 0.0) -> None:
@@ -42,7 +44,7 @@ class MonotonicClock:
             time.sleep(remaining)
         if self.spin_s:
             while time.monotonic() < deadline_s:
-                pass
+                time.sleep(0)
 
 
 class FakeClock:
