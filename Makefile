@@ -14,7 +14,7 @@ $(STAMP): pyproject.toml constraints.txt
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(VENV)/bin/rmp-can decode samples/rmp200_capture.log
+	$(VENV)/bin/aopi demo
 
 test: $(STAMP)
 	$(PY) -m pytest -q
@@ -22,6 +22,7 @@ test: $(STAMP)
 bench: $(STAMP)
 	mkdir -p out
 	$(PY) tools/bench_codec.py --out out/bench_codec.json
+	$(PY) tools/bench_policy.py --out out/bench_policy.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -83,8 +83,10 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 rules: TerminationRules | None = None, limits: SafetyLimits | None = None,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
-                on_loop: Callable[[ControlLoop], None] | None = None) -> EpisodeResult:
-    """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given."""
+                on_loop: Callable[[ControlLoop], None] | None = None,
+                record_if: Callable[[TickRecord], bool] | None = None) -> EpisodeResult:
+    """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given.
+    ``record_if``: store only the ticks it accepts (teleop: from the pad's start button)."""
     kind = getattr(source, "kind", "execution")
     state = session.driver.poll()
     start = (float(state.x_m), float(state.y_m), float(state.theta_rad))
@@ -95,7 +97,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
     demo = kind == "demonstration"
 
     def on_tick(rec: TickRecord) -> None:
-        if recorder is None:
+        if recorder is None or (record_if is not None and not record_if(rec)):
             return
         action = rec.measured if demo else rec.source_action
         extra = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,

@@ -50,12 +50,15 @@ class TickInput:
 
 @dataclass(frozen=True, slots=True)
 class SourceAction:
-    """A source's answer: speeds, and ``done`` (a reason) when the source ends the run."""
+    """A source's answer: speeds; ``done`` (a reason) when the source ends the run;
+    ``stop_reason`` when the source wants the robot stopped *now* (e.g. the deadman was
+    released): the safety layer then commands zero at once instead of ramping down."""
 
     linear_mps: float
     yaw_rate_radps: float
     done: str | None = None
     extra: dict[str, Any] | None = None
+    stop_reason: str | None = None
 
 
 class ActionSource(Protocol):
@@ -261,7 +264,9 @@ class ControlLoop:
                     act = SourceAction(0.0, 0.0, done=f"source_error:{type(exc).__name__}")
                 dt = period if last_send_s is None else wake - last_send_s
                 decision: SafetyDecision = self.safety.filter(
-                    act.linear_mps, act.yaw_rate_radps, cond, self._stop_reason, dt)
+                    act.linear_mps, act.yaw_rate_radps, cond,
+                    self._stop_reason or (f"source:{act.stop_reason}" if act.stop_reason else None),
+                    dt)
                 if decision.stopped:
                     self.health.stopped_by_safety += 1
                 self.driver.send_velocity(decision.linear_mps, decision.yaw_rate_radps)

@@ -3,7 +3,8 @@
 No source — policy, joystick, synthetic teacher — reaches the bus except through
 :meth:`SafetyLayer.filter`. The rules, in order of precedence:
 
-1. a stop request (Ctrl-C, SIGTERM, overrun stop, teacher abort) -> zero command;
+1. a stop request (Ctrl-C, SIGTERM, overrun stop; or the source's own stop, e.g. the
+   joystick deadman released, the pad lost) -> zero command;
 2. stale robot state (no complete status cycle within the driver's limit) -> zero;
 3. motors disabled or E-stop open -> zero;
 4. a non-finite action (NaN, inf) -> zero;

@@ -139,3 +139,17 @@ def test_goal_reached_rule_with_the_synthetic_teacher(driver, clock):
     assert res.position_error_m < 0.25 and res.heading_error_rad < 0.35
 
 
+
+
+def test_source_stop_reason_stops_at_once_without_ramp(driver, clock):
+    rec = []
+
+    def fn(t):
+        if t.index < 60:
+            return SourceAction(0.8, 0.0)
+        return SourceAction(0.0, 0.0, stop_reason="deadman_released")
+    rules = TerminationRules(timeout_s=2.5, start_grace_s=100)
+    ControlLoop(driver, Scripted(fn), (1, 0, 0), clock=clock, termination=rules,
+                on_tick=rec.append).run()
+    assert rec[59].commanded[0] > 0.5
+    assert rec[60].commanded == (0.0, 0.0) and rec[60].safety_reason == "stop_requested:source:deadman_released"

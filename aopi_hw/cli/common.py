@@ -1,0 +1,116 @@
+"""Options and helpers shared by the aopi subcommands."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import json
+import math
+import signal
+import sys
+from collections.abc import Iterator
+from typing import Any
+
+from aopi_hw.errors import AopiError, InvalidGoalError
+from aopi_hw.observation import parse_goal
+
+
+def finite_float(text: str) -> float:
+    """argparse type: a finite float (NaN and inf are refused with a clear message)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+    if not math.isfinite(v):
+        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
+    return v
+
+
+def positive_float(text: str) -> float:
+    v = finite_float(text)
+    if v <= 0:
+        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
+    return v
+
+
+def goal_type(text: str) -> tuple[float, float, float]:
+    """argparse type for ``X,Y,THETA`` (m, m, rad)."""
+    try:
+        g = parse_goal(text)
+    except InvalidGoalError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+    return (g.x_m, g.y_m, g.theta_rad)
+
+
+def add_robot_arguments(p: argparse.ArgumentParser) -> None:
+    """``--sim`` (the emulated robot, lockstep unless ``--realtime``) or bus options."""
+    from rmp_can.bus import add_bus_arguments
+
+    g = p.add_argument_group("robot", "the emulated robot (--sim) or a real one (bus options)")
+    g.add_argument("--sim", action="store_true",
+                   help="use the emulated RMP in this process (no hardware)")
+    g.add_argument("--realtime", action="store_true",
+                   help="with --sim: run on the real clock instead of lockstep")
+    g.add_argument("--model", default="rmp200", help="RMP model profile (default rmp200)")
+    g.add_argument("--mode", default="balance", choices=("balance", "tractor"),
+                   help="with --sim: the emulated robot's operational mode")
+    g.add_argument("--can-log", metavar="FILE", default=None,
+                   help="log the raw CAN traffic with python-can (.log candump, .blf, .asc)")
+    add_bus_arguments(p)
+
+
+def session_factory(args: argparse.Namespace, base_seed: int) -> Any:
+    """A function i -> a fresh Session (sim: a new emulated robot per episode at the
+    origin, seeded base_seed + i; robot: the one robot, odometry reset per episode)."""
+    from aopi_hw.session import open_robot, open_sim
+
+    if args.sim:
+        def make(i: int) -> Any:
+            return open_sim(seed=base_seed + i, model=args.model, mode=args.mode,
+                            realtime=args.realtime, can_log=_log_name(args, i))
+        return make
+    if not (getattr(args, "interface", None) or getattr(args, "channel", None)):
+        import os
+        if not os.environ.get("CAN_INTERFACE") and not os.path.exists(os.path.expanduser("~/.canrc")):
+            raise AopiError("no robot given: pass --sim for the emulated robot, or bus options "
+                            "(-i/--interface, -c/--channel) for a real one")
+
+    def make_robot(i: int) -> Any:
+        s = open_robot(args, model=args.model, can_log=_log_name(args, i))
+        if i > 0:
+            input(f"place the robot at the start pose for episode {i + 1} and press Enter ")
+        s.driver.reset_integrators()
+        return s
+    return make_robot
+
+
+def _log_name(args: argparse.Namespace, i: int) -> str | None:
+    """``--can-log run.blf`` for episode 0; ``run-1.blf``, ``run-2.blf``... after it."""
+    path = getattr(args, "can_log", None)
+    if not path or i == 0:
+        return path
+    import os
+    stem, ext = os.path.splitext(path)
+    return f"{stem}-{i}{ext}"
+
+
+@contextlib.contextmanager
+def stop_on_signals(get_loop: Any) -> Iterator[None]:
+    """SIGINT/SIGTERM ask the running loop for a zero command and a clean exit."""
+    def handler(signum: int, _frame: Any) -> None:
+        loop = get_loop()
+        if loop is not None:
+            loop.request_stop(signal.Signals(signum).name)
+        else:
+            raise KeyboardInterrupt
+    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+
+
+def emit_json(obj: Any) -> None:
+    json.dump(obj, sys.stdout, indent=2)
+    sys.stdout.write("\n")

@@ -1,0 +1,103 @@
+"""``aopi demo``: the main job on the embedded default, the emulated RMP 200.
+
+Seeds a dataset with 9 synthetic demonstrations to goals drawn within the paper's bounds,
+derives the baseline LWL policy (Sigma^-1 by leave-one-execution-out CV), and evaluates it
+on 25 separate test goals with the paper's success rule, printing the per-goal table.
+Everything runs lockstep with the emulator, so the same seed gives the same numbers.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+import tempfile
+import time
+from typing import Any
+
+import numpy as np
+
+from aopi_hw.cli.common import emit_json
+from aopi_hw.errors import AopiError
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("demo", help="the main job on the emulated robot", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", help="keep the dataset here (must not exist yet); default: a "
+                   "temporary file")
+    p.add_argument("--seed", type=int, default=1)
+    p.add_argument("--demos", type=int, default=9)
+    p.add_argument("--test-goals", type=int, default=25)
+    p.add_argument("--model", default="rmp200")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from aopi_hw.cli.teach import TEACH_RULES
+    from aopi_hw.dataset import Dataset
+    from aopi_hw.episode import run_episode
+    from aopi_hw.evaluation import derive_policy, evaluate_policy
+    from aopi_hw.observation import sample_goals
+    from aopi_hw.session import open_sim
+    from aopi_hw.sources import SyntheticTeacher
+
+    if args.demos < 1 or args.test_goals < 1:
+        raise AopiError("--demos and --test-goals must be >= 1")
+    tmp = None
+    if args.dataset:
+        if os.path.exists(args.dataset):
+            raise AopiError(f"{args.dataset} exists; the demo writes a fresh dataset (remove it, "
+                            "or use `aopi evaluate` on it)")
+        path = args.dataset
+    else:
+        tmp = tempfile.TemporaryDirectory(prefix="aopi-demo-")
+        path = os.path.join(tmp.name, "demo.db")
+    say = (lambda *a: None) if args.json else print
+    t_wall = time.perf_counter()
+    try:
+        with Dataset.open(path) as ds:
+            say(f"1. recording {args.demos} synthetic demonstrations on the emulated "
+                f"{args.model.upper()} (seed {args.seed})")
+            demo_goals = sample_goals(np.random.default_rng(args.seed), args.demos)
+            demos = []
+            for i, goal in enumerate(demo_goals):
+                with open_sim(seed=args.seed * 1000 + i, model=args.model) as s:
+                    teacher = SyntheticTeacher(seed=args.seed * 1000 + i, pose_provider=s.ground_truth)
+                    ep = run_episode(s, teacher, tuple(goal), dataset=ds, teacher="synthetic",
+                                     rules=TEACH_RULES, meta={"seed": args.seed, "index": i})
+                demos.append(ep)
+                say(f"   demo {i + 1}: goal ({goal[0]:5.2f}, {goal[1]:5.2f}, {goal[2]:5.2f})  "
+                    f"{ep.result.ticks:4d} points  teacher e_xy {ep.position_error_m:.2f} m  "
+                    f"e_theta {ep.heading_error_rad:.2f} rad")
+            derived = derive_policy(ds)
+            d = derived.describe()
+            say(f"2. baseline policy: {d['n_points']} points, sigma_inv "
+                f"{[round(x, 3) for x in d['sigma_inv']]} (LOEO CV error {d.get('cv_error', 0):.3f})")
+            test = sample_goals(np.random.default_rng([args.seed, 0x7E57]), args.test_goals)
+            say(f"3. evaluating on {args.test_goals} test goals (success: e_xy < 1 m, e_theta < pi/2)")
+            ev = evaluate_policy(derived.policy, test,
+                                 lambda i: open_sim(seed=args.seed * 1000 + 500 + i, model=args.model))
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
+    wall = time.perf_counter() - t_wall
+    teacher_ok = sum(e.success for e in demos)
+    if args.json:
+        emit_json({"seed": args.seed, "model": args.model, "wall_s": wall,
+                   "demonstrations": [e.to_dict() for e in demos], "policy": derived.describe(),
+                   "evaluation": ev.to_dict()})
+    else:
+        print(ev.table())
+        sim_s = sum(e.result.duration_s for e in demos + ev.episodes)
+        print(f"teacher reached {teacher_ok}/{len(demos)} demonstration goals; "
+              f"{sim_s:.0f} simulated s in {wall:.1f} wall s ({sim_s / wall:.0f}x real time)")
+        if args.dataset:
+            print(f"dataset kept in {args.dataset}")
+    return 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from aopi_hw.cli import main
+    sys.exit(main(["demo", *sys.argv[1:]]))

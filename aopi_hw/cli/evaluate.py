@@ -1,0 +1,65 @@
+"""``aopi evaluate``: the paper's test protocol on a set of goals.
+
+Success is e_xy < 1.0 m and e_theta < pi/2 (section IV-C). Test goals never receive advice.
+
+    aopi evaluate --sim --dataset D.db --random 25 --seed 7 [--json]
+    aopi evaluate --sim --dataset D.db --goals goals.csv
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+import numpy as np
+
+from aopi_hw.cli.common import add_robot_arguments, emit_json, session_factory
+from aopi_hw.errors import AopiError
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("evaluate", help="evaluate the policy on test goals", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", required=True, help="dataset file")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--goals", help="CSV of x,y,theta goals (m, m, rad)")
+    src.add_argument("--random", type=int, metavar="N", help="N goals drawn within the paper's bounds")
+    p.add_argument("--seed", type=int, default=0, help="seed for random goals and the emulator")
+    p.add_argument("--store", action="store_true", help="store the test executions in the dataset")
+    p.add_argument("--json", action="store_true", help="print the results as JSON")
+    add_robot_arguments(p)
+    p.set_defaults(func=run)
+
+
+def test_goals(args: argparse.Namespace) -> np.ndarray:
+    from aopi_hw.evaluation import read_goals_csv
+    from aopi_hw.observation import sample_goals
+    if args.goals:
+        return read_goals_csv(args.goals)
+    if args.random < 1:
+        raise AopiError(f"--random must be >= 1, got {args.random}")
+    # a stream separate from the demonstration goals' (teach uses default_rng(seed))
+    return sample_goals(np.random.default_rng([args.seed, 0x7E57]), args.random)
+
+
+def run(args: argparse.Namespace) -> int:
+    from aopi_hw.dataset import Dataset
+    from aopi_hw.evaluation import derive_policy, evaluate_policy
+
+    goals = test_goals(args)
+    with Dataset.open(args.dataset, create=False) as ds:
+        derived = derive_policy(ds)
+        ev = evaluate_policy(derived.policy, goals, session_factory(args, args.seed * 1000 + 500),
+                             dataset=ds if args.store else None,
+                             progress=None if args.json else
+                             lambda i, e: print(f"  goal {i + 1}/{len(goals)}: e_xy "
+                                                f"{e.position_error_m:.2f} m", file=sys.stderr))
+    if args.json:
+        emit_json({"policy": derived.describe(), **ev.to_dict()})
+    else:
+        d = derived.describe()
+        print(f"policy: {d['n_points']} points from {d['n_groups']} executions, "
+              f"sigma_inv {[round(s, 4) for s in d['sigma_inv']]}")
+        print(ev.table())
+    return 0

@@ -1,0 +1,133 @@
+"""``aopi teach``: record demonstrations (synthetic teacher, or a person with a joystick).
+
+    aopi teach --sim --synthetic --goal 2.0,-1.5,-0.8 --dataset D.db
+    aopi teach --sim --synthetic --demos 9 --seed 1 --dataset D.db   # the paper's seeding set
+    aopi teach --joystick --goal 2.0,-1.5,-0.8 --dataset D.db -i socketcan -c can0
+    aopi teach --keyboard --sim --realtime --goal 1,0,0 --dataset D.db
+
+A person drives with the deadman held; the pad's start button starts recording, save ends
+the run and keeps it, discard keeps it out of the dataset, abort ends it as aborted.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+import numpy as np
+
+from aopi_hw.cli.common import add_robot_arguments, emit_json, goal_type, session_factory, stop_on_signals
+from aopi_hw.errors import AopiError
+from aopi_hw.loop import TerminationRules
+
+#: A synthetic demonstration ends when the teacher has stopped the robot (or after 60 s).
+TEACH_RULES = TerminationRules(timeout_s=60.0, stopped_ticks=15, start_grace_s=2.0)
+#: A person ends a demonstration from the pad (save / discard / abort), or after 10 min.
+TELEOP_RULES = TerminationRules(timeout_s=600.0, start_grace_s=float("inf"))
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("teach", help="record demonstrations", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--dataset", required=True, help="dataset file (SQLite; created if missing)")
+    p.add_argument("--synthetic", action="store_true",
+                   help="the synthetic teacher (a smooth pose controller with human-like lag)")
+    p.add_argument("--goal", type=goal_type, help="goal X,Y,THETA (m, m, rad)")
+    p.add_argument("--demos", type=int, help="record N demonstrations to goals drawn uniformly "
+                   "within the paper's bounds ([-0.33,4.5] m, [-4,0.17] m, [-3.1,1.1] rad)")
+    p.add_argument("--seed", type=int, default=0, help="seed for goals, teacher and emulator")
+    p.add_argument("--json", action="store_true", help="print results as JSON")
+    add_robot_arguments(p)
+    from aopi_hw.teleop.cli_support import add_teleop_arguments
+    add_teleop_arguments(p)
+    p.set_defaults(func=run)
+
+
+def goals_for(args: argparse.Namespace) -> np.ndarray:
+    from aopi_hw.observation import sample_goals
+    if args.goal is not None and args.demos is not None:
+        raise AopiError("give either --goal or --demos, not both")
+    if args.goal is not None:
+        return np.asarray([args.goal])
+    if args.demos is None:
+        raise AopiError("give --goal X,Y,THETA or --demos N")
+    if args.demos < 1:
+        raise AopiError(f"--demos must be >= 1, got {args.demos}")
+    return sample_goals(np.random.default_rng(args.seed), args.demos)
+
+
+def make_source(args: argparse.Namespace, session: Any, i: int, pad: Any) -> Any:
+    from aopi_hw.sources import SyntheticTeacher
+    if args.synthetic:
+        return SyntheticTeacher(seed=args.seed * 1000 + i, pose_provider=session.ground_truth)
+    return pad
+
+
+def run(args: argparse.Namespace) -> int:
+    from aopi_hw.teleop.cli_support import teleop_requested
+
+    person = teleop_requested(args)
+    if person == args.synthetic:
+        raise AopiError("choose the teacher: --synthetic, or --joystick [PATH|NAME] / --keyboard")
+    if person and args.sim and not args.realtime:
+        raise AopiError("a person drives in real time: add --realtime to --sim")
+    goals = goals_for(args)
+    sessions = session_factory(args, args.seed * 1000)
+    pad = None
+    if person:  # open the pad first: a missing pad must not leave a new dataset behind
+        from aopi_hw.teleop.cli_support import open_teleop_source
+        from rmp_can.clock import MonotonicClock
+        pad = open_teleop_source(args, MonotonicClock())
+    try:
+        return _record(args, goals, sessions, pad, person)
+    finally:
+        if pad is not None:
+            pad.close()
+
+
+def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, pad: Any,
+            person: bool) -> int:
+    from aopi_hw.dataset import Dataset
+    from aopi_hw.episode import run_episode
+
+    results = []
+    current: list[Any] = [None]
+    with Dataset.open(args.dataset) as ds, stop_on_signals(lambda: current[0]):
+        for i, goal in enumerate(goals):
+            with sessions(i) as session:
+                source = make_source(args, session, i, pad)
+                teacher = "synthetic" if args.synthetic else "human"
+                status = None
+                if person:
+                    from aopi_hw.teleop.status_line import StatusLine
+                    status = StatusLine(sys.stderr)
+                try:
+                    ep = run_episode(
+                        session, source, tuple(goal), dataset=ds, teacher=teacher,
+                        rules=TELEOP_RULES if person else TEACH_RULES,
+                        meta={"seed": args.seed, "index": i}, on_status=status,
+                        on_loop=lambda loop: current.__setitem__(0, loop),
+                        record_if=(lambda rec: bool((rec.extra or {}).get("recording")))
+                        if person else None)
+                finally:
+                    current[0] = None
+                    if status is not None:
+                        status.finish()
+            results.append(ep)
+            if not args.json:
+                print(f"demo {i + 1}/{len(goals)}: run {ep.run_id} {ep.status}, "
+                      f"{ep.result.ticks} points, goal ({goal[0]:.2f}, {goal[1]:.2f}, {goal[2]:.2f}), "
+                      f"e_xy {ep.position_error_m:.3f} m, e_theta {ep.heading_error_rad:.3f} rad "
+                      f"[{ep.result.reason}]")
+            if ep.result.reason.startswith("stop_requested"):
+                break
+    if args.json:
+        emit_json([e.to_dict() for e in results])
+    stopped = any(e.result.reason.startswith("stop_requested") for e in results)
+    return 130 if stopped else 0
+
+
+if __name__ == "__main__":  # pragma: no cover
+    from aopi_hw.cli import main
+    sys.exit(main(["teach", *sys.argv[1:]]))

@@ -1,0 +1,154 @@
+"""Policy derivation from a dataset, and the paper's test protocol (section IV-C).
+
+- :func:`derive_policy`: D = demonstrations + advice not retracted; Sigma^-1 tuned by
+  leave-one-execution-out cross-validation (:mod:`aopi_hw.tuning`), then the LWL policy.
+- :func:`evaluate_policy`: execute the policy to each test goal from the start pose, and
+  score each execution: ``e_xy = |(xg - xr, yg - yr)|``, ``e_theta = |wrap(thg - thr)|``,
+  success when ``e_xy < 1.0 m`` and ``e_theta < pi/2``. In simulation the final pose is the
+  emulator's ground truth (what a person measuring the robot would find); the odometry pose
+  is reported beside it.
+"""
+
+from __future__ import annotations
+
+import csv
+import logging
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from aopi_hw.episode import EpisodeResult, run_episode
+from aopi_hw.errors import AopiError, DatasetError, InvalidGoalError
+from aopi_hw.loop import TerminationRules
+from aopi_hw.policy import LWLPolicy
+from aopi_hw.sources import PolicySource
+from aopi_hw.tuning import TuningResult, tune_sigma_inv
+
+log = logging.getLogger(__name__)
+
+#: How a policy execution ends: the robot stopped (the policy's own "arrived"), or 45 s.
+EXECUTION_RULES = TerminationRules(timeout_s=45.0, stopped_ticks=15, start_grace_s=1.5)
+
+
+@dataclass(frozen=True)
+class DerivedPolicy:
+    policy: LWLPolicy
+    tuning: TuningResult | None
+    n_points: int
+    n_groups: int
+
+    def describe(self) -> dict[str, Any]:
+        d: dict[str, Any] = {"n_points": self.n_points, "n_groups": self.n_groups,
+                             "sigma_inv": [float(s) for s in self.policy.sigma_inv]}
+        if self.tuning is not None:
+            d.update(cv_error=float(self.tuning.cv_error), cv_scheme=self.tuning.scheme)
+        return d
+
+
+#: Out-of-support rule for executions. The paper's LWL always answers with the normalised
+#: kernel average (dominated by the nearest points far from the data); a policy that stops
+#: instead never moves from an unfamiliar start, and advice cannot correct an execution that
+#: never moved. So executions use the kernel estimate, flagged out-of-support in every tick's
+#: record, and the safety layer still bounds it. ``--out-of-support zero`` restores the stop.
+EXECUTION_FALLBACK = "kernel"
+
+
+def derive_policy(dataset: Any, *, sigma_inv: Sequence[float] | None = None,
+                  scheme: str = "loeo", fallback: str = EXECUTION_FALLBACK) -> DerivedPolicy:
+    """The LWL policy of the dataset's current D (tuning Sigma^-1 unless given)."""
+    z, a, g = dataset.training_set()
+    if len(z) == 0:
+        raise DatasetError("the dataset holds no demonstration or advice points yet: record "
+                           "demonstrations first (aopi teach)")
+    n_groups = len(set(g.tolist()))
+    tuning = None
+    if sigma_inv is None:
+        if scheme == "loeo" and n_groups < 2:
+            scheme = "loo"
+        tuning = tune_sigma_inv(z, a, g, scheme=scheme)
+        sigma_inv = tuning.sigma_inv
+        log.info("tuned sigma_inv=%s (CV error %.4f, %s)", np.round(sigma_inv, 4),
+                 tuning.cv_error, tuning.scheme)
+    return DerivedPolicy(LWLPolicy(z, a, sigma_inv, fallback=fallback), tuning, len(z), n_groups)
+
+
+def read_goals_csv(path: str) -> np.ndarray:
+    """Goals from a CSV of ``x,y,theta`` rows (m, m, rad); a header row is allowed."""
+    goals = []
+    try:
+        with open(path, newline="", encoding="utf-8") as fh:
+            for lineno, row in enumerate(csv.reader(fh), 1):
+                if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
+                    continue
+                if len(row) != 3:
+                    raise InvalidGoalError(f"{path}:{lineno}: want 3 columns x,y,theta, got {len(row)}")
+                try:
+                    vals = [float(c) for c in row]
+                except ValueError:
+                    if lineno == 1 and not goals:
+                        continue  # header
+                    raise InvalidGoalError(f"{path}:{lineno}: not numbers: {row}") from None
+                if not all(math.isfinite(v) for v in vals):
+                    raise InvalidGoalError(f"{path}:{lineno}: goal values must be finite: {row}")
+                goals.append(vals)
+    except OSError as exc:
+        raise AopiError(f"cannot read goals file {path}: {exc.strerror}") from exc
+    if not goals:
+        raise InvalidGoalError(f"{path}: no goals")
+    return np.asarray(goals, dtype=float)
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    episodes: list[EpisodeResult]
+
+    @property
+    def success_rate(self) -> float:
+        return float(np.mean([e.success for e in self.episodes])) if self.episodes else 0.0
+
+    @property
+    def mean_position_error_m(self) -> float:
+        return float(np.mean([e.position_error_m for e in self.episodes]))
+
+    @property
+    def mean_heading_error_rad(self) -> float:
+        return float(np.mean([e.heading_error_rad for e in self.episodes]))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n_goals": len(self.episodes), "success_rate": self.success_rate,
+                "mean_position_error_m": self.mean_position_error_m,
+                "mean_heading_error_rad": self.mean_heading_error_rad,
+                "goals": [e.to_dict() for e in self.episodes]}
+
+    def table(self) -> str:
+        lines = [f"{'#':>3} {'goal x':>7} {'goal y':>7} {'goal th':>7} {'e_xy m':>7} "
+                 f"{'e_th rad':>8} {'ok':>3} {'ticks':>5}  end"]
+        for i, e in enumerate(self.episodes):
+            g = e.result.goal
+            lines.append(f"{i:>3} {g[0]:>7.2f} {g[1]:>7.2f} {g[2]:>7.2f} "
+                         f"{e.position_error_m:>7.3f} {e.heading_error_rad:>8.3f} "
+                         f"{'yes' if e.success else 'no':>3} {e.result.ticks:>5}  {e.result.reason}")
+        lines.append(f"success {100 * self.success_rate:.0f}% ({sum(e.success for e in self.episodes)}"
+                     f"/{len(self.episodes)}), mean e_xy {self.mean_position_error_m:.3f} m, "
+                     f"mean e_theta {self.mean_heading_error_rad:.3f} rad")
+        return "\n".join(lines)
+
+
+def evaluate_policy(policy: Any, goals: np.ndarray, session_for: Callable[[int], Any], *,
+                    dataset: Any = None, rules: TerminationRules = EXECUTION_RULES,
+                    limits: Any = None, meta: dict[str, Any] | None = None,
+                    progress: Callable[[int, EpisodeResult], None] | None = None) -> Evaluation:
+    """Execute ``policy`` to each goal (a fresh session from ``session_for(i)`` per goal)."""
+    episodes = []
+    for i, goal in enumerate(np.asarray(goals, dtype=float)):
+        with session_for(i) as session:
+            ep = run_episode(session, PolicySource(policy), tuple(goal), dataset=dataset,
+                             teacher="policy", rules=rules, limits=limits,
+                             meta={**(meta or {}), "purpose": "evaluation", "goal_index": i})
+        episodes.append(ep)
+        if progress is not None:
+            progress(i, ep)
+    return Evaluation(episodes)
