@@ -6,10 +6,10 @@ One module per subcommand, each with ``add_parser(sub)`` and ``run(args) -> int`
 from __future__ import annotations
 
 import argparse
-import importlib
-import logging
 import sys
 from collections.abc import Sequence
+
+from rmp_can.cli import framework
 
 SUBCOMMANDS: dict[str, str] = {
     "teach": "aopi_hw.cli.teach",
@@ -23,38 +23,15 @@ SUBCOMMANDS: dict[str, str] = {
 
 
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
-        prog="aopi", description="A-OPI on a Segway RMP: demonstrations, policy runs, advice.")
-    parser.add_argument("-v", "--verbose", action="count", default=0,
-                        help="more logging (-v info, -vv debug)")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
-    for name, module in SUBCOMMANDS.items():
-        try:
-            importlib.import_module(module).add_parser(sub)
-        except ImportError as exc:
-            p = sub.add_parser(name, help=f"(unavailable: {exc})")
-            p.set_defaults(_unavailable=str(exc))
-    return parser
+    return framework.build_parser(
+        "aopi", "A-OPI on a Segway RMP: demonstrations, policy runs, advice.", SUBCOMMANDS)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     from aopi_hw.errors import AopiError
     from rmp_can.errors import RMPError
 
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    logging.basicConfig(level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)],
-                        format="%(levelname)s %(name)s: %(message)s")
-    if getattr(args, "_unavailable", None):
-        print(f"aopi {args.command}: unavailable: {args._unavailable}", file=sys.stderr)
-        return 2
-    try:
-        return int(args.func(args) or 0)
-    except (AopiError, RMPError) as exc:
-        print(f"aopi {args.command}: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        return 130
+    return framework.run_cli(build_parser(), argv, (AopiError, RMPError))
 
 
 if __name__ == "__main__":  # pragma: no cover

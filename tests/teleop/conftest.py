@@ -1,7 +1,6 @@
 """Hand-written fakes for the teleop tests, all on a FakeClock:
 
-- ``FakeDriver``: a small kinematic RMP (a unicycle following the last command with a
-  first-order lag), with an ``on_poll`` hook so a test can script the pad by tick;
+- (the kinematic ``FakeDriver`` and the ``clock``/``driver`` fixtures are in tests/conftest.py;)
 - ``FakePad``: an InputDevice with scripted events and failure injection (lose, hang);
 - ``JsScript``: a FIFO of real ``js_event`` records read by the real JoystickDevice;
 - ``FakeEvdevDevice`` / ``FakeEvdevModule``: python-evdev's small surface.
@@ -10,9 +9,7 @@
 from __future__ import annotations
 
 import errno
-import math
 import os
-from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import pytest
@@ -20,87 +17,6 @@ import pytest
 from aopi_hw.teleop.devices import DeviceLost, InputEvent
 from aopi_hw.teleop.js import (JS_AXIS_MAX, JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT,
                                JoystickDevice, encode_js_event)
-from rmp_can.clock import FakeClock
-
-# --- the robot -----------------------------------------------------------------------------
-
-
-@dataclass
-class FakeState:
-    t_s: float | None
-    x_m: float = 0.0
-    y_m: float = 0.0
-    theta_rad: float = 0.0
-    left_wheel_mps: float = 0.0
-    right_wheel_mps: float = 0.0
-    motors_enabled: bool = True
-    faults: tuple = ()
-    stale_after_s: float = 0.1
-
-    def age_s(self, now_s):
-        return math.inf if self.t_s is None else now_s - self.t_s
-
-    def is_stale(self, now_s):
-        return self.t_s is None or now_s - self.t_s > self.stale_after_s
-
-
-@dataclass
-class FakeDriver:
-    clock: FakeClock
-    track_m: float = 0.54
-    tau_s: float = 0.15
-    sent: list = field(default_factory=list)
-    stops: int = 0
-    x: float = 0.0
-    y: float = 0.0
-    th: float = 0.0
-    v: float = 0.0
-    w: float = 0.0
-    cmd: tuple = (0.0, 0.0)
-    last_t: float = 0.0
-    polls: int = 0
-    on_poll: object = None          # called with the poll index before the state is returned
-
-    def _integrate(self, now):
-        dt_total = now - self.last_t
-        n = max(1, int(dt_total / 0.005))
-        dt = dt_total / n
-        for _ in range(n):
-            a = 1 - math.exp(-dt / self.tau_s)
-            self.v += a * (self.cmd[0] - self.v)
-            self.w += a * (self.cmd[1] - self.w)
-            self.x += self.v * math.cos(self.th) * dt
-            self.y += self.v * math.sin(self.th) * dt
-            self.th = math.atan2(math.sin(self.th + self.w * dt), math.cos(self.th + self.w * dt))
-        self.last_t = now
-
-    def poll(self):
-        now = self.clock.now()
-        self._integrate(now)
-        if self.on_poll is not None:
-            self.on_poll(self.polls)
-        self.polls += 1
-        half = self.w * self.track_m / 2
-        return FakeState(now, self.x, self.y, self.th, self.v - half, self.v + half)
-
-    def send_velocity(self, v, w):
-        self.sent.append((self.clock.now(), v, w))
-        self.cmd = (v, w)
-
-    def stop(self):
-        self.stops += 1
-        self.cmd = (0.0, 0.0)
-
-
-@pytest.fixture
-def clock():
-    return FakeClock(100.0)
-
-
-@pytest.fixture
-def driver(clock):
-    return FakeDriver(clock, last_t=clock.now())
-
 
 def tick_input(clock, k=0):
     """A minimal TickInput stand-in (TeleopSource only reads the clock)."""

@@ -1,0 +1,52 @@
+"""The small subcommand framework both CLIs (``rmp-can`` and ``aopi``) use.
+
+A CLI is a table ``name -> module``; each module has ``add_parser(subparsers)`` (which sets
+``func``) and is imported lazily, so a subcommand whose optional dependency is missing is
+listed as unavailable instead of breaking the others. Errors of the given types become one
+line on stderr and exit 1; Ctrl-C exits 130; a closed stdout pipe exits quietly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import logging
+import os
+import sys
+from collections.abc import Mapping, Sequence
+
+
+def build_parser(prog: str, description: str, subcommands: Mapping[str, str]
+                 ) -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog=prog, description=description)
+    parser.add_argument("-v", "--verbose", action="count", default=0,
+                        help="more logging (-v info, -vv debug)")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
+    for name, module in subcommands.items():
+        try:
+            importlib.import_module(module).add_parser(sub)
+        except ImportError as exc:  # a subcommand whose optional dependency is missing
+            p = sub.add_parser(name, help=f"(unavailable: {exc})")
+            p.set_defaults(_unavailable=str(exc))
+    return parser
+
+
+def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
+            errors: tuple[type[BaseException], ...]) -> int:
+    args = parser.parse_args(argv)
+    logging.basicConfig(level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)],
+                        format="%(levelname)s %(name)s: %(message)s")
+    where = f"{parser.prog} {args.command}"
+    if getattr(args, "_unavailable", None):
+        print(f"{where}: unavailable: {args._unavailable}", file=sys.stderr)
+        return 2
+    try:
+        return int(args.func(args) or 0)
+    except errors as exc:
+        print(f"{where}: error: {exc}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        return 130
+    except BrokenPipeError:  # `... | head`: the reader left, not an error
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 0
