@@ -19,10 +19,15 @@ demo: $(STAMP)
 test: $(STAMP)
 	$(PY) -m pytest -q
 
+# BENCH_LOOP_S: real-time loop run length (the figures in the README are from 600 s)
+BENCH_LOOP_S ?= 60
+
 bench: $(STAMP)
 	mkdir -p out
 	$(PY) tools/bench_codec.py --out out/bench_codec.json
 	$(PY) tools/bench_policy.py --out out/bench_policy.json
+	$(PY) tools/bench_emulator.py --out out/bench_emulator.json
+	$(PY) tools/bench_loop.py --duration $(BENCH_LOOP_S) --out out/bench_loop.json
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis

@@ -7,7 +7,7 @@ same run). JSON out.
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import platform
 import random
 import sys
@@ -16,6 +16,9 @@ from collections.abc import Sequence
 from importlib.resources import files
 
 from rmp_can import codec, ids
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchio import emit  # noqa: E402  (tools/ is not a package)
 
 
 def make_frames(n: int, seed: int = 1) -> list[tuple[int, bytes]]:
@@ -89,11 +92,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         result["speedup_per_frame"] = result["ours_frames_per_s"] / result["cantools_frames_per_s"]
         result["speedup_columnar"] = (result["ours_columnar_frames_per_s"]
                                       / result["cantools_frames_per_s"])
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
+    emit(result, args.out)
     return 0
 
 

@@ -14,7 +14,7 @@ commanding 0.5 m/s and 0.2 rad/s at 20 Hz):
 from __future__ import annotations
 
 import argparse
-import json
+import os
 import platform
 import sys
 import time
@@ -26,6 +26,9 @@ from rmp_can import codec
 from rmp_can.clock import FakeClock
 from rmp_can.link import make_link_pair
 from virtual_rmp.node import VirtualRMP
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchio import emit  # noqa: E402  (tools/ is not a package)
 
 
 def bench_emulator_alone(sim_s: float) -> float:
@@ -99,11 +102,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ImportError as exc:                   # the driver is a separate piece of work
         result["driver_error"] = str(exc)
     result["target_pair_x"] = 300
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
+    emit(result, args.out)
     return 0
 
 

@@ -17,7 +17,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -27,6 +26,9 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchio import emit  # noqa: E402  (tools/ is not a package)
 
 PERIOD_S = 1.0 / 30.0
 
@@ -200,11 +202,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                                  else (args.transport,))],
               "naive_sleep_loop": bench_naive(naive_s),
               "lockstep": bench_lockstep(args.lockstep_seconds)}
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
+    emit(result, args.out)
     return 0
 
 

@@ -17,7 +17,6 @@ when a target is missed; timings on a shared machine are noisy, so it is off by 
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import os
 import platform
@@ -31,6 +30,9 @@ import scipy
 from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals, wrap_angle
 from aopi_hw.policy import LWLPolicy
 from aopi_hw.tuning import cv_error, tune_sigma_inv
+
+sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
+from benchio import emit  # noqa: E402  (tools/ is not a package)
 
 TICK_S = 1.0 / 30.0
 POINTS_PER_RUN = 100
@@ -153,11 +155,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--strict", action="store_true", help="exit 1 if a target is missed")
     args = parser.parse_args(argv)
     result = run(args.quick, args.seed)
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w", encoding="utf-8") as fh:
-            fh.write(text + "\n")
+    emit(result, args.out)
     missed = [name for name, t in result["targets"].items() if not t["ok"]]
     if missed:
         print(f"targets missed: {', '.join(missed)}", file=sys.stderr)
