@@ -56,7 +56,26 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
                    help="with --sim: the emulated robot's operational mode")
     g.add_argument("--can-log", metavar="FILE", default=None,
                    help="log the raw CAN traffic with python-can (.log candump, .blf, .asc)")
+    g.add_argument("--rt", action="store_true",
+                   help="real-time setup where permitted: SCHED_FIFO, mlockall, gc.freeze "
+                        "(each logged as applied or refused, never fatal)")
+    g.add_argument("--rt-priority", type=int, default=50, metavar="P",
+                   help="SCHED_FIFO priority with --rt (1-99, default 50)")
+    g.add_argument("--cpu", type=int, action="append", metavar="N",
+                   help="with --rt: pin the control process to CPU N (repeatable)")
     add_bus_arguments(p)
+
+
+def apply_rt_options(args: argparse.Namespace) -> list[Any]:
+    """Apply ``--rt`` (when given) and print what was applied or refused to stderr."""
+    if not getattr(args, "rt", False):
+        return []
+    from aopi_hw.rt import apply_realtime
+    steps = apply_realtime(priority=args.rt_priority, cpus=set(args.cpu) if args.cpu else None)
+    for st in steps:
+        print(f"real-time {st.name}: {'applied' if st.applied else 'refused'}: {st.detail}",
+              file=sys.stderr)
+    return steps
 
 
 def session_factory(args: argparse.Namespace, base_seed: int) -> Any:

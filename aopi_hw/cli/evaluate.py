@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.cli.common import add_robot_arguments, emit_json, session_factory
+from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, session_factory
 from aopi_hw.errors import AopiError
 
 
@@ -48,6 +48,7 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.evaluation import derive_policy, evaluate_policy
 
     goals = test_goals(args)
+    apply_rt_options(args)
     with Dataset.open(args.dataset, create=False) as ds:
         derived = derive_policy(ds)
         ev = evaluate_policy(derived.policy, goals, session_factory(args, args.seed * 1000 + 500),

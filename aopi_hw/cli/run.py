@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from aopi_hw.cli.common import add_robot_arguments, emit_json, goal_type, session_factory, stop_on_signals
+from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
 
 
 def add_parser(sub: Any) -> None:
@@ -30,6 +30,7 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.sources import PolicySource
 
     current: list[Any] = [None]
+    apply_rt_options(args)
     with Dataset.open(args.dataset, create=False) as ds:
         derived = derive_policy(ds)
         with session_factory(args, args.seed)(0) as session, stop_on_signals(lambda: current[0]):

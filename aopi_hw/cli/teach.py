@@ -17,7 +17,7 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.cli.common import add_robot_arguments, emit_json, goal_type, session_factory, stop_on_signals
+from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
 from aopi_hw.errors import AopiError
 from aopi_hw.loop import TerminationRules
 
@@ -79,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         from aopi_hw.teleop.cli_support import open_teleop_source
         from rmp_can.clock import MonotonicClock
         pad = open_teleop_source(args, MonotonicClock())
+    apply_rt_options(args)
     try:
         return _record(args, goals, sessions, pad, person)
     finally:
