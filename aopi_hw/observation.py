@@ -149,12 +149,29 @@ def observe_batch(poses: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
     return np.column_stack([d2, np.asarray(bearing, dtype=float), np.asarray(heading, dtype=float)])
 
 
+def _wrap_scalar(a: float) -> float:
+    r = (a + math.pi) % TWO_PI - math.pi   # Python's float % is numpy's mod: same bits
+    return r + TWO_PI if r <= -math.pi else r
+
+
 def observe(pose: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
-    """The observation (shape (3,)) of one pose ``[x_m, y_m, theta_rad]`` towards ``goal``."""
-    p = np.asarray(pose, dtype=float)
-    if p.shape != (3,):
-        raise ValueError(f"pose must have shape (3,), got {p.shape}")
-    return observe_batch(p[None, :], goal)[0]
+    """The observation (shape (3,)) of one pose ``[x_m, y_m, theta_rad]`` towards ``goal``.
+
+    Scalar math (this runs every control tick); equal bit for bit to :func:`observe_batch`
+    (tested)."""
+    if len(pose) != 3:
+        raise ValueError(f"pose must have shape (3,), got {np.shape(pose)}")
+    x, y, th = float(pose[0]), float(pose[1]), float(pose[2])
+    g = goal.as_array() if isinstance(goal, Goal) else goal
+    if len(g) != 3:
+        raise InvalidGoalError(f"goal must have shape (3,), got {np.shape(g)}")
+    gx, gy, gth = float(g[0]), float(g[1]), float(g[2])
+    if not (math.isfinite(gx) and math.isfinite(gy) and math.isfinite(gth)):
+        raise InvalidGoalError(f"goal must be finite, got {[gx, gy, gth]}")
+    xv, yv = gx - x, gy - y
+    d2 = xv * xv + yv * yv
+    bearing = 0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M else _wrap_scalar(math.atan2(yv, xv) - th)
+    return np.array((d2, bearing, _wrap_scalar(gth - th)))
 
 
 def sample_goals(

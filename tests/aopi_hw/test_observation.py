@@ -101,3 +101,17 @@ def test_sample_goals_bounds_and_determinism() -> None:
     b = np.array(PAPER_GOAL_BOUNDS)
     assert np.all(g1 >= b[:, 0]) and np.all(g1 <= b[:, 1])
     assert g1.shape == (500, 3)
+
+
+from hypothesis import given as _given
+from hypothesis import strategies as _st
+
+_f = _st.floats(-50, 50, allow_nan=False)
+
+
+@_given(_st.tuples(_f, _f, _st.floats(-20, 20)), _st.tuples(_f, _f, _st.floats(-20, 20)))
+def test_scalar_observe_equals_batch_bit_for_bit(pose, goal):
+    from aopi_hw.observation import observe, observe_batch
+    a = observe(pose, goal)
+    b = observe_batch(np.array([pose]), goal)[0]
+    assert np.array_equal(a, b), (a, b)
