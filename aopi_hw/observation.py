@@ -170,7 +170,8 @@ def observe(pose: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
         raise InvalidGoalError(f"goal must be finite, got {[gx, gy, gth]}")
     xv, yv = gx - x, gy - y
     d2 = xv * xv + yv * yv
-    bearing = 0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M else _wrap_scalar(math.atan2(yv, xv) - th)
+    # np.arctan2, not math.atan2: numpy's loop can differ from libm by an ulp
+    bearing = 0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M else _wrap_scalar(float(np.arctan2(yv, xv)) - th)
     return np.array((d2, bearing, _wrap_scalar(gth - th)))
 
 

@@ -103,6 +103,7 @@ def test_sample_goals_bounds_and_determinism() -> None:
     assert g1.shape == (500, 3)
 
 
+from hypothesis import example as _example
 from hypothesis import given as _given
 from hypothesis import strategies as _st
 
@@ -110,6 +111,7 @@ _f = _st.floats(-50, 50, allow_nan=False)
 
 
 @_given(_st.tuples(_f, _f, _st.floats(-20, 20)), _st.tuples(_f, _f, _st.floats(-20, 20)))
+@_example((18.0, 17.0, 0.0), (0.0, 1.5, 0.0))  # math.atan2 and np.arctan2 differ by an ulp here
 def test_scalar_observe_equals_batch_bit_for_bit(pose, goal):
     from aopi_hw.observation import observe, observe_batch
     a = observe(pose, goal)
