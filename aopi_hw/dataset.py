@@ -333,6 +333,9 @@ class Dataset:
                 log.warning("%s: journal mode is %s, not WAL", self.path, mode)
             con.execute("PRAGMA synchronous = NORMAL")
             con.execute("PRAGMA foreign_keys = ON")
+        except sqlite3.DatabaseError as exc:
+            con.close()
+            raise DatasetError(f"{self.path} is damaged or not a complete dataset ({exc})") from exc
         except BaseException:
             con.close()
             raise
@@ -362,6 +365,16 @@ class Dataset:
             return True  # an empty file is an empty database
         if len(header) < 100 or not header.startswith(_SQLITE_MAGIC):
             raise ForeignDatabaseError(f"{self.path} is not an SQLite database (and so not an aopi_hw dataset); left unchanged")
+        # a truncated file (a copy cut short, a full disk) is refused before SQLite opens it:
+        # reading a WAL-mode file would create -wal/-shm files beside it
+        page_size = struct.unpack(">H", header[16:18])[0] or 1
+        page_size = 65536 if page_size == 1 else page_size
+        n_pages = struct.unpack(">I", header[28:32])[0]
+        size = self.path.stat().st_size
+        if header[24:28] == header[92:96] and size < n_pages * page_size:
+            raise DatasetError(
+                f"{self.path} is truncated: {size} bytes, but its header says "
+                f"{n_pages * page_size}; left unchanged (restore it from a copy)")
         app_id, = struct.unpack(">i", header[68:72])
         user_version, = struct.unpack(">i", header[60:64])
         if app_id != APPLICATION_ID:

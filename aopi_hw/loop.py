@@ -262,6 +262,17 @@ class ControlLoop:
                 except Exception as exc:  # a broken source must not leave the robot moving
                     log.exception("action source %s failed", getattr(self.source, "name", "?"))
                     act = SourceAction(0.0, 0.0, done=f"source_error:{type(exc).__name__}")
+                # the source (or the poll) may have taken long: judge the state again at the
+                # moment of sending, so a stall never lets a command computed from stale
+                # state reach the robot
+                send_s = clock.now()
+                if not cond.stale and send_s > wake:
+                    late = RobotCondition.from_state(state, send_s)
+                    if late.stale:
+                        cond = late
+                        self.health.stale_ticks += 1
+                        self._warn(send_s, "robot state went stale while the tick worked "
+                                   "(%.0f ms): commanding zero", 1e3 * (send_s - wake))
                 dt = period if last_send_s is None else wake - last_send_s
                 decision: SafetyDecision = self.safety.filter(
                     act.linear_mps, act.yaw_rate_radps, cond,
@@ -309,7 +320,10 @@ class ControlLoop:
                     reason = f"source_done:{act.done}"
                     break
                 elapsed = wake - t0
-                small = (abs(decision.linear_mps) < rules.stop_linear_mps
+                # a stop the safety layer forced (stale state, E-stop, ...) is not the source
+                # stopping the robot: it must not end the run as if the job were done
+                small = (not decision.stopped
+                         and abs(decision.linear_mps) < rules.stop_linear_mps
                          and abs(decision.yaw_rate_radps) < rules.stop_yaw_radps
                          and abs(measured[0]) < rules.stop_linear_mps
                          and abs(measured[1]) < rules.stop_yaw_radps)

@@ -49,7 +49,10 @@ _HEX_BYTES = re.compile(r"^(?:[0-9A-Fa-f]{2})*$")
 
 def _parse_id(text: str) -> tuple[int, bool]:
     if len(text) == 3:
-        return int(text, 16), False
+        value = int(text, 16)
+        if value > 0x7FF:  # three digits can spell 0x800-0xFFF, which is not an 11-bit id
+            raise CandumpParseError(f"standard id {text} exceeds 11 bits (max 7FF)")
+        return value, False
     if len(text) == 8:
         value = int(text, 16)
         if value > 0x1FFFFFFF:

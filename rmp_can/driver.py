@@ -66,6 +66,9 @@ _CONTROLLER_DETAILS: tuple[tuple[int, str], ...] = (
 DEFAULT_MAX_FRAMES_PER_POLL = 2000
 RESET_SETTLE_S = 0.25
 RESET_TOLERANCE = 1e-3  # m or rad: below this an integrator counts as reset (pitfall 7)
+#: A servo-frame counter that goes back by more than this many frames is a restarted base
+#: (brown-out, power cycle), not reordering or a delayed frame (a few frames at most).
+RESTART_MIN_BACKSTEP = 16
 
 
 def describe_error_frame(msg: can.Message) -> str:
@@ -259,6 +262,7 @@ class RMPDriver:
         self._reset_mask = 0
         self._reset_deadline_s: float | None = None
         self._reset_holds_pose = False
+        self._base_restarted = False
         self.integrator_reset_result: str | None = None
         self._faults_of: Any = None
         self._faults: tuple[str, ...] = ()
@@ -419,6 +423,13 @@ class RMPDriver:
                 self._n.duplicates += 1
             elif gap >= 0x8000:  # counter went backwards: base restarted or reordering
                 self._n.counter_restarts += 1
+                if 0x10000 - gap > RESTART_MIN_BACKSTEP:
+                    # its integrators restarted at zero too: the next reading is a new
+                    # reference, not a drive back to where the base was switched on
+                    self._base_restarted = True
+                    log.warning("the RMP's servo-frame counter went back from %d to %d: the "
+                                "base restarted; odometry continues from the new integrators",
+                                last, frames)
             elif gap > 1:
                 self._n.dropped_cycles += gap - 1
         self._last_servo = frames
@@ -428,7 +439,8 @@ class RMPDriver:
         yaw = round(m.yaw_rad * self._k_yaw)
         self._fa_counts = fa
         self._yaw_counts = yaw
-        if self._reset_holds_pose:
+        if self._reset_holds_pose or self._base_restarted:
+            self._base_restarted = False
             self.odometry.rereference(fa, yaw)
         else:
             self.odometry.update(fa, yaw)

@@ -25,6 +25,7 @@ robot brakes to rest and ignores motion until released).
 from __future__ import annotations
 
 import json
+import math
 import random
 from dataclasses import dataclass, field, fields
 from typing import Any, NamedTuple
@@ -42,9 +43,12 @@ class Burst(NamedTuple):
 
 def burst(start_s: float, duration_s: float) -> Burst:
     """A fault window starting at ``start_s`` (s) lasting ``duration_s`` (s)."""
-    if duration_s < 0:
-        raise ValueError("a burst cannot have a negative duration")
-    return Burst(float(start_s), float(duration_s))
+    start, duration = float(start_s), float(duration_s)
+    if not math.isfinite(start):
+        raise ValueError(f"a burst must start at a finite time, got {start_s!r}")
+    if not duration >= 0:        # also refuses NaN; inf is "until the end"
+        raise ValueError(f"a burst cannot have a negative or NaN duration, got {duration_s!r}")
+    return Burst(start, duration)
 
 
 def _any_active(bursts: list[Burst], t_s: float) -> bool:
@@ -99,8 +103,9 @@ class FaultConfig:
         for name in _BURSTS:
             setattr(self, name, [b if isinstance(b, Burst) else burst(*b)
                                  for b in getattr(self, name)])
-        if self.delay_s < 0:
-            raise ValueError(f"delay_s must be >= 0, got {self.delay_s!r}")
+        if not (math.isfinite(float(self.delay_s)) and self.delay_s >= 0):
+            # NaN or inf would hold every frame for ever: refuse rather than go silent
+            raise ValueError(f"delay_s must be a finite number >= 0, got {self.delay_s!r}")
         if self.stuck_encoder not in _WHEELS:
             raise ValueError(f"stuck_encoder must be 'left', 'right' or None, "
                              f"got {self.stuck_encoder!r}")

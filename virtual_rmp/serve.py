@@ -165,7 +165,8 @@ class SocketcandPort:
         self.channel = channel
         self.raw_settle_s = raw_settle_s
         self._now = wall_clock
-        self._listener = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        family = socket.AF_INET6 if ":" in host else socket.AF_INET   # ::1 passes the check
+        self._listener = socket.socket(family, socket.SOCK_STREAM)
         self._listener.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         self._listener.bind((host, port))
         self._listener.listen(4)

@@ -24,6 +24,7 @@ from collections.abc import Callable
 from typing import Any
 
 from rmp_can.bus import add_bus_arguments
+from rmp_can.cli.framework import positive_seconds
 from rmp_can.cli.status import add_model_argument
 from rmp_can.clock import MonotonicClock
 from rmp_can.driver import RESET_SETTLE_S, RMPDriver
@@ -80,7 +81,7 @@ def add_parser(sub: Any) -> None:
                    help="reset-integrators bitfield: 0x01 right, 0x02 left, 0x04 yaw, "
                         "0x08 fore/aft (default 0x0F)")
     p.add_argument("--repeat", type=int, default=1, help="send the command N times (default 1)")
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S",
+    p.add_argument("--timeout", type=positive_seconds, default=2.0, metavar="S",
                    help="seconds to wait for the RMP's status (default 2)")
     p.add_argument("--yes", action="store_true", help="confirm `shutdown`")
     p.set_defaults(func=run)

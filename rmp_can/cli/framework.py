@@ -16,6 +16,18 @@ import sys
 from collections.abc import Mapping, Sequence
 
 
+def positive_seconds(text: str) -> float:
+    """argparse type: a finite number of seconds > 0 (NaN and inf would make a wait never
+    end; they are refused with a clear message)."""
+    try:
+        v = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
+    if not (v > 0 and v != float("inf")):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number of seconds > 0")
+    return v
+
+
 def build_parser(prog: str, description: str, subcommands: Mapping[str, str]
                  ) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=description)

@@ -12,6 +12,7 @@ import sys
 from typing import Any
 
 from rmp_can.bus import add_bus_arguments
+from rmp_can.cli.framework import positive_seconds
 from rmp_can.cli.status import add_model_argument
 from rmp_can.clock import MonotonicClock
 from rmp_can.driver import RMPDriver, RMPState
@@ -28,7 +29,7 @@ def add_parser(sub: Any) -> None:
                    help="print every Nth cycle (default 1: all 100 per second)")
     p.add_argument("--count", type=int, default=0, metavar="N",
                    help="stop after N printed lines (default 0: until Ctrl-C)")
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S",
+    p.add_argument("--timeout", type=positive_seconds, default=2.0, metavar="S",
                    help="fail if the first cycle takes longer than S seconds (default 2)")
     p.set_defaults(func=run)
 

@@ -14,6 +14,7 @@ from typing import Any
 import can
 
 from rmp_can.bus import add_bus_arguments, open_buses
+from rmp_can.cli.framework import positive_seconds
 from rmp_can.clock import MonotonicClock
 from rmp_can.errors import ConfigurationError, TransportError
 
@@ -23,7 +24,7 @@ def add_parser(sub: Any) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
     p.add_argument("-f", "--file", required=True, help="output file; the suffix picks the format")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
+    p.add_argument("--duration", type=positive_seconds, default=None, metavar="S",
                    help="stop after S seconds (default: until Ctrl-C)")
     p.set_defaults(func=run)
 

@@ -12,6 +12,7 @@ import math
 from typing import Any
 
 from rmp_can.bus import add_bus_arguments
+from rmp_can.cli.framework import positive_seconds
 from rmp_can.driver import RMPDriver, RMPState
 from rmp_can.units import PROFILES
 
@@ -30,7 +31,7 @@ def add_parser(sub: Any) -> None:
     add_bus_arguments(p)
     add_model_argument(p)
     p.add_argument("--json", action="store_true", help="print the state as one JSON object")
-    p.add_argument("--timeout", type=float, default=2.0, metavar="S",
+    p.add_argument("--timeout", type=positive_seconds, default=2.0, metavar="S",
                    help="seconds to wait for a complete status cycle (default 2)")
     p.set_defaults(func=run)
 
