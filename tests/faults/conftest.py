@@ -1,0 +1,32 @@
+"""The fault campaign's engine lives in ``tools/fault_campaign.py`` (it prints the table in
+docs/reliability.md); these tests run the same scenarios and assert on the results."""
+
+from __future__ import annotations
+
+import importlib.util
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _load(name: str):
+    if name in sys.modules:
+        return sys.modules[name]
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.fixture(scope="session")
+def campaign():
+    return _load("fault_campaign")
+
+
+@pytest.fixture(scope="session")
+def fuzz_tool():
+    return _load("fuzz")
