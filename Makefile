@@ -29,5 +29,13 @@ bench: $(STAMP)
 	$(PY) tools/bench_emulator.py --out out/bench_emulator.json
 	$(PY) tools/bench_loop.py --duration $(BENCH_LOOP_S) --out out/bench_loop.json
 
+# FUZZ_N: inputs for the long fuzz (the suite runs a short hypothesis version of it)
+FUZZ_N ?= 1000000
+
+fuzz: $(STAMP)
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[fuzz]" \
+	  || echo "atheris did not install: fuzzing with the random/mutation engine"
+	$(PY) tools/fuzz.py --iterations $(FUZZ_N)
+
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis
