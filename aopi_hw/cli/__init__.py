@@ -19,6 +19,7 @@ SUBCOMMANDS: dict[str, str] = {
     "advise": "aopi_hw.cli.advise",
     "advice": "aopi_hw.cli.advice",
     "practice": "aopi_hw.cli.practice",
+    "experiment": "aopi_hw.cli.experiment",
 }
 
 

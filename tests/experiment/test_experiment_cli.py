@@ -1,0 +1,74 @@
+"""``aopi experiment``: a tiny run writes every output, and the same seed gives the same JSON."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from aopi_hw.cli import SUBCOMMANDS, main
+
+TINY = ["--seeds", "1", "--budget", "2", "--test-goals", "3", "--demos", "3", "--eval-every", "1",
+        "--hybrid-demos", "1", "--patience", "1", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def two_runs(tmp_path_factory):
+    outs = []
+    for k, jobs in enumerate(("1", "2")):
+        out = tmp_path_factory.mktemp(f"exp{k}")
+        assert main(["experiment", *TINY, "--jobs", jobs, "--out", str(out)]) == 0
+        outs.append(out)
+    return outs
+
+
+def test_registered() -> None:
+    assert SUBCOMMANDS["experiment"] == "aopi_hw.cli.experiment"
+
+
+def test_tiny_run_writes_all_outputs(two_runs) -> None:
+    out = two_runs[0]
+    for name in ("results.json", "run.json", "report.md", "fig5_success.png", "fig6_final_errors.png",
+                 "fig7_intermediate.png", "fig8_dataset_size.png"):
+        assert (out / name).stat().st_size > 0, name
+    for name in ("baseline", "advised", "hybrid", "teleoperation"):
+        assert (out / "seed1" / f"{name}.db").exists()
+    for png in out.glob("*.png"):
+        assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    res = json.loads((out / "results.json").read_text())
+    assert res["seeds"] == [1]
+    assert set(res["summary"]["policies"]) == {"baseline", "advised", "hybrid", "teleoperation"}
+    report = (out / "report.md").read_text()
+    assert "88%" in report and "aopi experiment" in report and "cpu" in report.lower()
+    run = json.loads((out / "run.json").read_text())
+    assert run["machine"]["cpu_count"] >= 1 and run["wall_s"] > 0
+
+
+def test_same_seed_same_json(two_runs) -> None:
+    a, b = ((o / "results.json").read_bytes() for o in two_runs)
+    assert a == b  # bit-identical numbers, whatever --jobs
+
+
+def test_refuses_a_non_empty_out(tmp_path, capsys) -> None:
+    (tmp_path / "x").write_text("x")
+    assert main(["experiment", *TINY, "--out", str(tmp_path)]) == 1
+    assert "not empty" in capsys.readouterr().err
+
+
+def test_quick_is_one_seed_with_short_budgets() -> None:
+    from aopi_hw.cli import build_parser
+    from aopi_hw.cli.experiment import config_for, seeds_for
+
+    args = build_parser().parse_args(["experiment", "--quick"])
+    cfg = config_for(args)
+    assert seeds_for(args) == [1] and cfg.budget <= 10 and cfg.n_test_goals == 25
+
+
+def test_report_redraws_from_results_and_refuses_overlapping_merges(two_runs, tmp_path) -> None:
+    from aopi_hw.experiment.report import rewrite
+
+    rewrite(two_runs[0], tmp_path / "again")
+    assert (tmp_path / "again" / "results.json").read_bytes() == (two_runs[0] / "results.json").read_bytes()
+    assert (tmp_path / "again" / "fig7_intermediate.png").exists()
+    with pytest.raises(ValueError, match="more than one run"):
+        rewrite(two_runs, tmp_path / "merged")  # both runs hold seed 1
