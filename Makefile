@@ -15,6 +15,9 @@ $(STAMP): pyproject.toml constraints.txt
 
 demo: $(STAMP)
 	$(VENV)/bin/aopi demo
+	@echo
+	@echo "== the paper's comparison, reduced (aopi experiment --quick; the full run is in docs/experiment/) =="
+	$(VENV)/bin/aopi experiment --quick --out out/experiment-quick
 
 test: $(STAMP)
 	$(PY) -m pytest -q
