@@ -20,6 +20,33 @@ settings.register_profile("ci", deadline=None, max_examples=200, derandomize=Tru
 settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 
+def _vcan0_unavailable() -> str | None:
+    """Why SocketCAN tests cannot run here (None when AF_CAN works and vcan0 is up)."""
+    import socket
+    if not hasattr(socket, "AF_CAN"):
+        return "socket.AF_CAN is not available on this platform"
+    try:
+        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
+    except OSError as exc:
+        return f"cannot open a CAN_RAW socket ({exc}); no SocketCAN in this kernel"
+    try:
+        s.bind(("vcan0",))
+    except OSError as exc:
+        return f"vcan0 is not up ({exc}); run tools/setup_vcan.sh"
+    finally:
+        s.close()
+    return None
+
+
+@pytest.fixture
+def vcan0() -> str:
+    """The SocketCAN channel for socketcan-marked tests; skips with the reason elsewhere."""
+    reason = _vcan0_unavailable()
+    if reason:
+        pytest.skip(reason)
+    return "vcan0"
+
+
 
 @dataclass
 class FakeState:

@@ -14,7 +14,6 @@ from __future__ import annotations
 import itertools
 import os
 import select
-import socket
 import subprocess
 import sys
 import time
@@ -28,22 +27,6 @@ from rmp_can.link import make_link_pair
 from virtual_rmp.node import VirtualRMP
 
 _channels = itertools.count()
-
-
-def _vcan_reason() -> str | None:
-    if not hasattr(socket, "AF_CAN"):
-        return "socket.AF_CAN is not available on this platform"
-    try:
-        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-    except OSError as exc:
-        return f"cannot open a CAN_RAW socket ({exc}); no SocketCAN in this kernel"
-    try:
-        s.bind(("vcan0",))
-    except OSError as exc:
-        return f"vcan0 is not available ({exc}); run tools/setup_vcan.sh"
-    finally:
-        s.close()
-    return None
 
 
 class LockstepRig:
@@ -132,9 +115,7 @@ def rig(request, tmp_path):
         r = ProcessRig(["--pty-link", link],
                        lambda line: can.Bus(interface="rmp_usb", channel=link))
     else:
-        reason = _vcan_reason()
-        if reason:
-            pytest.skip(reason)
+        request.getfixturevalue("vcan0")  # skips with the reason where SocketCAN is missing
         r = ProcessRig(["--interface", "socketcan", "--channel", "vcan0"],
                        lambda line: can.Bus(interface="socketcan", channel="vcan0"))
     yield r

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import socket
 
 import can
 import pytest
@@ -90,25 +89,8 @@ def test_errors_are_the_packages_errors_with_the_cause(tmp_path):
         open_buses(parse("-i", "rmp_usb", "-c", "loop://", "-c", str(tmp_path / "ttyNONE")))
 
 
-def _vcan0_available() -> str | None:
-    if not hasattr(socket, "AF_CAN"):
-        return "no socket.AF_CAN on this platform"
-    try:
-        s = socket.socket(socket.AF_CAN, socket.SOCK_RAW, socket.CAN_RAW)
-    except OSError as exc:
-        return f"AF_CAN sockets unavailable here ({exc})"
-    try:
-        s.bind(("vcan0",))
-    except OSError as exc:
-        return f"vcan0 is not up ({exc}); `sudo ip link add vcan0 type vcan && sudo ip link set vcan0 up`"
-    finally:
-        s.close()
-    return None
-
-
 @pytest.mark.socketcan
-@pytest.mark.skipif(_vcan0_available() is not None, reason=str(_vcan0_available()))
-def test_socketcan_two_channels_open():
+def test_socketcan_two_channels_open(vcan0):
     buses = open_buses({"interface": "socketcan", "channel": "vcan0,vcan0"})
     try:
         assert len(buses) == 2
