@@ -66,6 +66,13 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     add_bus_arguments(p)
 
 
+def add_policy_arguments(p: argparse.ArgumentParser) -> None:
+    """How the derived policy answers far from its data (see aopi_hw.evaluation)."""
+    p.add_argument("--out-of-support", choices=("kernel", "zero", "nearest"), default="kernel",
+                   help="far from the data: the kernel average as the paper's LWL (default), "
+                        "zero (stop), or the nearest point's action; flagged per tick either way")
+
+
 def apply_rt_options(args: argparse.Namespace) -> list[Any]:
     """Apply ``--rt`` (when given) and print what was applied or refused to stderr."""
     if not getattr(args, "rt", False):

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, session_factory
+from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, session_factory
 from aopi_hw.errors import AopiError
 
 
@@ -29,6 +29,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--store", action="store_true", help="store the test executions in the dataset")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     add_robot_arguments(p)
+    add_policy_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -50,7 +51,7 @@ def run(args: argparse.Namespace) -> int:
     goals = test_goals(args)
     apply_rt_options(args)
     with Dataset.open(args.dataset, create=False) as ds:
-        derived = derive_policy(ds)
+        derived = derive_policy(ds, fallback=args.out_of_support)
         ev = evaluate_policy(derived.policy, goals, session_factory(args, args.seed * 1000 + 500),
                              dataset=ds if args.store else None,
                              progress=None if args.json else

@@ -8,7 +8,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
+from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
 
 
 def add_parser(sub: Any) -> None:
@@ -20,6 +20,7 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--no-store", action="store_true", help="do not store the execution")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     add_robot_arguments(p)
+    add_policy_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -32,7 +33,7 @@ def run(args: argparse.Namespace) -> int:
     current: list[Any] = [None]
     apply_rt_options(args)
     with Dataset.open(args.dataset, create=False) as ds:
-        derived = derive_policy(ds)
+        derived = derive_policy(ds, fallback=args.out_of_support)
         with session_factory(args, args.seed)(0) as session, stop_on_signals(lambda: current[0]):
             ep = run_episode(session, PolicySource(derived.policy), args.goal,
                              dataset=None if args.no_store else ds, teacher="policy",

@@ -118,3 +118,14 @@ def test_teleop_without_a_pad_fails_before_touching_the_dataset(tmp_path, capsys
     assert "error" in capsys.readouterr().err
     rc = main(["teach", "--sim", "--joystick", "--goal", "1,0,0", "--dataset", str(path)])
     assert rc == 1 and "--realtime" in capsys.readouterr().err and not path.exists()
+
+
+def test_out_of_support_zero_parks_the_robot_far_from_the_data(demo_db, capsys):
+    # a goal far outside the demonstrations: with the zero fallback the policy stops at once
+    args = ["run", "--sim", "--goal", "40,40,3", "--dataset", str(demo_db), "--json", "--no-store"]
+    assert main(args + ["--out-of-support", "zero"]) == 0
+    parked = json.loads(capsys.readouterr().out)
+    assert abs(parked["final_pose"][0]) < 0.05 and parked["reason"] == "stopped"
+    assert main(args) == 0
+    moved = json.loads(capsys.readouterr().out)
+    assert abs(moved["final_pose"][0]) + abs(moved["final_pose"][1]) > 0.1
