@@ -24,7 +24,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from aopi_hw.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
-from aopi_hw.observation import wrap_angle
+from aopi_hw.observation import pose_errors
 from aopi_hw.safety import SafetyLimits
 
 log = logging.getLogger(__name__)
@@ -45,12 +45,11 @@ class EpisodeResult:
 
     @property
     def position_error_m(self) -> float:
-        g = self.result.goal
-        return math.hypot(g[0] - self.final_pose[0], g[1] - self.final_pose[1])
+        return pose_errors(self.result.goal, self.final_pose)[0]
 
     @property
     def heading_error_rad(self) -> float:
-        return abs(float(wrap_angle(self.result.goal[2] - self.final_pose[2])))
+        return pose_errors(self.result.goal, self.final_pose)[1]
 
     @property
     def success(self) -> bool:

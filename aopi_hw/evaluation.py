@@ -23,6 +23,7 @@ import numpy as np
 from aopi_hw.episode import EpisodeResult, run_episode
 from aopi_hw.errors import AopiError, DatasetError, InvalidGoalError
 from aopi_hw.loop import TerminationRules
+from aopi_hw.observation import sample_goals
 from aopi_hw.policy import LWLPolicy
 from aopi_hw.sources import PolicySource
 from aopi_hw.tuning import TuningResult, tune_sigma_inv
@@ -31,6 +32,54 @@ log = logging.getLogger(__name__)
 
 #: How a policy execution ends: the robot stopped (the policy's own "arrived"), or 45 s.
 EXECUTION_RULES = TerminationRules(timeout_s=45.0, stopped_ticks=15, start_grace_s=1.5)
+#: A synthetic demonstration ends when the teacher has stopped the robot (or after 60 s).
+TEACH_RULES = TerminationRules(timeout_s=60.0, stopped_ticks=15, start_grace_s=2.0)
+
+
+# --- the goal streams and emulator seeds every command shares ------------------------------
+# One seed S gives the demonstration goals, a separate stream of test goals, and the
+# emulator/teacher seeds of each episode, so `aopi demo --seed S`, `aopi teach --demos N
+# --seed S`, `aopi evaluate --random N --seed S` and the experiment's baseline agree.
+
+def demonstration_goals(seed: int, n: int) -> np.ndarray:
+    """The demonstration goals of seed ``seed`` (within the paper's bounds)."""
+    return sample_goals(np.random.default_rng(seed), n)
+
+
+def test_goals(seed: int, n: int) -> np.ndarray:
+    """The test set of seed ``seed``: its own stream, apart from the demonstration goals."""
+    return sample_goals(np.random.default_rng([seed, 0x7E57]), n)
+
+
+def demo_session_seed(seed: int, i: int) -> int:
+    """Emulator and teacher seed of demonstration ``i``."""
+    return seed * 1000 + i
+
+
+def test_session_seed(seed: int, i: int) -> int:
+    """Emulator seed of test execution ``i``."""
+    return seed * 1000 + 500 + i
+
+
+def record_synthetic_demonstrations(dataset: Any, goals: np.ndarray, seed: int, *,
+                                    model: str = "rmp200", meta: dict[str, Any] | None = None,
+                                    progress: Callable[[int, EpisodeResult], None] | None = None
+                                    ) -> list[EpisodeResult]:
+    """The synthetic teacher drives a fresh emulated robot to each goal; each run is stored."""
+    from aopi_hw.session import open_sim
+    from aopi_hw.sources import SyntheticTeacher
+
+    episodes = []
+    for i, goal in enumerate(goals):
+        sseed = demo_session_seed(seed, i)
+        with open_sim(seed=sseed, model=model) as s:
+            teacher = SyntheticTeacher(seed=sseed, pose_provider=s.ground_truth)
+            ep = run_episode(s, teacher, tuple(goal), dataset=dataset, teacher="synthetic",
+                             rules=TEACH_RULES, meta={"seed": seed, "index": i, **(meta or {})})
+        episodes.append(ep)
+        if progress is not None:
+            progress(i, ep)
+    return episodes
 
 
 @dataclass(frozen=True)

@@ -24,7 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from aopi_hw.observation import observe, wrap_angle
+from aopi_hw.observation import observe, pose_errors
 from aopi_hw.safety import RobotCondition, SafetyDecision, SafetyLayer, SafetyLimits
 
 log = logging.getLogger(__name__)
@@ -168,11 +168,11 @@ class RunResult:
 
     @property
     def position_error_m(self) -> float:
-        return math.hypot(self.goal[0] - self.final_pose[0], self.goal[1] - self.final_pose[1])
+        return pose_errors(self.goal, self.final_pose)[0]
 
     @property
     def heading_error_rad(self) -> float:
-        return abs(float(wrap_angle(self.goal[2] - self.final_pose[2])))
+        return pose_errors(self.goal, self.final_pose)[1]
 
 
 # --- the loop ------------------------------------------------------------------------------
@@ -332,8 +332,7 @@ class ControlLoop:
                     if rules.goal_tolerance_m is None:
                         reason = "stopped"
                         break
-                    e_xy = math.hypot(self.goal[0] - pose[0], self.goal[1] - pose[1])
-                    e_th = abs(float(wrap_angle(self.goal[2] - pose[2])))
+                    e_xy, e_th = pose_errors(self.goal, pose)
                     if e_xy <= rules.goal_tolerance_m and e_th <= (rules.goal_tolerance_rad or math.inf):
                         reason = "goal_reached"
                         break

@@ -175,6 +175,13 @@ def observe(pose: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
     return np.array((d2, bearing, _wrap_scalar(gth - th)))
 
 
+def pose_errors(goal: ArrayLike, pose: ArrayLike) -> tuple[float, float]:
+    """The paper's accuracy (section IV-C): ``e_xy = |(xg - xr, yg - yr)|`` (m) and
+    ``e_theta = |wrap(thg - thr)|`` (rad)."""
+    return (math.hypot(goal[0] - pose[0], goal[1] - pose[1]),
+            abs(_wrap_scalar(float(goal[2]) - float(pose[2]))))
+
+
 def sample_goals(
     rng: np.random.Generator,
     n: int,

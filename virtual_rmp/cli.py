@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import logging
-import math
 import os
 import selectors
 import signal
@@ -27,6 +26,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from rmp_can.cli.framework import positive_seconds
 from rmp_can.errors import RMPError
 from rmp_can.units import PROFILES
 from virtual_rmp.faults import FaultConfig, burst
@@ -35,14 +35,6 @@ from virtual_rmp.node import CanPort, RealTimeRunner, VirtualRMP
 log = logging.getLogger("virtual_rmp.cli")
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number of seconds") from None
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number of seconds > 0")
-    return v
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,7 +54,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--mode", default="balance",
                     choices=("disabled", "tractor", "balance", "power_down"))
-    ap.add_argument("--duration", type=_positive_seconds, help="stop after this many seconds")
+    ap.add_argument("--duration", type=positive_seconds, help="stop after this many seconds")
     ap.add_argument("--log-level", default="WARNING")
     f = ap.add_argument_group("faults (also settable while running via JSON lines on stdin)")
     f.add_argument("--drop-fraction", type=float, default=0.0)

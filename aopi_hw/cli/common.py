@@ -5,7 +5,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import math
 import signal
 import sys
 from collections.abc import Iterator
@@ -13,24 +12,6 @@ from typing import Any
 
 from aopi_hw.errors import AopiError, InvalidGoalError
 from aopi_hw.observation import parse_goal
-
-
-def finite_float(text: str) -> float:
-    """argparse type: a finite float (NaN and inf are refused with a clear message)."""
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
-    if not math.isfinite(v):
-        raise argparse.ArgumentTypeError(f"{text!r} must be finite")
-    return v
-
-
-def positive_float(text: str) -> float:
-    v = finite_float(text)
-    if v <= 0:
-        raise argparse.ArgumentTypeError(f"{text!r} must be > 0")
-    return v
 
 
 def goal_type(text: str) -> tuple[float, float, float]:

@@ -15,7 +15,6 @@ import tempfile
 import time
 from typing import Any
 
-import numpy as np
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
@@ -35,13 +34,11 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.cli.teach import TEACH_RULES
     from aopi_hw.dataset import Dataset
-    from aopi_hw.episode import run_episode
-    from aopi_hw.evaluation import derive_policy, evaluate_policy
-    from aopi_hw.observation import sample_goals
+    from aopi_hw.evaluation import (demonstration_goals, derive_policy, evaluate_policy,
+                                    record_synthetic_demonstrations, test_goals,
+                                    test_session_seed)
     from aopi_hw.session import open_sim
-    from aopi_hw.sources import SyntheticTeacher
 
     if args.demos < 1 or args.test_goals < 1:
         raise AopiError("--demos and --test-goals must be >= 1")
@@ -60,25 +57,23 @@ def run(args: argparse.Namespace) -> int:
         with Dataset.open(path) as ds:
             say(f"1. recording {args.demos} synthetic demonstrations on the emulated "
                 f"{args.model.upper()} (seed {args.seed})")
-            demo_goals = sample_goals(np.random.default_rng(args.seed), args.demos)
-            demos = []
-            for i, goal in enumerate(demo_goals):
-                with open_sim(seed=args.seed * 1000 + i, model=args.model) as s:
-                    teacher = SyntheticTeacher(seed=args.seed * 1000 + i, pose_provider=s.ground_truth)
-                    ep = run_episode(s, teacher, tuple(goal), dataset=ds, teacher="synthetic",
-                                     rules=TEACH_RULES, meta={"seed": args.seed, "index": i})
-                demos.append(ep)
-                say(f"   demo {i + 1}: goal ({goal[0]:5.2f}, {goal[1]:5.2f}, {goal[2]:5.2f})  "
+            def show(i: int, ep: Any) -> None:
+                g = ep.result.goal
+                say(f"   demo {i + 1}: goal ({g[0]:5.2f}, {g[1]:5.2f}, {g[2]:5.2f})  "
                     f"{ep.result.ticks:4d} points  teacher e_xy {ep.position_error_m:.2f} m  "
                     f"e_theta {ep.heading_error_rad:.2f} rad")
+            demos = record_synthetic_demonstrations(
+                ds, demonstration_goals(args.seed, args.demos), args.seed, model=args.model,
+                progress=show)
             derived = derive_policy(ds)
             d = derived.describe()
             say(f"2. baseline policy: {d['n_points']} points, sigma_inv "
                 f"{[round(x, 3) for x in d['sigma_inv']]} (LOEO CV error {d.get('cv_error', 0):.3f})")
-            test = sample_goals(np.random.default_rng([args.seed, 0x7E57]), args.test_goals)
+            test = test_goals(args.seed, args.test_goals)
             say(f"3. evaluating on {args.test_goals} test goals (success: e_xy < 1 m, e_theta < pi/2)")
             ev = evaluate_policy(derived.policy, test,
-                                 lambda i: open_sim(seed=args.seed * 1000 + 500 + i, model=args.model))
+                                 lambda i: open_sim(seed=test_session_seed(args.seed, i),
+                                                    model=args.model))
     finally:
         if tmp is not None:
             tmp.cleanup()

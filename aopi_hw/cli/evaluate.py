@@ -35,24 +35,23 @@ def add_parser(sub: Any) -> None:
 
 def test_goals(args: argparse.Namespace) -> np.ndarray:
     from aopi_hw.evaluation import read_goals_csv
-    from aopi_hw.observation import sample_goals
+    from aopi_hw.evaluation import test_goals as seeded_test_goals
     if args.goals:
         return read_goals_csv(args.goals)
     if args.random < 1:
         raise AopiError(f"--random must be >= 1, got {args.random}")
-    # a stream separate from the demonstration goals' (teach uses default_rng(seed))
-    return sample_goals(np.random.default_rng([args.seed, 0x7E57]), args.random)
+    return seeded_test_goals(args.seed, args.random)
 
 
 def run(args: argparse.Namespace) -> int:
     from aopi_hw.dataset import Dataset
-    from aopi_hw.evaluation import derive_policy, evaluate_policy
+    from aopi_hw.evaluation import derive_policy, evaluate_policy, test_session_seed
 
     goals = test_goals(args)
     apply_rt_options(args)
     with Dataset.open(args.dataset, create=False) as ds:
         derived = derive_policy(ds, fallback=args.out_of_support)
-        ev = evaluate_policy(derived.policy, goals, session_factory(args, args.seed * 1000 + 500),
+        ev = evaluate_policy(derived.policy, goals, session_factory(args, test_session_seed(args.seed, 0)),
                              dataset=ds if args.store else None,
                              progress=None if args.json else
                              lambda i, e: print(f"  goal {i + 1}/{len(goals)}: e_xy "

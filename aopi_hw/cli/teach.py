@@ -19,10 +19,9 @@ import numpy as np
 
 from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
 from aopi_hw.errors import AopiError
+from aopi_hw.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
 from aopi_hw.loop import TerminationRules
 
-#: A synthetic demonstration ends when the teacher has stopped the robot (or after 60 s).
-TEACH_RULES = TerminationRules(timeout_s=60.0, stopped_ticks=15, start_grace_s=2.0)
 #: A person ends a demonstration from the pad (save / discard / abort), or after 10 min.
 TELEOP_RULES = TerminationRules(timeout_s=600.0, start_grace_s=float("inf"))
 
@@ -45,7 +44,6 @@ def add_parser(sub: Any) -> None:
 
 
 def goals_for(args: argparse.Namespace) -> np.ndarray:
-    from aopi_hw.observation import sample_goals
     if args.goal is not None and args.demos is not None:
         raise AopiError("give either --goal or --demos, not both")
     if args.goal is not None:
@@ -54,13 +52,14 @@ def goals_for(args: argparse.Namespace) -> np.ndarray:
         raise AopiError("give --goal X,Y,THETA or --demos N")
     if args.demos < 1:
         raise AopiError(f"--demos must be >= 1, got {args.demos}")
-    return sample_goals(np.random.default_rng(args.seed), args.demos)
+    return demonstration_goals(args.seed, args.demos)
 
 
 def make_source(args: argparse.Namespace, session: Any, i: int, pad: Any) -> Any:
     from aopi_hw.sources import SyntheticTeacher
     if args.synthetic:
-        return SyntheticTeacher(seed=args.seed * 1000 + i, pose_provider=session.ground_truth)
+        return SyntheticTeacher(seed=demo_session_seed(args.seed, i),
+                                pose_provider=session.ground_truth)
     return pad
 
 
@@ -73,7 +72,7 @@ def run(args: argparse.Namespace) -> int:
     if person and args.sim and not args.realtime:
         raise AopiError("a person drives in real time: add --realtime to --sim")
     goals = goals_for(args)
-    sessions = session_factory(args, args.seed * 1000)
+    sessions = session_factory(args, demo_session_seed(args.seed, 0))
     pad = None
     if person:  # open the pad first: a missing pad must not leave a new dataset behind
         from aopi_hw.teleop.cli_support import open_teleop_source

@@ -53,7 +53,10 @@ from aopi_hw.advise.core import Advising
 from aopi_hw.advise.practice import ExecutionRequest, PracticeLoop
 from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
-from aopi_hw.evaluation import EXECUTION_RULES, derive_policy, evaluate_policy
+from aopi_hw.evaluation import (EXECUTION_RULES, TEACH_RULES, demonstration_goals, derive_policy,
+                                evaluate_policy, record_synthetic_demonstrations,
+                                test_session_seed)
+from aopi_hw.evaluation import test_goals as seeded_test_goals
 from aopi_hw.experiment.advisor import AdvisorLike, ExecutionView, SyntheticAdvisor, commit_review
 from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals
 
@@ -122,14 +125,10 @@ class ProtocolConfig:
 
 
 # ----------------------------------------------------------------------------- goals, seeds
-def baseline_goals(seed: int, n: int) -> np.ndarray:
-    """The demonstration goals (as ``aopi demo`` and ``aopi teach --demos``)."""
-    return sample_goals(np.random.default_rng(seed), n)
-
-
-def evaluation_goals(seed: int, n: int) -> np.ndarray:
-    """The test set (as ``aopi demo``)."""
-    return sample_goals(np.random.default_rng([seed, 0x7E57]), n)
+#: The demonstration goals and the test set: the streams `aopi demo`, `aopi teach --demos`
+#: and `aopi evaluate --random` use (aopi_hw.evaluation).
+baseline_goals = demonstration_goals
+evaluation_goals = seeded_test_goals
 
 
 #: Practice goals are drawn "within the bounds of the demonstration dataset"; the paper's
@@ -140,14 +139,6 @@ PRACTICE_BOUNDS = PAPER_GOAL_BOUNDS
 def practice_goals(seed: int, n: int) -> np.ndarray:
     """The practice set: its own random stream, disjoint from demonstration and test goals."""
     return sample_goals(np.random.default_rng([seed, 0x9AC7]), n, PRACTICE_BOUNDS)
-
-
-def _demo_session_seed(seed: int, i: int) -> int:
-    return seed * 1000 + i                    # as aopi demo
-
-
-def _test_session_seed(seed: int, i: int) -> int:
-    return seed * 1000 + 500 + i              # as aopi demo
 
 
 def _practice_session_seed(seed: int, j: int) -> int:
@@ -190,7 +181,7 @@ class TestBench:
             derived = derive_policy(ds)
             size = _dataset_size(ds)
         ev = evaluate_policy(derived.policy, self._goals,
-                             lambda i: _open_sim(_test_session_seed(self.seed, i), self.cfg.model),
+                             lambda i: _open_sim(test_session_seed(self.seed, i), self.cfg.model),
                              dataset=None)
         rec = {
             "success_rate": ev.success_rate,
@@ -238,22 +229,15 @@ def _copy_db(src: Path, dst: Path) -> None:
 # ----------------------------------------------------------------------------- baseline
 def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, Any]:
     """Record the 9 demonstrations into ``out/baseline.db`` and evaluate the baseline."""
-    from aopi_hw.cli.teach import TEACH_RULES
-    from aopi_hw.episode import run_episode
-    from aopi_hw.sources import SyntheticTeacher
-
     out.mkdir(parents=True, exist_ok=True)
     path = out / "baseline.db"
     if path.exists():
         raise AopiError(f"{path} exists; give an empty output directory")
     demos = []
     with Dataset.open(path) as ds:
-        for i, goal in enumerate(baseline_goals(seed, cfg.n_demos)):
-            with _open_sim(_demo_session_seed(seed, i), cfg.model) as s:
-                teacher = SyntheticTeacher(seed=_demo_session_seed(seed, i), pose_provider=s.ground_truth)
-                ep = run_episode(s, teacher, tuple(goal), dataset=ds, teacher="synthetic",
-                                 rules=TEACH_RULES, meta={"seed": seed, "index": i, "purpose": "baseline"})
-            demos.append({"goal": [float(x) for x in goal], "points": ep.result.ticks,
+        for ep in record_synthetic_demonstrations(ds, baseline_goals(seed, cfg.n_demos), seed,
+                                                  model=cfg.model, meta={"purpose": "baseline"}):
+            demos.append({"goal": [float(x) for x in ep.result.goal], "points": ep.result.ticks,
                           "duration_s": ep.result.duration_s, "status": ep.status})
     bench = TestBench(seed, cfg)
     rec, sigma = bench.evaluate(path)
@@ -412,7 +396,6 @@ class _Runner:
 
     def _demonstrate(self, ds: Dataset, goal: tuple[float, float, float], j: int,
                      strategy: str) -> dict[str, Any]:
-        from aopi_hw.cli.teach import TEACH_RULES
         from aopi_hw.episode import run_episode
         from aopi_hw.sources import SyntheticTeacher
 

@@ -8,9 +8,9 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 from typing import Any
 
+from rmp_can.cli.framework import positive_seconds
 from aopi_hw.teleop.devices import InputDevice, TeleopError
 from aopi_hw.teleop.discovery import DEFAULT_JS_GLOB, open_device
 from aopi_hw.teleop.keyboard import KeyboardDevice
@@ -30,14 +30,6 @@ _NAME_HINTS: tuple[tuple[str, str], ...] = (
 )
 
 
-def _positive_seconds(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number of seconds: {text!r}") from None
-    if not (math.isfinite(v) and v > 0):
-        raise argparse.ArgumentTypeError(f"must be > 0 seconds, got {text!r}")
-    return v
 
 
 def add_teleop_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentGroup:
@@ -59,10 +51,10 @@ def add_teleop_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentG
                         "a preset with preset = \"xbox\"")
     g.add_argument("--pad-preset", choices=PRESETS, default=None,
                    help="shipped mapping (default: guessed from the pad's name, else xbox)")
-    g.add_argument("--input-timeout", type=_positive_seconds, default=DEFAULT_INPUT_TIMEOUT_S,
+    g.add_argument("--input-timeout", type=positive_seconds, default=DEFAULT_INPUT_TIMEOUT_S,
                    metavar="S", help="command zero when the newest input is older than this "
                                      f"(default {DEFAULT_INPUT_TIMEOUT_S} s)")
-    g.add_argument("--event-timeout", type=_positive_seconds, default=None, metavar="S",
+    g.add_argument("--event-timeout", type=positive_seconds, default=None, metavar="S",
                    help="also zero when no pad event at all for this long (only for pads "
                         "that stream events; off by default)")
     return g
