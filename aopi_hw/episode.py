@@ -11,8 +11,16 @@ The learning target is, as in the paper:
 - for a policy execution: the action the policy chose, a_t = pi(z_t) (Fig. 2, line 06),
   which advice-operators later correct.
 
-A run ends as ``complete`` unless the source discarded it (``discarded``) or it was
-aborted (teacher abort, stop request, overrun, source error: ``aborted``).
+A run ends as ``complete`` unless the source discarded it (``discarded``), a latched safety
+stop ended it (``safety_stop``: E-stop, motors off, stale, stalled or implausible data), or
+it was aborted (teacher abort, stop request, overrun, source error, lost pad or bus:
+``aborted``).
+
+Success (the paper, section IV-C: "the learner executes until achieving goal state", and
+then e_xy < 1 m, e_theta < pi/2) is judged strictly: :attr:`EpisodeResult.success` needs
+the run to have *ended at rest by its source* (``stopped`` or ``goal_reached``) inside the
+bounds; a run still moving at the time limit fails wherever it happens to be.
+:attr:`EpisodeResult.end_pose_success` is the lenient end-pose-only rule, reported beside it.
 """
 
 from __future__ import annotations
@@ -23,6 +31,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from aopi_hw.ending import EndReason, RunEnd
 from aopi_hw.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
 from aopi_hw.observation import pose_errors
 from aopi_hw.safety import SafetyLimits
@@ -52,29 +61,49 @@ class EpisodeResult:
         return pose_errors(self.result.goal, self.final_pose)[1]
 
     @property
-    def success(self) -> bool:
+    def end(self) -> RunEnd:
+        return self.result.end
+
+    @property
+    def end_pose_success(self) -> bool:
+        """The lenient rule: the final pose is inside the bounds, however the run ended."""
         return (self.position_error_m < SUCCESS_POSITION_M
                 and self.heading_error_rad < SUCCESS_HEADING_RAD)
+
+    @property
+    def success(self) -> bool:
+        """The strict rule: ended at rest by its source, and the final pose inside the bounds."""
+        return self.result.end.at_rest and self.end_pose_success
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "run_id": self.run_id, "status": self.status, "source": self.source,
-            "reason": self.result.reason, "ticks": self.result.ticks,
+            "reason": self.result.reason, "end_reason": self.result.end.reason.value,
+            "end_detail": self.result.end.detail, "ticks": self.result.ticks,
             "duration_s": round(self.result.duration_s, 4),
             "goal": list(self.result.goal), "final_pose": list(self.final_pose),
             "odometry_pose": list(self.odometry_pose),
             "position_error_m": self.position_error_m, "heading_error_rad": self.heading_error_rad,
-            "success": self.success, "loop": self.result.health,
+            "success": self.success, "end_pose_success": self.end_pose_success,
+            "loop": self.result.health,
         }
 
 
-def _status_for(reason: str) -> str:
-    if reason == "source_done:discard":
-        return "discarded"
-    if reason.startswith(("stop_requested", "overrun", "source_done:abort",
-                          "source_done:source_error", "source_done:device_lost")):
-        return "aborted"
-    return "complete"
+#: Source-done details that abort a run (anything else the source ends is complete).
+_ABORTING_DETAILS = frozenset({"abort", "device_lost"})
+_ABORTING_REASONS = frozenset({EndReason.STOP_REQUESTED, EndReason.OVERRUN,
+                               EndReason.SOURCE_ERROR, EndReason.TRANSPORT_ERROR})
+
+
+def status_for(end: RunEnd) -> str:
+    """The dataset status of a run that ended so."""
+    if end.reason is EndReason.SAFETY_STOP:
+        return "safety_stop"
+    if end.reason is EndReason.SOURCE_DONE:
+        if end.detail == "discard":
+            return "discarded"
+        return "aborted" if end.detail in _ABORTING_DETAILS else "complete"
+    return "aborted" if end.reason in _ABORTING_REASONS else "complete"
 
 
 def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
@@ -116,7 +145,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
     status = "aborted"
     try:
         result = loop.run()
-        status = _status_for(result.reason)
+        status = status_for(result.end)
     finally:
         if recorder is not None:
             recorder.finish(status)

@@ -3,8 +3,11 @@
 - :func:`derive_policy`: D = demonstrations + advice not retracted; Sigma^-1 tuned by
   leave-one-execution-out cross-validation (:mod:`aopi_hw.tuning`), then the LWL policy.
 - :func:`evaluate_policy`: execute the policy to each test goal from the start pose, and
-  score each execution: ``e_xy = |(xg - xr, yg - yr)|``, ``e_theta = |wrap(thg - thr)|``,
-  success when ``e_xy < 1.0 m`` and ``e_theta < pi/2``. In simulation the final pose is the
+  score each execution: ``e_xy = |(xg - xr, yg - yr)|``, ``e_theta = |wrap(thg - thr)|``;
+  success (strict) when the execution *ended at rest* by the policy (or the goal was
+  reached) with ``e_xy < 1.0 m`` and ``e_theta < pi/2``; a run still moving at the time
+  limit fails. The end-pose rule (bounds only, however the run ended) is reported beside it
+  as ``end_pose_success_rate``. In simulation the final pose is the
   emulator's ground truth (what a person measuring the robot would find); the odometry pose
   is reported beside it.
 """
@@ -159,6 +162,12 @@ class Evaluation:
         return float(np.mean([e.success for e in self.episodes])) if self.episodes else 0.0
 
     @property
+    def end_pose_success_rate(self) -> float:
+        """The lenient rule: final pose inside the bounds, however the run ended."""
+        return (float(np.mean([e.end_pose_success for e in self.episodes]))
+                if self.episodes else 0.0)
+
+    @property
     def mean_position_error_m(self) -> float:
         return float(np.mean([e.position_error_m for e in self.episodes]))
 
@@ -168,20 +177,27 @@ class Evaluation:
 
     def to_dict(self) -> dict[str, Any]:
         return {"n_goals": len(self.episodes), "success_rate": self.success_rate,
+                "end_pose_success_rate": self.end_pose_success_rate,
                 "mean_position_error_m": self.mean_position_error_m,
                 "mean_heading_error_rad": self.mean_heading_error_rad,
                 "goals": [e.to_dict() for e in self.episodes]}
 
     def table(self) -> str:
         lines = [f"{'#':>3} {'goal x':>7} {'goal y':>7} {'goal th':>7} {'e_xy m':>7} "
-                 f"{'e_th rad':>8} {'ok':>3} {'ticks':>5}  end"]
+                 f"{'e_th rad':>8} {'ok':>3} {'pose':>4} {'ticks':>5}  end"]
         for i, e in enumerate(self.episodes):
             g = e.result.goal
             lines.append(f"{i:>3} {g[0]:>7.2f} {g[1]:>7.2f} {g[2]:>7.2f} "
                          f"{e.position_error_m:>7.3f} {e.heading_error_rad:>8.3f} "
-                         f"{'yes' if e.success else 'no':>3} {e.result.ticks:>5}  {e.result.reason}")
+                         f"{'yes' if e.success else 'no':>3} "
+                         f"{'in' if e.end_pose_success else 'out':>4} {e.result.ticks:>5}  "
+                         f"{e.result.reason}")
+        n = len(self.episodes)
         lines.append(f"success {100 * self.success_rate:.0f}% ({sum(e.success for e in self.episodes)}"
-                     f"/{len(self.episodes)}), mean e_xy {self.mean_position_error_m:.3f} m, "
+                     f"/{n}; ended at rest inside the bounds), end-pose rule "
+                     f"{100 * self.end_pose_success_rate:.0f}% "
+                     f"({sum(e.end_pose_success for e in self.episodes)}/{n}), "
+                     f"mean e_xy {self.mean_position_error_m:.3f} m, "
                      f"mean e_theta {self.mean_heading_error_rad:.3f} rad")
         return "\n".join(lines)
 

@@ -24,6 +24,7 @@ from typing import Any, Protocol
 
 import numpy as np
 
+from aopi_hw.ending import EndReason, RunEnd
 from aopi_hw.observation import observe, pose_errors
 from aopi_hw.safety import RobotCondition, SafetyDecision, SafetyLayer, SafetyLimits
 
@@ -157,14 +158,19 @@ def _ms(x: float | None) -> float | None:
 
 @dataclass(frozen=True, slots=True)
 class RunResult:
-    """How a run ended."""
+    """How a run ended: ``end`` (typed reason + detail); ``reason`` is its display string."""
 
-    reason: str
+    end: RunEnd
     ticks: int
     duration_s: float
     final_pose: tuple[float, float, float]
     goal: tuple[float, float, float]
     health: dict[str, Any]
+
+    @property
+    def reason(self) -> str:
+        """Display form of :attr:`end` (``"source_done:save"``); decide on ``end.reason``."""
+        return str(self.end)
 
     @property
     def position_error_m(self) -> float:
@@ -239,7 +245,8 @@ class ControlLoop:
         last_status_s = -math.inf
         last_send_s: float | None = None
         pose = (0.0, 0.0, 0.0)
-        reason = "timeout"
+        source_error: str | None = None
+        end = RunEnd(EndReason.TIMEOUT)
         try:
             while True:
                 deadline = t0 + k * period
@@ -261,7 +268,8 @@ class ControlLoop:
                     act = self.source.act(tick)
                 except Exception as exc:  # a broken source must not leave the robot moving
                     log.exception("action source %s failed", getattr(self.source, "name", "?"))
-                    act = SourceAction(0.0, 0.0, done=f"source_error:{type(exc).__name__}")
+                    act = SourceAction(0.0, 0.0, stop_reason="source_error")
+                    source_error = type(exc).__name__
                 # the source (or the poll) may have taken long: judge the state again at the
                 # moment of sending, so a stall never lets a command computed from stale
                 # state reach the robot
@@ -309,15 +317,18 @@ class ControlLoop:
                     self.on_status(rec, self.health)
                 # termination, in order of precedence
                 if self._stop_reason is not None:
-                    reason = f"stop_requested:{self._stop_reason}"
+                    end = RunEnd(EndReason.STOP_REQUESTED, self._stop_reason)
                     break
                 if leaky >= self.overrun_limit:
-                    reason = "overrun"
+                    end = RunEnd(EndReason.OVERRUN)
                     log.error("stopping the robot: %d overruns in a short run of ticks",
                               self.health.overruns)
                     break
+                if source_error is not None:
+                    end = RunEnd(EndReason.SOURCE_ERROR, source_error)
+                    break
                 if act.done:
-                    reason = f"source_done:{act.done}"
+                    end = RunEnd(EndReason.SOURCE_DONE, act.done)
                     break
                 elapsed = wake - t0
                 # a stop the safety layer forced (stale state, E-stop, ...) is not the source
@@ -330,23 +341,23 @@ class ControlLoop:
                 still = still + 1 if small and elapsed >= rules.start_grace_s else 0
                 if still >= rules.stopped_ticks:
                     if rules.goal_tolerance_m is None:
-                        reason = "stopped"
+                        end = RunEnd(EndReason.STOPPED)
                         break
                     e_xy, e_th = pose_errors(self.goal, pose)
                     if e_xy <= rules.goal_tolerance_m and e_th <= (rules.goal_tolerance_rad or math.inf):
-                        reason = "goal_reached"
+                        end = RunEnd(EndReason.GOAL_REACHED)
                         break
                 if elapsed >= rules.timeout_s:
-                    reason = "timeout"
+                    end = RunEnd(EndReason.TIMEOUT)
                     break
                 k = next_k
         except KeyboardInterrupt:
-            reason = "stop_requested:SIGINT"
+            end = RunEnd(EndReason.STOP_REQUESTED, "SIGINT")
         finally:
             try:
                 self.driver.stop()
             except Exception:  # the bus may be what failed; the RMP watchdog is the backstop
                 log.exception("could not send the final stop command")
-        log.info("run ended: %s after %d ticks", reason, self.health.ticks)
-        return RunResult(reason, self.health.ticks, clock.now() - t0, pose, self.goal,
+        log.info("run ended: %s after %d ticks", end, self.health.ticks)
+        return RunResult(end, self.health.ticks, clock.now() - t0, pose, self.goal,
                          self.health.summary())

@@ -8,6 +8,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
+from aopi_hw.ending import EndReason
 from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
 
 
@@ -52,4 +53,4 @@ def run(args: argparse.Namespace) -> int:
               f"({args.goal[0]:.3f}, {args.goal[1]:.3f}, {args.goal[2]:.3f})")
         print(f"position error {ep.position_error_m:.3f} m, heading error "
               f"{ep.heading_error_rad:.3f} rad: {'success' if ep.success else 'failure'}")
-    return 130 if ep.result.reason.startswith("stop_requested") else 0
+    return 130 if ep.end.reason is EndReason.STOP_REQUESTED else 0

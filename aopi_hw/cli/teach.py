@@ -17,6 +17,7 @@ from typing import Any
 
 import numpy as np
 
+from aopi_hw.ending import EndReason
 from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
 from aopi_hw.errors import AopiError
 from aopi_hw.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
@@ -120,11 +121,11 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, pad: Any
                       f"{ep.result.ticks} points, goal ({goal[0]:.2f}, {goal[1]:.2f}, {goal[2]:.2f}), "
                       f"e_xy {ep.position_error_m:.3f} m, e_theta {ep.heading_error_rad:.3f} rad "
                       f"[{ep.result.reason}]")
-            if ep.result.reason.startswith("stop_requested"):
+            if ep.end.reason is EndReason.STOP_REQUESTED:
                 break
     if args.json:
         emit_json([e.to_dict() for e in results])
-    stopped = any(e.result.reason.startswith("stop_requested") for e in results)
+    stopped = any(e.end.reason is EndReason.STOP_REQUESTED for e in results)
     return 130 if stopped else 0
 
 

@@ -105,7 +105,7 @@ def test_source_exception_stops_the_robot(driver, clock):
             raise RuntimeError("policy broke")
         return SourceAction(0.2, 0.0)
     res = make(driver, clock, Scripted(boom)).run()
-    assert res.reason == "source_done:source_error:RuntimeError"
+    assert res.reason == "source_error:RuntimeError"
     assert driver.sent[-1][1:] == (0.0, 0.0) or driver.cmd == (0.0, 0.0)
 
 
