@@ -95,6 +95,9 @@ _ABORTING_REASONS = frozenset({EndReason.STOP_REQUESTED, EndReason.OVERRUN,
                                EndReason.SOURCE_ERROR, EndReason.TRANSPORT_ERROR})
 
 
+_STORED_AS = {"safety_stop": "aborted"}
+
+
 def status_for(end: RunEnd) -> str:
     """The dataset status of a run that ended so."""
     if end.reason is EndReason.SAFETY_STOP:
@@ -148,7 +151,9 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
         status = status_for(result.end)
     finally:
         if recorder is not None:
-            recorder.finish(status)
+            # until the dataset schema has the safety_stop status (its next migration), a
+            # run ended by safety is stored as aborted: never as a normal complete execution
+            recorder.finish(_STORED_AS.get(status, status))
     odo = result.final_pose
     final = session.ground_truth() if session.ground_truth is not None else odo
     log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)

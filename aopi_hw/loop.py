@@ -1,9 +1,11 @@
 """The deterministic 30 Hz control loop: one tick, one thread, absolute deadlines.
 
-Each tick, in this order: wake at the deadline; drain the driver (``poll``, never blocks);
-build the observation against the goal; ask the active source for an action; pass it
-through the :class:`~aopi_hw.safety.SafetyLayer`; send it; record the tick; check the
-termination rules. Deadlines are absolute (``t0 + k * period``), so jitter never
+Each tick (:meth:`ControlLoop._tick`), in this order: wake at the deadline; drain the
+driver (``poll``, never blocks); build the observation against the goal; ask the active
+source for an action; pass it through the :class:`~aopi_hw.safety.SafetyLayer`; send it;
+record the tick (what went on the wire: ``driver.commanded``); then the pure
+:meth:`TerminationRules.verdict` decides whether the run ends. A latched safety stop ends
+the run after its zero command (typed: ``safety_stop`` with the fault). Deadlines are absolute (``t0 + k * period``), so jitter never
 accumulates. On an overrun (work, or a stall, ran past later deadlines) the missed ticks
 are skipped, never burst, and counted; a warning is logged at most once a second; a leaky
 overrun counter (as Orocos' ``ExecutionEngine`` watchdogs do) stops the robot after a
@@ -11,7 +13,8 @@ sustained run of overruns.
 
 Time comes from an injected :class:`rmp_can.clock.Clock`: the monotonic clock on a robot,
 a fake clock in tests, or a lockstep clock that advances the emulator to each deadline
-(:mod:`aopi_hw.sim`), which makes whole runs bit-for-bit repeatable from a seed.
+(:class:`aopi_hw.session.LockstepClock`), which makes whole runs bit-for-bit repeatable
+from a seed.
 """
 
 from __future__ import annotations
@@ -19,14 +22,17 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Protocol
 
 import numpy as np
 
 from aopi_hw.ending import EndReason, RunEnd
 from aopi_hw.observation import observe, pose_errors
-from aopi_hw.safety import RobotCondition, SafetyDecision, SafetyLayer, SafetyLimits
+from aopi_hw.safety import RobotCondition, RobotState, SafetyLayer, SafetyStop
+from rmp_can.clock import Clock
+from rmp_can.errors import TransportError
+from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 
@@ -46,7 +52,7 @@ class TickInput:
     goal: tuple[float, float, float]
     observation: np.ndarray
     measured: tuple[float, float]          # (linear m/s, yaw rate rad/s) from wheel encoders
-    state: Any
+    state: LoopState
 
 
 @dataclass(frozen=True, slots=True)
@@ -72,14 +78,30 @@ class ActionSource(Protocol):
     def act(self, tick: TickInput) -> SourceAction: ...
 
 
+class LoopState(RobotState, Protocol):
+    """What the loop reads of a robot state (:class:`rmp_can.status.RMPState`)."""
+
+    t_s: float | None
+    x_m: float
+    y_m: float
+    theta_rad: float
+    left_wheel_mps: float
+    right_wheel_mps: float
+
+
 class Driver(Protocol):
     """The part of :class:`rmp_can.driver.RMPDriver` the loop uses."""
 
-    def poll(self) -> Any: ...
+    def poll(self) -> LoopState: ...
 
-    def send_velocity(self, linear_mps: float, yaw_rate_radps: float) -> Any: ...
+    def send_velocity(self, linear_mps: float, yaw_rate_radps: float) -> object: ...
 
-    def stop(self) -> Any: ...
+    def stop(self) -> object: ...
+
+    @property
+    def commanded(self) -> tuple[float, float]:
+        """The last motion command as it went on the wire (SI)."""
+        ...
 
 
 @dataclass(frozen=True, slots=True)
@@ -105,16 +127,37 @@ class TickRecord:
 
 
 @dataclass(frozen=True, slots=True)
-class TerminationRules:
-    """When a run ends (each logged with its reason):
+class TickFacts:
+    """What the termination rules judge after a tick (pure data, no loop)."""
 
-    - ``timeout``: ``timeout_s`` after the first tick;
+    elapsed_s: float
+    stop_requested: str | None
+    overrun_level: float
+    source_error: str | None
+    source_done: str | None
+    latched: SafetyStop | None
+    forced_stop: bool
+    commanded: tuple[float, float]
+    measured: tuple[float, float]
+    pose: tuple[float, float, float]
+    goal: tuple[float, float, float]
+
+
+@dataclass(frozen=True, slots=True)
+class TerminationRules:
+    """When a run ends (:meth:`verdict`, in order of precedence):
+
+    - ``stop_requested``: Ctrl-C, SIGTERM, the stop key;
+    - ``safety_stop``: the safety layer latched a stop (E-stop, motors off, stale, stalled
+      or implausible data, a non-finite action): the tick commanded zero and the run ends;
+    - ``overrun``: the leaky overrun counter reached ``overrun_limit``;
+    - ``source_error`` / ``source_done``: the source raised, or said so (saved, aborted);
     - ``stopped``: after ``start_grace_s``, both the command and the measured speeds stayed
-      below (``stop_linear_mps``, ``stop_yaw_radps``) for ``stopped_ticks`` ticks;
+      below (``stop_linear_mps``, ``stop_yaw_radps``) for ``stopped_ticks`` ticks (a stop the
+      safety layer forced never counts);
     - ``goal_reached``: within ``goal_tolerance_m`` / ``goal_tolerance_rad`` of the goal and
       stopped (only when tolerances are given: the teacher's rule, not the policy's);
-    - ``source_done``: the source said so (e.g. the teacher aborted or saved);
-    - ``stop_requested``: Ctrl-C, SIGTERM or an overrun stop.
+    - ``timeout``: ``timeout_s`` after the first tick, still moving (a failure).
     """
 
     timeout_s: float = 60.0
@@ -124,6 +167,37 @@ class TerminationRules:
     start_grace_s: float = 1.0
     goal_tolerance_m: float | None = None
     goal_tolerance_rad: float | None = None
+    overrun_limit: float = 5.0
+
+    def is_still(self, f: TickFacts) -> bool:
+        """Whether this tick counts towards ``stopped``."""
+        c, m = f.commanded, f.measured
+        return (not f.forced_stop and f.elapsed_s >= self.start_grace_s
+                and abs(c[0]) < self.stop_linear_mps and abs(c[1]) < self.stop_yaw_radps
+                and abs(m[0]) < self.stop_linear_mps and abs(m[1]) < self.stop_yaw_radps)
+
+    def verdict(self, f: TickFacts, still_ticks: int) -> RunEnd | None:
+        """The run's end after this tick, or None to go on. ``still_ticks``: consecutive
+        still ticks up to and including this one (see :meth:`is_still`)."""
+        if f.stop_requested is not None:
+            return RunEnd(EndReason.STOP_REQUESTED, f.stop_requested)
+        if f.latched is not None:
+            return RunEnd(EndReason.SAFETY_STOP, str(f.latched))
+        if f.overrun_level >= self.overrun_limit:
+            return RunEnd(EndReason.OVERRUN)
+        if f.source_error is not None:
+            return RunEnd(EndReason.SOURCE_ERROR, f.source_error)
+        if f.source_done:
+            return RunEnd(EndReason.SOURCE_DONE, f.source_done)
+        if still_ticks >= self.stopped_ticks:
+            if self.goal_tolerance_m is None:
+                return RunEnd(EndReason.STOPPED)
+            e_xy, e_th = pose_errors(f.goal, f.pose)
+            if e_xy <= self.goal_tolerance_m and e_th <= (self.goal_tolerance_rad or math.inf):
+                return RunEnd(EndReason.GOAL_REACHED)
+        if f.elapsed_s >= self.timeout_s:
+            return RunEnd(EndReason.TIMEOUT)
+        return None
 
 
 @dataclass
@@ -189,33 +263,41 @@ class ControlLoop:
 
     ``on_tick`` is called with every :class:`TickRecord` (the dataset recorder);
     ``on_status`` at most ``status_hz`` times a second of clock time (a live status line).
-    ``overrun_limit``/``overrun_leak``: each overrun adds 1 to a counter, each on-time tick
-    removes ``overrun_leak``; at ``overrun_limit`` the robot is stopped and the run ends.
-    ``track_m`` turns wheel speeds into the encoder-measured rotational speed.
+    ``overrun_leak``: each overrun adds 1 to a leaky counter, each on-time tick removes
+    ``overrun_leak``; at ``termination.overrun_limit`` the robot is stopped and the run ends
+    (``overrun_limit`` here overrides the rules' value). ``track_m`` turns wheel speeds into
+    the encoder-measured rotational speed. A :class:`~aopi_hw.safety.SafetyLayer` passed in
+    keeps its latch across runs: a new run does not re-arm the robot.
     """
 
     def __init__(self, driver: Driver, source: ActionSource, goal: tuple[float, float, float], *,
-                 clock: Any, period_s: float = DEFAULT_PERIOD_S,
-                 safety: SafetyLayer | None = None, limits: SafetyLimits | None = None,
+                 clock: Clock, period_s: float = DEFAULT_PERIOD_S,
+                 safety: SafetyLayer | None = None, limits: MotionLimits | None = None,
                  termination: TerminationRules | None = None,
                  on_tick: Callable[[TickRecord], None] | None = None,
                  on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
-                 status_hz: float = 4.0, overrun_limit: float = 5.0, overrun_leak: float = 0.1,
-                 track_m: float = 0.54) -> None:
+                 status_hz: float = 4.0, overrun_limit: float | None = None,
+                 overrun_leak: float = 0.1, track_m: float = 0.54) -> None:
         if not (math.isfinite(period_s) and period_s > 0):
             raise ValueError(f"period_s must be positive, got {period_s!r}")
         self.driver, self.source, self.clock = driver, source, clock
-        self.goal = tuple(float(g) for g in goal)
+        self.goal = (float(goal[0]), float(goal[1]), float(goal[2]))
         self.period_s = period_s
         self.safety = safety or SafetyLayer(limits, period_s)
-        self.rules = termination or TerminationRules()
+        rules = termination or TerminationRules()
+        if overrun_limit is not None:
+            rules = replace(rules, overrun_limit=overrun_limit)
+        self.rules = rules
         self.on_tick, self.on_status = on_tick, on_status
         self.status_period_s = 1.0 / status_hz if status_hz > 0 else math.inf
-        self.overrun_limit, self.overrun_leak = overrun_limit, overrun_leak
+        self.overrun_leak = overrun_leak
         self.track_m = track_m
         self.health = LoopHealth()
         self._stop_reason: str | None = None
         self._last_warn_s = -math.inf
+        self._leaky = 0.0
+        self._pose = (0.0, 0.0, 0.0)
+        self._last_send_s: float | None = None
 
     def request_stop(self, reason: str = "requested") -> None:
         """Ask the loop to send a zero command and end at its next tick (signal-safe)."""
@@ -227,137 +309,121 @@ class ControlLoop:
             self._last_warn_s = now_s
             log.warning(msg, *args)
 
-    def _measured(self, state: Any) -> tuple[float, float]:
-        lw = getattr(state, "left_wheel_mps", None)
-        rw = getattr(state, "right_wheel_mps", None)
-        if lw is None or rw is None:
-            return 0.0, 0.0
+    def _measured(self, state: LoopState) -> tuple[float, float]:
+        lw, rw = state.left_wheel_mps, state.right_wheel_mps
         return (lw + rw) / 2.0, (rw - lw) / self.track_m
 
+    def _judge(self, state: LoopState, now_s: float) -> RobotCondition:
+        cond = RobotCondition.from_state(state, now_s)
+        if cond.stale:
+            self.health.stale_ticks += 1
+        return cond
+
+    def _tick(self, k: int, t0: float) -> tuple[TickRecord, TickFacts, int]:
+        """One tick: poll, observe, act, judge, send, record. Returns the record, the facts
+        for the termination rules, and the next tick index (skipping missed deadlines)."""
+        clock, period = self.clock, self.period_s
+        deadline = t0 + k * period
+        clock.sleep_until(deadline)
+        wake = clock.now()
+        lateness = wake - deadline
+        state = self.driver.poll()
+        if state.t_s is not None:
+            self._pose = (float(state.x_m), float(state.y_m), float(state.theta_rad))
+        pose = self._pose
+        z = observe(pose, self.goal)
+        measured = self._measured(state)
+        cond = self._judge(state, wake)
+        source_error: str | None = None
+        try:
+            act = self.source.act(TickInput(k, wake - t0, pose, self.goal, z, measured, state))
+        except Exception as exc:  # a broken source must not leave the robot moving
+            log.exception("action source %s failed", getattr(self.source, "name", "?"))
+            act = SourceAction(0.0, 0.0, stop_reason="source_error")
+            source_error = type(exc).__name__
+        stop = self._stop_reason or (f"source:{act.stop_reason}" if act.stop_reason else None)
+        # the source (or the poll) may have taken long: judge the state again at the moment
+        # of sending, so a stall of this process never lets a command computed from stale
+        # state reach the robot. That tick commands zero; it does not latch (the robot's
+        # data was fresh when read; the next tick reads the frames that queued meanwhile).
+        send_s = clock.now()
+        if stop is None and cond.fault is None and send_s > wake \
+                and state.is_stale(send_s):
+            self.health.stale_ticks += 1
+            stop = f"host_stall:{1e3 * (send_s - wake):.0f}ms"
+            self._warn(send_s, "the tick took %.0f ms: the state went stale before sending; "
+                       "commanding zero this tick", 1e3 * (send_s - wake))
+        dt = period if self._last_send_s is None else wake - self._last_send_s
+        was_latched = self.safety.latched
+        decision = self.safety.filter(act.linear_mps, act.yaw_rate_radps, cond, stop, dt,
+                                      now_s=send_s)
+        if decision.stopped:
+            self.health.stopped_by_safety += 1
+        if decision.latched is not None and was_latched is None:
+            log.error("SAFETY STOP: %s; commanding zero until re-armed", decision.latched)
+        self.driver.send_velocity(decision.linear_mps, decision.yaw_rate_radps)
+        commanded = self.driver.commanded
+        self._last_send_s = wake
+        end = clock.now()
+        work = end - wake
+        # skip (never burst) deadlines that the work or a stall ran past
+        next_k = max(k + 1, int(math.floor((end - t0) / period)) + 1)
+        missed = next_k - k - 1
+        h = self.health
+        h.ticks += 1
+        h.lateness_s.append(lateness)
+        h.work_s.append(work)
+        if missed:
+            h.missed_ticks += missed
+            h.overruns += 1
+            self._leaky += 1.0
+            self._warn(end, "control tick %d overran: %d tick(s) skipped (work %.1f ms, "
+                       "late %.1f ms)", k, missed, 1e3 * work, 1e3 * lateness)
+        else:
+            self._leaky = max(0.0, self._leaky - self.overrun_leak)
+        rec = TickRecord(k, wake - t0, lateness, work, missed, z, pose,
+                         (act.linear_mps, act.yaw_rate_radps), commanded, measured,
+                         decision.reason, cond.stale, act.extra)
+        facts = TickFacts(wake - t0, self._stop_reason, self._leaky, source_error, act.done,
+                          decision.latched, decision.stopped, commanded, measured, pose,
+                          self.goal)
+        return rec, facts, next_k
+
     def run(self) -> RunResult:
-        clock, period, rules = self.clock, self.period_s, self.rules
+        """Run until a termination rule fires; always ends with a zero command."""
+        clock, rules = self.clock, self.rules
         self.safety.reset()
         t0 = clock.now()
         self.source.start(self.goal, t0)
         k = 0
         still = 0
-        leaky = 0.0
         last_status_s = -math.inf
-        last_send_s: float | None = None
-        pose = (0.0, 0.0, 0.0)
-        source_error: str | None = None
-        end = RunEnd(EndReason.TIMEOUT)
+        end: RunEnd | None = None
         try:
-            while True:
-                deadline = t0 + k * period
-                clock.sleep_until(deadline)
-                wake = clock.now()
-                lateness = wake - deadline
-                state = self.driver.poll()
-                pose = (float(state.x_m), float(state.y_m), float(state.theta_rad)) \
-                    if getattr(state, "t_s", None) is not None else pose
-                z = observe(pose, self.goal)
-                measured = self._measured(state)
-                tick = TickInput(k, wake - t0, pose, self.goal, z, measured, state)
-                cond = RobotCondition.from_state(state, wake)
-                if cond.stale:
-                    self.health.stale_ticks += 1
-                    self._warn(wake, "robot state is stale (no status cycle for %.0f ms): "
-                               "commanding zero", 1e3 * (state.age_s(wake) if state.t_s else 0.0))
-                try:
-                    act = self.source.act(tick)
-                except Exception as exc:  # a broken source must not leave the robot moving
-                    log.exception("action source %s failed", getattr(self.source, "name", "?"))
-                    act = SourceAction(0.0, 0.0, stop_reason="source_error")
-                    source_error = type(exc).__name__
-                # the source (or the poll) may have taken long: judge the state again at the
-                # moment of sending, so a stall never lets a command computed from stale
-                # state reach the robot
-                send_s = clock.now()
-                if not cond.stale and send_s > wake:
-                    late = RobotCondition.from_state(state, send_s)
-                    if late.stale:
-                        cond = late
-                        self.health.stale_ticks += 1
-                        self._warn(send_s, "robot state went stale while the tick worked "
-                                   "(%.0f ms): commanding zero", 1e3 * (send_s - wake))
-                dt = period if last_send_s is None else wake - last_send_s
-                decision: SafetyDecision = self.safety.filter(
-                    act.linear_mps, act.yaw_rate_radps, cond,
-                    self._stop_reason or (f"source:{act.stop_reason}" if act.stop_reason else None),
-                    dt)
-                if decision.stopped:
-                    self.health.stopped_by_safety += 1
-                self.driver.send_velocity(decision.linear_mps, decision.yaw_rate_radps)
-                last_send_s = wake
-                end = clock.now()
-                work = end - wake
-                # skip (never burst) deadlines that the work or a stall ran past
-                next_k = max(k + 1, int(math.floor((end - t0) / period)) + 1)
-                missed = next_k - k - 1
-                rec = TickRecord(k, wake - t0, lateness, work, missed, z, pose,
-                                 (act.linear_mps, act.yaw_rate_radps),
-                                 (decision.linear_mps, decision.yaw_rate_radps), measured,
-                                 decision.reason, cond.stale, act.extra)
-                self.health.ticks += 1
-                self.health.lateness_s.append(lateness)
-                self.health.work_s.append(work)
-                if missed:
-                    self.health.missed_ticks += missed
-                    self.health.overruns += 1
-                    leaky += 1.0
-                    self._warn(end, "control tick %d overran: %d tick(s) skipped (work %.1f ms, "
-                               "late %.1f ms)", k, missed, 1e3 * work, 1e3 * lateness)
-                else:
-                    leaky = max(0.0, leaky - self.overrun_leak)
+            while end is None:
+                rec, facts, k = self._tick(k, t0)
                 if self.on_tick is not None:
                     self.on_tick(rec)
-                if self.on_status is not None and wake - last_status_s >= self.status_period_s:
-                    last_status_s = wake
+                if self.on_status is not None and rec.t_s - last_status_s >= self.status_period_s:
+                    last_status_s = rec.t_s
                     self.on_status(rec, self.health)
-                # termination, in order of precedence
-                if self._stop_reason is not None:
-                    end = RunEnd(EndReason.STOP_REQUESTED, self._stop_reason)
-                    break
-                if leaky >= self.overrun_limit:
-                    end = RunEnd(EndReason.OVERRUN)
+                still = still + 1 if rules.is_still(facts) else 0
+                end = rules.verdict(facts, still)
+                if end is not None and end.reason is EndReason.OVERRUN:
                     log.error("stopping the robot: %d overruns in a short run of ticks",
                               self.health.overruns)
-                    break
-                if source_error is not None:
-                    end = RunEnd(EndReason.SOURCE_ERROR, source_error)
-                    break
-                if act.done:
-                    end = RunEnd(EndReason.SOURCE_DONE, act.done)
-                    break
-                elapsed = wake - t0
-                # a stop the safety layer forced (stale state, E-stop, ...) is not the source
-                # stopping the robot: it must not end the run as if the job were done
-                small = (not decision.stopped
-                         and abs(decision.linear_mps) < rules.stop_linear_mps
-                         and abs(decision.yaw_rate_radps) < rules.stop_yaw_radps
-                         and abs(measured[0]) < rules.stop_linear_mps
-                         and abs(measured[1]) < rules.stop_yaw_radps)
-                still = still + 1 if small and elapsed >= rules.start_grace_s else 0
-                if still >= rules.stopped_ticks:
-                    if rules.goal_tolerance_m is None:
-                        end = RunEnd(EndReason.STOPPED)
-                        break
-                    e_xy, e_th = pose_errors(self.goal, pose)
-                    if e_xy <= rules.goal_tolerance_m and e_th <= (rules.goal_tolerance_rad or math.inf):
-                        end = RunEnd(EndReason.GOAL_REACHED)
-                        break
-                if elapsed >= rules.timeout_s:
-                    end = RunEnd(EndReason.TIMEOUT)
-                    break
-                k = next_k
         except KeyboardInterrupt:
             end = RunEnd(EndReason.STOP_REQUESTED, "SIGINT")
+        except TransportError as exc:
+            log.error("the link to the robot failed: %s", exc)
+            end = RunEnd(EndReason.TRANSPORT_ERROR, str(exc))
         finally:
             try:
                 self.driver.stop()
-            except Exception:  # the bus may be what failed; the RMP watchdog is the backstop
-                log.exception("could not send the final stop command")
+            except Exception as exc:  # the bus may be what failed; the RMP watchdog is the backstop
+                log.error("could not send the final stop command (the RMP's 0.4 s watchdog "
+                          "stops the robot): %s", exc)
+        assert end is not None
         log.info("run ended: %s after %d ticks", end, self.health.ticks)
-        return RunResult(end, self.health.ticks, clock.now() - t0, pose, self.goal,
+        return RunResult(end, self.health.ticks, clock.now() - t0, self._pose, self.goal,
                          self.health.summary())

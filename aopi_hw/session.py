@@ -85,8 +85,16 @@ def _tap(bus: Any, can_log: str | None) -> Any:
     return logging_bus(bus, can_log)
 
 
+#: Staleness window of the in-process real-time emulator. It shares this process (and its
+#: GIL) with the loop, so when the process is descheduled the *robot* stalls too, and on
+#: wake-up the loop may poll before the emulator thread has caught up: an artefact of
+#: emulating in-process, not of a robot, whose frames queue in the adapter while the host
+#: is descheduled. The lockstep emulator and real robots keep the driver's 0.1 s.
+REALTIME_SIM_STALE_AFTER_S = 0.3
+
+
 def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
-             realtime: bool = False, faults: Any = None, stale_after_s: float = 0.1,
+             realtime: bool = False, faults: Any = None, stale_after_s: float | None = None,
              warmup_s: float = 0.05, can_log: str | None = None, **node_kwargs: Any) -> Session:
     """An emulated robot at the origin, ready (a status cycle already received).
     ``can_log``: also write the raw CAN traffic to this file (.log, .blf, .asc)."""
@@ -104,7 +112,8 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
         clock = MonotonicClock(spin_s=0.001)
         runner = RealTimeRunner(node)
         tapped = _tap(near, can_log)
-        driver = RMPDriver(tapped, profile=model, clock=clock, stale_after_s=stale_after_s)
+        driver = RMPDriver(tapped, profile=model, clock=clock,
+                           stale_after_s=stale_after_s or REALTIME_SIM_STALE_AFTER_S)
         s = Session(driver, clock, model, simulated=True, lockstep=False, node=node,
                     ground_truth=lambda: _pose(node.ground_truth))
         s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, runner.stop,
@@ -118,7 +127,7 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
     node = VirtualRMP(far, profile=model, seed=seed, mode=mode, faults=faults, **node_kwargs)
     clock = LockstepClock(node)
     tapped = _tap(near, can_log)
-    driver = RMPDriver(tapped, profile=model, clock=clock, stale_after_s=stale_after_s)
+    driver = RMPDriver(tapped, profile=model, clock=clock, stale_after_s=stale_after_s or 0.1)
     s = Session(driver, clock, model, simulated=True, lockstep=True, node=node,
                 ground_truth=lambda: _pose(node.ground_truth))
     s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, driver.close]

@@ -4,24 +4,19 @@ One tick, one thread: the caller calls :meth:`RMPDriver.poll` (drains what the b
 never blocks), reads the returned :class:`RMPState`, and sends a command. Time comes from an
 injected :class:`rmp_can.clock.Clock`, so the same code runs in real time and in lockstep.
 
-Status cycle rule (reference section 7 and the project conventions): 0x400-0x407 (+0x680)
-arrive every 10 ms and **0x407 closes a cycle**. A 0x407 completes a cycle when
-
-- each of 0x401-0x406 has been received at least once since the driver started, and
-- a new servo-frame counter (0x402) arrived since the previous complete cycle (so a replayed
-  or duplicated cycle is not counted twice, and a cycle whose 0x402 was lost is not
-  published: the next counter gap counts it as dropped).
-
-The state then gets ``t_s = clock.now()``, the monotonic receive time of the cycle. Fields
-always come from the most recent valid frame of each ID. The snapshot is built at most once
-per :meth:`poll`, after the last completed cycle in it.
+The driver keeps the I/O: draining the buses (python-can's public ``recv(0)``, or the
+backend hook of python-can's template ``recv`` on buses that keep it), sending commands,
+and the command builders. Folding frames into a state — the cycle rule, per-message
+freshness, odometry, the integrator-reset fallback, plausibility and stall detection — is
+the pure :class:`rmp_can.status.StatusAssembler`; every frame is stamped with the clock
+time of the poll that received it.
 
 Redundant buses: given ``[bus_a, bus_b]``, the driver reads the first (reading one is enough;
 the second is drained and its frames counted as duplicates, its error frames still count)
 and writes every command to all of them, as hosts of the RMP do.
 
-Nothing here refuses a command because the state is stale: that decision belongs to the
-caller's safety layer (use :meth:`RMPDriver.is_stale`); :meth:`stop` must always work.
+Nothing here refuses a command because the state is stale or faulty: that decision belongs
+to the caller's safety layer; :meth:`stop` must always work.
 """
 
 from __future__ import annotations
@@ -29,29 +24,25 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict
 from typing import Any
 
 import can
 
 from rmp_can import codec, ids
 from rmp_can.clock import Clock, MonotonicClock
-from rmp_can.errors import CodecError, CommandRangeError, ConfigurationError, TransportError
-from rmp_can.messages import (
-    CONFIG_IDS, GAIN_VALUES, MODE_VALUES, RESET_ALL, RESET_FORE_AFT, RESET_YAW, Command,
-)
+from rmp_can.errors import CommandRangeError, ConfigurationError, TransportError
+from rmp_can.limits import MotionLimits
+from rmp_can.messages import CONFIG_IDS, GAIN_VALUES, MODE_VALUES, RESET_ALL, Command
 from rmp_can.odometry import IntegratorOffsets, Odometry
+from rmp_can.status import (
+    RESET_SETTLE_S, RESET_TOLERANCE, RESTART_MIN_BACKSTEP, STATE_IDS, Plausibility,
+    RMPState, StatusAssembler,
+)
 from rmp_can.units import ModelProfile, get_profile
 
 log = logging.getLogger(__name__)
 
-#: Status IDs that must have been seen once before the first cycle can complete.
-_REQUIRED_FOR_FIRST_CYCLE = (ids.ATTITUDE, ids.WHEEL_SPEEDS, ids.WHEEL_DISPLACEMENT,
-                             ids.BODY_DISPLACEMENT, ids.MOTOR_TORQUE, ids.POWER)
-#: Known IDs that carry nothing for the state; received silently (not "unknown").
-_IGNORED_IDS = frozenset({ids.UI_HEARTBEAT, ids.COMMAND})
-
-_UNUSED = object()
 #: SocketCAN error-frame classes (linux/can/error.h), used to describe ``bus_error``.
 _ERROR_CLASSES: tuple[tuple[int, str], ...] = (
     (0x040, "bus-off"), (0x004, "controller problem"), (0x080, "bus error"),
@@ -64,11 +55,8 @@ _CONTROLLER_DETAILS: tuple[tuple[int, str], ...] = (
 )
 
 DEFAULT_MAX_FRAMES_PER_POLL = 2000
-RESET_SETTLE_S = 0.25
-RESET_TOLERANCE = 1e-3  # m or rad: below this an integrator counts as reset (pitfall 7)
-#: A servo-frame counter that goes back by more than this many frames is a restarted base
-#: (brown-out, power cycle), not reordering or a delayed frame (a few frames at most).
-RESTART_MIN_BACKSTEP = 16
+__all__ = ["DEFAULT_MAX_FRAMES_PER_POLL", "DriverLimits", "RESET_SETTLE_S", "RESET_TOLERANCE",
+           "RESTART_MIN_BACKSTEP", "RMPDriver", "RMPState", "describe_error_frame"]
 
 
 def describe_error_frame(msg: can.Message) -> str:
@@ -94,118 +82,9 @@ def _recv_parts(bus: can.BusABC) -> tuple[Any, Any]:
     return bus._recv_internal, bus._matches_filters
 
 
-@dataclass(frozen=True)
-class DriverLimits:
-    """Host-side command limits, applied before the protocol's own ranges.
-
-    ``max_linear_mps`` (> 0; the protocol allows 1176 counts = 3.54 m/s on the RMP 200) and
-    ``max_yaw_rate_radps`` (> 0; the protocol allows 1024 counts = 2.29 rad/s). The defaults
-    are deliberately tame for a robot driven from a laptop.
-    """
-
-    max_linear_mps: float = 1.0
-    max_yaw_rate_radps: float = 1.0
-
-    def __post_init__(self) -> None:
-        for name in ("max_linear_mps", "max_yaw_rate_radps"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ConfigurationError(f"DriverLimits.{name} must be a finite number > 0, "
-                                         f"got {v!r}")
-
-    @classmethod
-    def protocol(cls, profile: str | ModelProfile | None = None) -> DriverLimits:
-        """The full protocol range of a model (no host-side limit)."""
-        p = get_profile(profile)
-        return cls(p.max_linear_mps, p.max_yaw_rate_radps)
-
-
-@dataclass(frozen=True)
-class RMPState:
-    """One snapshot of the robot, built when a status cycle completes. SI units, REP 103.
-
-    ``t_s``: monotonic receive time (driver clock) of the last complete cycle, None before
-    the first. Angles and rates CCW-positive. ``x_m, y_m, theta_rad``: odometry pose since
-    start/reset (theta in (-pi, pi]). ``fore_aft_m, yaw_rad, left_wheel_m, right_wheel_m``:
-    the integrators (minus software offsets, if the fallback reset adopted any).
-    ``status_word_*`` are None until a 0x680 arrives. Counters are since the driver started.
-    """
-
-    t_s: float | None = None
-    servo_frames: int | None = None
-    build_id: int | None = None
-    pitch_rad: float = 0.0
-    pitch_rate_radps: float = 0.0
-    roll_rad: float = 0.0
-    roll_rate_radps: float = 0.0
-    left_wheel_mps: float = 0.0
-    right_wheel_mps: float = 0.0
-    linear_mps: float = 0.0
-    yaw_rate_radps: float = 0.0
-    x_m: float = 0.0
-    y_m: float = 0.0
-    theta_rad: float = 0.0
-    fore_aft_m: float = 0.0
-    yaw_rad: float = 0.0
-    left_wheel_m: float = 0.0
-    right_wheel_m: float = 0.0
-    left_torque_nm: float = 0.0
-    right_torque_nm: float = 0.0
-    mode: str = "unknown"
-    gain_schedule: str = "unknown"
-    ui_battery_v: float = 0.0
-    base_battery_v: float = 0.0
-    motors_enabled: bool = False
-    status_word_1: int | None = None
-    status_word_2: int | None = None
-    faults: tuple[str, ...] = ()
-    echo_velocity_counts: int = 0
-    echo_turn_counts: int = 0
-    cycles: int = 0
-    dropped_cycles: int = 0
-    bad_frames: int = 0
-    unknown_frames: int = 0
-    error_frames: int = 0
-    duplicates: int = 0
-    bus_error: str | None = None
-    stale_after_s: float = 0.1
-
-    @classmethod
-    def _from_fields(cls, fields: dict[str, Any]) -> RMPState:
-        # The driver's hot path: a frozen dataclass __init__ costs ~12 us for 38 fields
-        # (one object.__setattr__ each); filling __dict__ costs ~1 us. Missing keys fall
-        # back to the class defaults. Instances stay frozen for everyone else.
-        obj = object.__new__(cls)
-        obj.__dict__.update(fields)
-        return obj
-
-    def age_s(self, now_s: float) -> float:
-        """Seconds since the cycle was received (``inf`` before the first cycle)."""
-        return math.inf if self.t_s is None else now_s - self.t_s
-
-    def is_stale(self, now_s: float) -> bool:
-        """True with no cycle yet, or when the cycle is older than ``stale_after_s``."""
-        return self.t_s is None or now_s - self.t_s > self.stale_after_s
-
-    def to_dict(self) -> dict[str, Any]:
-        """JSON-ready dict of every field (``faults`` as a list)."""
-        d = asdict(self)
-        d["faults"] = list(self.faults)
-        return d
-
-
-@dataclass
-class _Counters:
-    cycles: int = 0
-    dropped_cycles: int = 0
-    bad_frames: int = 0
-    unknown_frames: int = 0
-    error_frames: int = 0
-    duplicates: int = 0
-    frames: int = 0
-    shutdown_frames: int = 0
-    commands_sent: int = 0
-    counter_restarts: int = 0
+#: The driver's command limits are the session's :class:`~rmp_can.limits.MotionLimits`
+#: (the name is kept for callers of the driver).
+DriverLimits = MotionLimits
 
 
 class RMPDriver:
@@ -215,16 +94,19 @@ class RMPDriver:
     :param profile: model profile name or object (``rmp200`` default; ``rmp400``, ``rmp100``,
         ``rmp50``) used for every scale factor.
     :param clock: time source (``MonotonicClock()`` default; ``FakeClock`` in tests).
-    :param stale_after_s: a state older than this is stale (default 0.1 s = 10 cycles).
-    :param limits: host-side command limits (:class:`DriverLimits`).
+    :param stale_after_s: a required status message older than this makes the state stale
+        (default 0.1 s = 10 cycles).
+    :param limits: the session's motion limits (:class:`~rmp_can.limits.MotionLimits`);
+        commands are clamped to them and to the protocol's ranges.
+    :param plausibility: sensor plausibility limits (default: the model's).
     :param owns_bus: shut the buses down on :meth:`close`.
     :param max_frames_per_poll: bound on frames drained per bus per :meth:`poll`.
     """
 
     def __init__(self, bus: can.BusABC | Sequence[can.BusABC], *,
                  profile: str | ModelProfile = "rmp200", clock: Clock | None = None,
-                 stale_after_s: float = 0.1, limits: DriverLimits | None = None,
-                 owns_bus: bool = False,
+                 stale_after_s: float = 0.1, limits: MotionLimits | None = None,
+                 plausibility: Plausibility | None = None, owns_bus: bool = False,
                  max_frames_per_poll: int = DEFAULT_MAX_FRAMES_PER_POLL) -> None:
         buses = list(bus) if isinstance(bus, (list, tuple)) else [bus]
         if not buses or not all(isinstance(b, can.BusABC) for b in buses):
@@ -237,44 +119,19 @@ class RMPDriver:
         self.profile = get_profile(profile)
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.stale_after_s = float(stale_after_s)
-        self.limits = limits if limits is not None else DriverLimits()
+        self.limits = limits if limits is not None else MotionLimits()
         self.owns_bus = owns_bus
         self.max_frames_per_poll = int(max_frames_per_poll)
         p = self.profile
         self._max_v = min(self.limits.max_linear_mps, p.max_linear_mps)
         self._max_w = min(self.limits.max_yaw_rate_radps, p.max_yaw_rate_radps)
-        self._k_disp = p.displacement_counts_per_m
-        self._k_yaw = p.yaw_counts_per_rad
-        self.odometry = Odometry(p)
-        self.offsets = IntegratorOffsets()
+        self.status = StatusAssembler(p, stale_after_s=self.stale_after_s,
+                                      plausibility=plausibility)
         self.last_command: Command | None = None
-        self._n = _Counters()
-        self._raw: dict[int, bytes] = {}
-        self._latest: dict[int, Any] = {}
-        self._ready = False
-        self._last_servo: int | None = None
-        self._cycle_servo: int | None = None
-        self._cycle_t_s: float | None = None
-        self._dirty = False
-        self._bus_error: str | None = None
-        self._fa_counts = 0
-        self._yaw_counts = 0
+        self._frames = 0
+        self._commands_sent = 0
         self._reset_mask = 0
-        self._reset_deadline_s: float | None = None
-        self._reset_holds_pose = False
-        self._base_restarted = False
-        self.integrator_reset_result: str | None = None
-        self._faults_of: Any = None
-        self._faults: tuple[str, ...] = ()
         self._closed = False
-        self._state = RMPState(stale_after_s=self.stale_after_s)
-        # dispatch on id: None = store only; a callable also folds the decoded message
-        self._dispatch: dict[int, Any] = {
-            ids.HEADER: None, ids.ATTITUDE: None, ids.WHEEL_SPEEDS: self._on_wheel_speeds,
-            ids.WHEEL_DISPLACEMENT: None, ids.BODY_DISPLACEMENT: self._on_body_displacement,
-            ids.MOTOR_TORQUE: None, ids.POWER: None, ids.COMMAND_ECHO: self._on_command_echo,
-            ids.CU_STATUS: None,
-        }
 
     @classmethod
     def open(cls, bus_options: Any, **driver_kwargs: Any) -> RMPDriver:
@@ -313,16 +170,30 @@ class RMPDriver:
     @property
     def state(self) -> RMPState:
         """The latest snapshot (what the last :meth:`poll` returned)."""
-        return self._state
+        return self.status.state
+
+    @property
+    def odometry(self) -> Odometry:
+        return self.status.odometry
+
+    @property
+    def offsets(self) -> IntegratorOffsets:
+        return self.status.offsets
 
     def is_stale(self) -> bool:
         """Whether the latest state is stale at the driver clock's current time."""
-        return self._state.is_stale(self.clock.now())
+        return self.status.state.is_stale(self.clock.now())
 
     @property
     def counters(self) -> dict[str, int]:
         """All counters, including ones not in the state (frames, commands_sent, ...)."""
-        return asdict(self._n)
+        d = asdict(self.status.counters)
+        d.update(frames=self._frames, commands_sent=self._commands_sent)
+        return d
+
+    def clear_faults(self) -> None:
+        """Forget the sticky sensor faults (after the operator re-armed)."""
+        self.status.clear_faults()
 
     def poll(self) -> RMPState:
         """Drain the frames the buses hold (without blocking; at most ``max_frames_per_poll``
@@ -337,25 +208,27 @@ class RMPDriver:
                 self._drain_secondary(bus)
         except can.CanError as exc:
             failure = exc
-        if self._dirty:
-            self._state = self._build_state()
-            self._dirty = False
+        status = self.status
+        if status.dirty:
+            pending = status.integrator_reset_pending
+            status.build()
+            if pending and status.integrator_reset_result == "software":
+                log.warning("integrator reset (mask 0x%X) did not take effect in the RMP; using "
+                            "software offsets %s", self._reset_mask, status.reset_raw_counts)
         if failure is not None:
             raise TransportError(f"receiving from the RMP failed: {failure}") from failure
-        return self._state
+        return status.state
 
     def _drain_primary(self, bus: can.BusABC) -> None:
         # The hot path (~10 frames per 10 ms cycle): keep per-frame work to a few attribute
-        # reads and dict lookups beyond codec.decode; no logging here.
+        # reads beyond the assembler; no logging here.
         receive, matches = _recv_parts(bus)
-        dispatch = self._dispatch
-        raw = self._raw
-        latest = self._latest
-        decode = codec.decode
-        profile = self.profile
-        n = self._n
+        status = self.status
+        accept = status.accept
+        t = self.clock.now()
         count = 0
         limit = self.max_frames_per_poll
+        restarts = status.counters.counter_restarts
         while count < limit:
             msg, already_filtered = receive(0)
             if msg is None:
@@ -364,39 +237,23 @@ class RMPDriver:
             if not already_filtered and not matches(msg):
                 continue
             if msg.is_error_frame:
-                self._on_error_frame(msg)
+                status.note_error_frame(describe_error_frame(msg))
+                continue
+            if msg.is_extended_id:
+                status.counters.unknown_frames += 1
                 continue
             cid = msg.arbitration_id
-            handler = dispatch.get(cid, _UNUSED)
-            if handler is _UNUSED or msg.is_extended_id:
-                if msg.is_extended_id or cid not in _IGNORED_IDS:
-                    if cid == ids.SHUTDOWN and not msg.is_extended_id:
-                        n.shutdown_frames += 1  # UI box on, motor power off (ACFR-DRV)
-                    else:
-                        n.unknown_frames += 1
-                        self._dirty = True
+            if msg.channel == "B" and cid in STATE_IDS:  # rmp_usb with keep_channel_b=True
+                status.note_duplicate()
                 continue
-            if msg.channel == "B":  # rmp_usb with keep_channel_b=True
-                n.duplicates += 1
-                continue
-            data = msg.data
-            if raw.get(cid) == data:  # unchanged payload: same decoded message (pure codec)
-                m = latest[cid]
-            else:
-                try:
-                    m = decode(cid, data, profile)
-                except CodecError:
-                    n.bad_frames += 1
-                    self._dirty = True
-                    continue
-                raw[cid] = bytes(data)
-                latest[cid] = m
-            if handler is not None:
-                handler(m)
-        n.frames += count
+            accept(cid, msg.data, t)
+        self._frames += count
+        if status.counters.counter_restarts != restarts:
+            log.warning("the RMP's servo-frame counter went backwards: if the base restarted, "
+                        "odometry continues from the new integrators")
 
     def _drain_secondary(self, bus: can.BusABC) -> None:
-        n = self._n
+        status = self.status
         receive, matches = _recv_parts(bus)
         for _ in range(self.max_frames_per_poll):
             msg, already_filtered = receive(0)
@@ -405,134 +262,28 @@ class RMPDriver:
             if not already_filtered and not matches(msg):
                 continue
             if msg.is_error_frame:
-                self._on_error_frame(msg)
+                status.note_error_frame(describe_error_frame(msg))
             else:
-                n.duplicates += 1
-
-    def _on_error_frame(self, msg: can.Message) -> None:
-        self._n.error_frames += 1
-        self._bus_error = describe_error_frame(msg)
-        self._dirty = True
-
-    def _on_wheel_speeds(self, m: Any) -> None:
-        frames = m.servo_frames
-        last = self._last_servo
-        if last is not None:
-            gap = (frames - last) & 0xFFFF
-            if gap == 0:
-                self._n.duplicates += 1
-            elif gap >= 0x8000:  # counter went backwards: base restarted or reordering
-                self._n.counter_restarts += 1
-                if 0x10000 - gap > RESTART_MIN_BACKSTEP:
-                    # its integrators restarted at zero too: the next reading is a new
-                    # reference, not a drive back to where the base was switched on
-                    self._base_restarted = True
-                    log.warning("the RMP's servo-frame counter went back from %d to %d: the "
-                                "base restarted; odometry continues from the new integrators",
-                                last, frames)
-            elif gap > 1:
-                self._n.dropped_cycles += gap - 1
-        self._last_servo = frames
-
-    def _on_body_displacement(self, m: Any) -> None:
-        fa = round(m.fore_aft_m * self._k_disp)
-        yaw = round(m.yaw_rad * self._k_yaw)
-        self._fa_counts = fa
-        self._yaw_counts = yaw
-        if self._reset_holds_pose or self._base_restarted:
-            self._base_restarted = False
-            self.odometry.rereference(fa, yaw)
-        else:
-            self.odometry.update(fa, yaw)
-
-    def _on_command_echo(self, m: Any) -> None:
-        if not self._ready:
-            latest = self._latest
-            if not all(i in latest for i in _REQUIRED_FOR_FIRST_CYCLE):
-                return
-            self._ready = True
-        if self._last_servo == self._cycle_servo:
-            return  # no new servo frame since the last cycle: duplicate or incomplete
-        self._cycle_servo = self._last_servo
-        self._n.cycles += 1
-        now = self.clock.now()
-        self._cycle_t_s = now
-        self._dirty = True
-        if self._reset_deadline_s is not None and now >= self._reset_deadline_s:
-            self._resolve_reset()
-
-    def _build_state(self) -> RMPState:
-        latest = self._latest
-        n = self._n
-        counters = {"cycles": n.cycles, "dropped_cycles": n.dropped_cycles,
-                    "bad_frames": n.bad_frames, "unknown_frames": n.unknown_frames,
-                    "error_frames": n.error_frames, "duplicates": n.duplicates,
-                    "bus_error": self._bus_error, "stale_after_s": self.stale_after_s}
-        if self._cycle_t_s is None:
-            return RMPState._from_fields(counters)
-        att = latest[ids.ATTITUDE]
-        ws = latest[ids.WHEEL_SPEEDS]
-        wd = latest[ids.WHEEL_DISPLACEMENT]
-        tq = latest[ids.MOTOR_TORQUE]
-        pw = latest[ids.POWER]
-        hdr = latest.get(ids.HEADER)
-        echo = latest.get(ids.COMMAND_ECHO)
-        cu = latest.get(ids.CU_STATUS)
-        off = self.offsets
-        kd = self._k_disp
-        odo = self.odometry
-        if off.counts == [0, 0, 0, 0]:
-            left_m, right_m = wd.left_wheel_m, wd.right_wheel_m
-            fa_m, yaw_rad = self._fa_counts / kd, self._yaw_counts / self._k_yaw
-        else:
-            left_m = off.apply(1, round(wd.left_wheel_m * kd)) / kd
-            right_m = off.apply(0, round(wd.right_wheel_m * kd)) / kd
-            fa_m = off.apply(3, self._fa_counts) / kd
-            yaw_rad = off.apply(2, self._yaw_counts) / self._k_yaw
-        if cu is not self._faults_of:
-            self._faults_of = cu
-            self._faults = tuple(cu.faults) if cu is not None else ()
-        lw, rw = ws.left_wheel_mps, ws.right_wheel_mps
-        has_cu = cu is not None
-        counters.update({
-            "t_s": self._cycle_t_s, "servo_frames": ws.servo_frames,
-            "build_id": hdr.build_id if hdr is not None else None,
-            "pitch_rad": att.pitch_rad, "pitch_rate_radps": att.pitch_rate_radps,
-            "roll_rad": att.roll_rad, "roll_rate_radps": att.roll_rate_radps,
-            "left_wheel_mps": lw, "right_wheel_mps": rw, "linear_mps": 0.5 * (lw + rw),
-            "yaw_rate_radps": ws.yaw_rate_radps,
-            "x_m": odo.x_m, "y_m": odo.y_m, "theta_rad": odo.theta_rad,
-            "fore_aft_m": fa_m, "yaw_rad": yaw_rad,
-            "left_wheel_m": left_m, "right_wheel_m": right_m,
-            "left_torque_nm": tq.left_torque_nm, "right_torque_nm": tq.right_torque_nm,
-            "mode": pw.mode, "gain_schedule": pw.gain_schedule,
-            "ui_battery_v": pw.ui_battery_v, "base_battery_v": pw.base_battery_v,
-            "motors_enabled": cu.motors_enabled if has_cu else False,
-            "status_word_1": cu.status_word_1 if has_cu else None,
-            "status_word_2": cu.status_word_2 if has_cu else None,
-            "faults": self._faults,
-            "echo_velocity_counts": echo.velocity_counts if echo is not None else 0,
-            "echo_turn_counts": echo.turn_counts if echo is not None else 0,
-        })
-        return RMPState._from_fields(counters)
+                status.note_duplicate()
 
     def wait_for_cycle(self, timeout_s: float) -> RMPState:
         """Poll (sleeping ~1 ms on the clock between polls) until a new complete status cycle
         arrives; raises :class:`TransportError` after ``timeout_s`` seconds without one."""
         clock = self.clock
         deadline = clock.now() + timeout_s
-        start_cycles = self._n.cycles
-        start_frames = self._n.frames
-        start_shutdown = self._n.shutdown_frames
+        n = self.status.counters
+        start_cycles = n.cycles
+        start_frames = self._frames
+        start_shutdown = n.shutdown_frames
         while True:
             state = self.poll()
-            if self._n.cycles > start_cycles:
+            if n.cycles > start_cycles:
                 return state
             now = clock.now()
             if now >= deadline:
                 raise TransportError(self._silence_reason(
-                    timeout_s, self._n.frames - start_frames,
-                    self._n.shutdown_frames - start_shutdown))
+                    timeout_s, self._frames - start_frames,
+                    n.shutdown_frames - start_shutdown))
             clock.sleep_until(min(now + 0.001, deadline))
 
     def _silence_reason(self, timeout_s: float, frames: int, shutdown_frames: int) -> str:
@@ -545,33 +296,23 @@ class RMPDriver:
             return (f"{msg}: nothing received. Is the RMP powered (by USB: connect USB first, "
                     "then power the RMP, else power-cycle it), the cable in, the bitrate "
                     "500000? Try `rmp-can doctor`.")
+        n = self.status.counters
         return (f"{msg}: {frames} frames received but no cycle completed "
-                f"(bad {self._n.bad_frames}, unknown {self._n.unknown_frames}, "
-                f"error frames {self._n.error_frames}; last bus error: {self._bus_error}); "
-                "check the --model and the bus")
+                f"({self.status.silence_detail()}; bad {n.bad_frames}, unknown "
+                f"{n.unknown_frames}, error frames {n.error_frames}; last bus error: "
+                f"{self.status.state.bus_error}); check the --model and the bus")
 
     # --- integrator reset -----------------------------------------------------------------
 
     @property
     def integrator_reset_pending(self) -> bool:
         """True between :meth:`reset_integrators` and its software-fallback decision."""
-        return self._reset_deadline_s is not None
+        return self.status.integrator_reset_pending
 
-    def _resolve_reset(self) -> None:
-        wd = self._latest.get(ids.WHEEL_DISPLACEMENT)
-        kd = self._k_disp
-        left, right = ((round(wd.left_wheel_m * kd), round(wd.right_wheel_m * kd))
-                       if wd is not None else (0, 0))
-        raw = (right, left, self._yaw_counts, self._fa_counts)
-        ok = self.offsets.resolve(self._reset_mask, raw,
-                                  (1 / kd, 1 / kd, 1 / self._k_yaw, 1 / kd), RESET_TOLERANCE)
-        self.integrator_reset_result = "hardware" if ok else "software"
-        if not ok:
-            log.warning("integrator reset (mask 0x%X) did not take effect in the RMP; using "
-                        "software offsets %s", self._reset_mask, raw)
-        self._reset_deadline_s = None
-        self._reset_holds_pose = False
-        self._dirty = True
+    @property
+    def integrator_reset_result(self) -> str | None:
+        """``hardware``/``software`` once decided, ``sent`` without the fallback."""
+        return self.status.integrator_reset_result
 
     # --- sending --------------------------------------------------------------------------
 
@@ -585,7 +326,7 @@ class RMPDriver:
                 bus.send(msg)
             except can.CanError as exc:
                 failures.append((bus, exc))
-        self._n.commands_sent += 1
+        self._commands_sent += 1
         if failures:
             where = "; ".join(f"{getattr(b, 'channel_info', b)}: {e}" for b, e in failures)
             raise TransportError(f"sending 0x{can_id:03X} to the RMP failed on {where}") \
@@ -596,7 +337,21 @@ class RMPDriver:
         _, data = codec.encode_frame(cmd, self.profile)
         self._send(ids.COMMAND, data)
         self.last_command = cmd
+        p = self.profile
+        self.status.note_command(cmd.velocity_counts / p.velocity_cmd_counts_per_mps,
+                                 cmd.turn_counts / p.turn_cmd_counts_per_radps)
         return cmd
+
+    @property
+    def commanded(self) -> tuple[float, float]:
+        """The last motion command on the wire in SI (m/s, rad/s, CCW-positive): what the
+        counts sent mean, after clamping and rounding; (0, 0) before the first."""
+        cmd = self.last_command
+        if cmd is None:
+            return (0.0, 0.0)
+        p = self.profile
+        return (cmd.velocity_counts / p.velocity_cmd_counts_per_mps,
+                cmd.turn_counts / p.turn_cmd_counts_per_radps)
 
     @property
     def max_linear_mps(self) -> float:
@@ -712,16 +467,7 @@ class RMPDriver:
         :attr:`integrator_reset_result` (``"hardware"``/``"software"``; ``"sent"`` without the
         fallback)."""
         cmd = self.send_config(CONFIG_IDS["reset_integrators"], mask)
-        touches_pose = bool(mask & (RESET_YAW | RESET_FORE_AFT))
-        if touches_pose:
-            self.odometry.reset()
-        if software_fallback:
-            self._reset_mask = mask
-            self._reset_deadline_s = self.clock.now() + settle_s
-            self._reset_holds_pose = touches_pose
-            self.integrator_reset_result = None
-        else:
-            self.offsets.resolve(mask, (0, 0, 0, 0), (1.0, 1.0, 1.0, 1.0))
-            self.integrator_reset_result = "sent"
-        self._dirty = True
+        self._reset_mask = mask
+        self.status.begin_reset(mask, self.clock.now(), software_fallback=software_fallback,
+                                settle_s=settle_s)
         return cmd

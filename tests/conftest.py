@@ -57,7 +57,8 @@ class FakeState:
     left_wheel_mps: float = 0.0
     right_wheel_mps: float = 0.0
     motors_enabled: bool = True
-    faults: tuple = ()
+    estop_open: bool = False
+    sensor_faults: tuple = ()
     stale_after_s: float = 0.1
 
     def age_s(self, now_s):
@@ -65,6 +66,9 @@ class FakeState:
 
     def is_stale(self, now_s):
         return self.t_s is None or now_s - self.t_s > self.stale_after_s
+
+    def stale_reason(self, now_s):
+        return f"no status for {now_s - (self.t_s or 0.0):.3f} s" if self.is_stale(now_s) else None
 
 
 @dataclass
@@ -86,6 +90,7 @@ class FakeDriver:
     estop: bool = False
     poll_work_s: float = 0.0            # fake work: advance the clock this much per poll
     stall_at_tick: dict = field(default_factory=dict)  # poll index -> extra seconds
+    sensor_faults: tuple = ()           # what the state reports (e.g. a stalled encoder)
     polls: int = 0
     last_cycle_t: float | None = None
     on_poll: object = None              # called with the poll index (scripts a pad by tick)
@@ -116,11 +121,15 @@ class FakeDriver:
             self.clock.advance(extra)
         half = self.w * self.track_m / 2
         return FakeState(self.last_cycle_t, self.x, self.y, self.th, self.v - half, self.v + half,
-                         self.motors_enabled, ("estop_open_a",) if self.estop else ())
+                         self.motors_enabled, self.estop, self.sensor_faults)
 
     def send_velocity(self, v, w):
         self.sent.append((self.clock.now(), v, w))
         self.cmd = (v, w)
+
+    @property
+    def commanded(self):
+        return self.cmd
 
     def stop(self):
         self.stops += 1

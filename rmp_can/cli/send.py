@@ -38,9 +38,9 @@ def add_parser(sub: Any) -> None:
                    help="how long to stream the command (s)")
     p.add_argument("--rate", type=float, default=30.0, metavar="HZ",
                    help="command rate (default 30 Hz; the RMP needs one every <300 ms)")
-    p.add_argument("--max-linear", type=float, default=DriverLimits.max_linear_mps,
+    p.add_argument("--max-linear", type=float, default=DriverLimits().max_linear_mps,
                    metavar="MPS", help="host-side speed limit (default %(default)s m/s)")
-    p.add_argument("--max-yaw-rate", type=float, default=DriverLimits.max_yaw_rate_radps,
+    p.add_argument("--max-yaw-rate", type=float, default=DriverLimits().max_yaw_rate_radps,
                    metavar="RADPS", help="host-side turn-rate limit (default %(default)s rad/s)")
     p.set_defaults(func=run)
 
