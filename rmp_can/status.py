@@ -225,6 +225,13 @@ class RMPState:
         if age <= self.stale_after_s:
             return None
         lim = f"(limit {1e3 * self.stale_after_s:.0f} ms)"
+        # Silence first: when nothing closed a cycle for a good part of the window, that is
+        # the cause, even if the last cycle was itself read a little late (frames wait in
+        # the receive buffer until the tick polls them, so its data time may be earlier).
+        silent_s = now_s - self.cycle_t_s if self.cycle_t_s is not None else age
+        if silent_s > 0.5 * self.stale_after_s:
+            return (f"no complete status cycle for {1e3 * silent_s:.0f} ms (the newest data "
+                    f"{1e3 * age:.0f} ms old) {lim}")
         if self.stale_message is None:
             return (f"the status data is {1e3 * age:.0f} ms old by the robot's servo-frame clock "
                     f"{lim}: frames arrive late (a backlog behind a stalled host or link)")

@@ -293,3 +293,18 @@ def test_servo_counter_wraps_without_lag():
         for i, d in build_cycle(servo & 0xFFFF):
             asm.accept(i, d, t)
     assert asm.build().age_s(t) < 0.02 and asm.state.cycles == 100
+
+
+def test_a_silent_bus_is_reported_as_silence_not_as_a_backlog(robot):
+    """Regression (fault campaign): frames wait in the receive buffer until the tick polls
+    them, so the last cycle before a silent bus is often dated a little before it was read;
+    the reason must still say that nothing arrives, not blame a backlog."""
+    robot.asm.note_command(0.5, 0.0)
+    robot.cycles(60, poll_every=3)                   # read every 30 ms: ~0-20 ms in the buffer
+    last_read = robot.t
+    s = robot.state
+    now = last_read + 0.12                           # then nothing at all
+    assert s.is_stale(now)
+    reason = s.stale_reason(now)
+    assert reason.startswith("no complete status cycle for 120 ms"), reason
+    assert "backlog" not in reason
