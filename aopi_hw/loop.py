@@ -347,8 +347,10 @@ class ControlLoop:
         # state reach the robot. That tick commands zero; it does not latch (the robot's
         # data was fresh when read; the next tick reads the frames that queued meanwhile).
         send_s = clock.now()
+        stale = cond.stale
         if stop is None and cond.fault is None and send_s > wake \
                 and state.is_stale(send_s):
+            stale = True          # what the record says: the state was stale when sent
             self.health.stale_ticks += 1
             stop = f"host_stall:{1e3 * (send_s - wake):.0f}ms"
             self._warn(send_s, "the tick took %.0f ms: the state went stale before sending; "
@@ -383,7 +385,7 @@ class ControlLoop:
             self._leaky = max(0.0, self._leaky - self.overrun_leak)
         rec = TickRecord(k, wake - t0, lateness, work, missed, z, pose,
                          (act.linear_mps, act.yaw_rate_radps), commanded, measured,
-                         decision.reason, cond.stale, act.extra)
+                         decision.reason, stale, act.extra)
         facts = TickFacts(wake - t0, self._stop_reason, self._leaky, source_error, act.done,
                           decision.latched, decision.stopped, commanded, measured, pose,
                           self.goal)

@@ -153,3 +153,16 @@ def test_source_stop_reason_stops_at_once_without_ramp(driver, clock):
                 on_tick=rec.append).run()
     assert rec[59].commanded[0] > 0.5
     assert rec[60].commanded == (0.0, 0.0) and rec[60].safety_reason == "stop_requested:source:deadman_released"
+
+
+def test_a_tick_that_went_stale_while_it_worked_is_recorded_stale(driver, clock):
+    """Regression (fault campaign): the host_stall tick counted a stale tick in the health
+    figures but recorded ``stale=False``, so the run's points disagreed with the loop."""
+    driver.stall_at_tick = {10: 0.21}  # the state is fresh at wake, 210 ms old at sending
+    rec = []
+    res = make(driver, clock, Scripted(lambda t: SourceAction(0.1, 0.0)), on_tick=rec.append).run()
+    assert rec[10].commanded == (0.0, 0.0)
+    assert rec[10].safety_reason.startswith("stop_requested:host_stall")
+    assert rec[10].stale
+    assert res.health["stale_ticks"] == sum(r.stale for r in rec) == 1
+    assert res.reason == "timeout"         # not latched: the robot's data were fresh
