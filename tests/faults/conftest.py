@@ -1,5 +1,5 @@
-"""The fault campaign's engine lives in ``tools/fault_campaign.py`` (it prints the table in
-docs/reliability.md); these tests run the same scenarios and assert on the results."""
+"""Fixtures for the reliability tests. The fault campaign is the ``faultlab`` package at the
+repository root (imported normally: pytest puts the root on ``sys.path``)."""
 
 from __future__ import annotations
 
@@ -20,11 +20,6 @@ def _load(name: str):
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
-
-
-@pytest.fixture(scope="session")
-def campaign():
-    return _load("fault_campaign")
 
 
 @pytest.fixture(scope="session")

@@ -163,7 +163,7 @@ def _code_tokens(path: Path):
 def test_no_pickle_or_eval_in_the_source_tree():
     """Code tokens only (docstrings that *say* "no pickle" are fine)."""
     bad = []
-    files = [p for pkg in ("rmp_can", "virtual_rmp", "aopi_hw", "tools")
+    files = [p for pkg in ("rmp_can", "virtual_rmp", "aopi_hw", "tools", "faultlab")
              for p in (ROOT / pkg).rglob("*.py")]
     assert len(files) > 40
     for path in files:

@@ -1,0 +1,23 @@
+"""faultlab: the reliability fault campaign (test infrastructure, not part of the product).
+
+The whole stack — ``ControlLoop`` -> ``SafetyLayer`` -> ``RMPDriver`` -> transport -> robot —
+under each injected fault, judged at the robot's side of the wire. Importable from the
+repository root (pytest's ``pythonpath = ["."]``; ``tools/fault_campaign.py`` puts the root
+on the path) and deliberately not installed with the distribution: it imports the
+emulator, the dataset and the loop together, which no user of the robot stack needs.
+
+Modules: :mod:`~faultlab.records` (what is recorded, the outcomes), :mod:`~faultlab.tamper`
+(sensor faults at the robot's side), :mod:`~faultlab.scenarios` (each fault and its designed
+outcome), :mod:`~faultlab.lockstep` and :mod:`~faultlab.pty` (the rigs),
+:mod:`~faultlab.judge` (the judges), :mod:`~faultlab.report` (the table),
+:mod:`~faultlab.cli` (``python -m faultlab``).
+"""
+
+from faultlab.campaign import run_scenario, scenario_names
+from faultlab.records import (
+    DATA_AGE_SLACK_S, ONSET_S, PTY_ONSET_S, STALE_AFTER_S, Outcome, Result,
+)
+from faultlab.scenarios import lockstep_specs, pty_specs
+
+__all__ = ["DATA_AGE_SLACK_S", "ONSET_S", "Outcome", "PTY_ONSET_S", "Result", "STALE_AFTER_S",
+           "lockstep_specs", "pty_specs", "run_scenario", "scenario_names"]
