@@ -563,6 +563,9 @@ def _timings(res: Result, spec: PtySpec, onset: float, latched: Any, run: _Run,
         res.stop_note = "link gone: no command can reach the robot; stopped by its 0.4 s watchdog"
         return
     if spec.stall_s:
+        # the pause happens inside the tick (after its wake): its own command is the one
+        zs = next((tx.t_s for tx in run.sent if tx.t_s >= onset and tx.counts == (0, 0)), None)
+        res.commanded_zero_s = None if zs is None else round(zs - onset, 4)
         res.stop_note = ("the tick after the pause commanded zero (host_stall, not latched); "
                          "motion resumed")
     elif z is None:

@@ -203,7 +203,9 @@ def test_pty_scenario(name):
         assert r.commanded_zero_s <= spec.zero_within_s and r.nonzero_after_stop == 0
         assert r.watched_s > 1.0
     if name == "pty_frozen_encoders":
-        assert 0.3 <= r.zero_received_s <= STALL_WINDOW_S
+        # the 300 ms window runs from when the host read the last moving cycle (up to one
+        # status period before the first frozen one went out)
+        assert 0.3 - 0.011 <= r.zero_received_s <= STALL_WINDOW_S
     if name == "pty_unplugged":
         assert r.stored_status == ["aborted", "complete"]
         assert r.run_reason[0].startswith("transport_error")
