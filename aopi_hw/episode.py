@@ -51,6 +51,7 @@ class EpisodeResult:
     final_pose: tuple[float, float, float]      # ground truth in simulation, else odometry
     odometry_pose: tuple[float, float, float]
     source: str
+    points_stored: int | None = None            # points the dataset holds for the run
 
     @property
     def position_error_m(self) -> float:
@@ -85,6 +86,7 @@ class EpisodeResult:
             "odometry_pose": list(self.odometry_pose),
             "position_error_m": self.position_error_m, "heading_error_rad": self.heading_error_rad,
             "success": self.success, "end_pose_success": self.end_pose_success,
+            "points_stored": self.points_stored,
             "loop": self.result.health,
         }
 
@@ -115,6 +117,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
+                on_recorder: Callable[[Any], None] | None = None,
                 record_if: Callable[[TickRecord], bool] | None = None) -> EpisodeResult:
     """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given.
     ``record_if``: store only the ticks it accepts (teleop: from the pad's start button)."""
@@ -126,6 +129,8 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
         recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
                                      start, session.model, meta=meta or {})
     demo = kind == "demonstration"
+    if recorder is not None and on_recorder is not None:
+        on_recorder(recorder)
 
     def on_tick(rec: TickRecord) -> None:
         if recorder is None or (record_if is not None and not record_if(rec)):
@@ -141,8 +146,12 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                         rec.measured, extra)
 
     loop = ControlLoop(session.driver, source, goal, clock=session.clock, period_s=period_s,
-                       limits=limits, termination=rules, on_tick=on_tick, on_status=on_status,
+                       limits=limits if limits is not None else getattr(session, "limits", None), termination=rules, on_tick=on_tick, on_status=on_status,
                        track_m=session.track_m)
+    keys = getattr(session, "keys", None)
+    if keys is not None:  # the operator's stop key, read each tick
+        from aopi_hw.arming import KeyStop
+        loop.source = KeyStop(loop.source, keys, loop.request_stop)
     if on_loop is not None:
         on_loop(loop)
     status = "aborted"
@@ -158,4 +167,5 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
     final = session.ground_truth() if session.ground_truth is not None else odo
     log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)
     return EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
-                         getattr(source, "name", "?"))
+                         getattr(source, "name", "?"),
+                         getattr(recorder, "n_points", None))

@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from rmp_can.clock import MonotonicClock
+from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 
@@ -55,6 +56,9 @@ class Session:
     lockstep: bool
     ground_truth: Callable[[], Pose] | None = None
     node: Any = None
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    #: the operator's console keys (arming, the stop key) on an armed robot; None in sim
+    keys: Any = None
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def close(self) -> None:
@@ -95,9 +99,12 @@ REALTIME_SIM_STALE_AFTER_S = 0.3
 
 def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
              realtime: bool = False, faults: Any = None, stale_after_s: float | None = None,
-             warmup_s: float = 0.05, can_log: str | None = None, **node_kwargs: Any) -> Session:
+             warmup_s: float = 0.05, can_log: str | None = None,
+             limits: MotionLimits | None = None, **node_kwargs: Any) -> Session:
     """An emulated robot at the origin, ready (a status cycle already received).
-    ``can_log``: also write the raw CAN traffic to this file (.log, .blf, .asc)."""
+    ``can_log``: also write the raw CAN traffic to this file (.log, .blf, .asc).
+    ``limits``: the session's motion limits (driver, safety layer, teacher)."""
+    limits = limits or MotionLimits()
     from rmp_can.driver import RMPDriver
     from virtual_rmp.node import VirtualRMP
 
@@ -112,10 +119,10 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
         clock = MonotonicClock(spin_s=0.001)
         runner = RealTimeRunner(node)
         tapped = _tap(near, can_log)
-        driver = RMPDriver(tapped, profile=model, clock=clock,
+        driver = RMPDriver(tapped, profile=model, clock=clock, limits=limits,
                            stale_after_s=stale_after_s or REALTIME_SIM_STALE_AFTER_S)
         s = Session(driver, clock, model, simulated=True, lockstep=False, node=node,
-                    ground_truth=lambda: _pose(node.ground_truth))
+                    ground_truth=lambda: _pose(node.ground_truth), limits=limits)
         s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, runner.stop,
                        driver.close]
         runner.start()
@@ -127,9 +134,10 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
     node = VirtualRMP(far, profile=model, seed=seed, mode=mode, faults=faults, **node_kwargs)
     clock = LockstepClock(node)
     tapped = _tap(near, can_log)
-    driver = RMPDriver(tapped, profile=model, clock=clock, stale_after_s=stale_after_s or 0.1)
+    driver = RMPDriver(tapped, profile=model, clock=clock, limits=limits,
+                       stale_after_s=stale_after_s or 0.1)
     s = Session(driver, clock, model, simulated=True, lockstep=True, node=node,
-                ground_truth=lambda: _pose(node.ground_truth))
+                ground_truth=lambda: _pose(node.ground_truth), limits=limits)
     s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, driver.close]
     clock.sleep_until(clock.now() + warmup_s)
     driver.poll()
@@ -142,7 +150,7 @@ def _pose(gt: Any) -> Pose:
 
 def open_robot(bus_args: Any, *, model: str = "rmp200", stale_after_s: float = 0.1,
                spin_s: float = 0.001, status_timeout_s: float = 2.0,
-               can_log: str | None = None) -> Session:
+               can_log: str | None = None, limits: MotionLimits | None = None) -> Session:
     """A real robot over the buses the options name (see :mod:`rmp_can.bus`)."""
     from rmp_can.bus import open_buses
     from rmp_can.tap import logging_bus
@@ -152,9 +160,10 @@ def open_robot(bus_args: Any, *, model: str = "rmp200", stale_after_s: float = 0
     if can_log:  # log what the first (read) bus carries, commands included
         buses[0] = logging_bus(buses[0], can_log, owns_bus=True)
     clock = MonotonicClock(spin_s=spin_s)
+    limits = limits or MotionLimits()
     driver = RMPDriver(buses if len(buses) > 1 else buses[0], profile=model, clock=clock,
-                       stale_after_s=stale_after_s, owns_bus=True)
-    s = Session(driver, clock, model, simulated=False, lockstep=False)
+                       stale_after_s=stale_after_s, owns_bus=True, limits=limits)
+    s = Session(driver, clock, model, simulated=False, lockstep=False, limits=limits)
     s._closers.append(driver.close)
     try:
         driver.wait_for_cycle(status_timeout_s)

@@ -116,6 +116,20 @@ def _open_one(cfg: dict[str, Any]) -> can.BusABC:
         raise ConfigurationError(f"cannot open {where}: {exc}") from exc
 
 
+def resolve_bus_configs(args_or_kwargs: argparse.Namespace | Mapping[str, Any]
+                        ) -> list[dict[str, Any]]:
+    """The python-can configuration of each bus the options name (CLI options first, then
+    python-can's own configuration: ``CAN_*`` variables and config files, via
+    ``can.util.load_config``), without opening anything. Raises :class:`ConfigurationError`
+    when no interface is configured anywhere, or the options are invalid."""
+    given, channels = bus_kwargs(args_or_kwargs)
+    if channels:
+        return [_resolve(given, ch) for ch in channels]
+    first = _resolve(given, None)
+    split = _split_channels(first.get("channel"))
+    return [first] if len(split) <= 1 else [{**first, "channel": ch} for ch in split]
+
+
 def open_buses(args_or_kwargs: argparse.Namespace | Mapping[str, Any]) -> list[can.BusABC]:
     """Open one bus per configured channel with ``can.Bus``.
 
@@ -128,13 +142,7 @@ def open_buses(args_or_kwargs: argparse.Namespace | Mapping[str, Any]) -> list[c
     Raises :class:`ConfigurationError` for bad options and :class:`TransportError` when a bus
     cannot be opened (cause kept); buses already opened are shut down first.
     """
-    given, channels = bus_kwargs(args_or_kwargs)
-    if channels:
-        configs = [_resolve(given, ch) for ch in channels]
-    else:
-        first = _resolve(given, None)
-        split = _split_channels(first.get("channel"))
-        configs = [first] if len(split) <= 1 else [{**first, "channel": ch} for ch in split]
+    configs = resolve_bus_configs(args_or_kwargs)
     buses: list[can.BusABC] = []
     try:
         for cfg in configs:

@@ -379,7 +379,15 @@ class RMPDriver:
         mv, mw = self._max_v, self._max_w
         v = mv if v > mv else -mv if v < -mv else v
         w = mw if w > mw else -mw if w < -mw else w
-        return codec.make_velocity_command(v, w, self.profile)
+        cmd = codec.make_velocity_command(v, w, self.profile)
+        # rounding to counts must not carry a clamped value past the limit on the wire
+        p = self.profile
+        vc, tc = cmd.velocity_counts, cmd.turn_counts
+        if abs(vc) / p.velocity_cmd_counts_per_mps > mv:
+            vc -= 1 if vc > 0 else -1
+        if abs(tc) / p.turn_cmd_counts_per_radps > mw:
+            tc -= 1 if tc > 0 else -1
+        return cmd if (vc, tc) == (cmd.velocity_counts, cmd.turn_counts) else Command(vc, tc)
 
     def send_velocity(self, linear_mps: float, yaw_rate_radps: float) -> Command:
         """Command a forward speed (m/s) and a CCW-positive yaw rate (rad/s).

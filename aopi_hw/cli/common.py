@@ -44,7 +44,13 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
                    help="SCHED_FIFO priority with --rt (1-99, default 50)")
     g.add_argument("--cpu", type=int, action="append", metavar="N",
                    help="with --rt: pin the control process to CPU N (repeatable)")
+    g.add_argument("--arm", choices=("key", "deadman", "now"), default=None,
+                   help="on a robot nothing moves until armed: key = press Enter in this "
+                        "terminal (the default; space stops), deadman = while the pad's "
+                        "deadman is held (aopi run), now = armed by this option (scripts, CI). "
+                        "--sim is armed (now) by default")
     add_bus_arguments(p)
+    add_limit_arguments(p)
 
 
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
@@ -66,29 +72,144 @@ def apply_rt_options(args: argparse.Namespace) -> list[Any]:
     return steps
 
 
+def add_limit_arguments(p: argparse.ArgumentParser) -> None:
+    """``--max-linear``, ``--max-yaw-rate`` and ``--limits FILE``: the session's one set of
+    motion limits (the driver clamps the wire to them, the safety layer, the operators and
+    the teacher respect them)."""
+    g = p.add_argument_group("limits", "motion limits for the driver, the safety layer, the "
+                                       "operators and the teacher (default 1.0 m/s, 1.0 rad/s)")
+    g.add_argument("--max-linear", type=float, default=None, metavar="M/S",
+                   help="largest forward/backward speed, e.g. 0.3 for a first run on hardware")
+    g.add_argument("--max-yaw-rate", type=float, default=None, metavar="RAD/S",
+                   help="largest turn rate")
+    g.add_argument("--limits", default=None, metavar="FILE.toml",
+                   help="a TOML file with a [limits] table (max_linear_mps, max_yaw_rate_radps, "
+                        "max_linear_accel_mps2, max_yaw_accel_radps2); options above win")
+
+
+def limits_from_args(args: argparse.Namespace) -> Any:
+    """The session's :class:`~rmp_can.limits.MotionLimits` from the options (and file)."""
+    from rmp_can.limits import MotionLimits
+    settings: dict[str, Any] = {}
+    path = getattr(args, "limits", None)
+    if path:
+        import tomllib
+        try:
+            with open(path, "rb") as fh:
+                table = tomllib.load(fh)
+        except OSError as exc:
+            raise AopiError(f"cannot read the limits file {path}: {exc.strerror}") from exc
+        except tomllib.TOMLDecodeError as exc:
+            raise AopiError(f"{path}: not valid TOML: {exc}") from exc
+        limits = table.get("limits", table)
+        if not isinstance(limits, dict):
+            raise AopiError(f"{path}: want a [limits] table")
+        settings.update(limits)
+    if getattr(args, "max_linear", None) is not None:
+        settings["max_linear_mps"] = args.max_linear
+    if getattr(args, "max_yaw_rate", None) is not None:
+        settings["max_yaw_rate_radps"] = args.max_yaw_rate
+    for k, v in settings.items():
+        if isinstance(v, bool) or not isinstance(v, (int, float)):
+            raise AopiError(f"limit {k} must be a number, got {v!r}")
+    from rmp_can.errors import ConfigurationError
+    try:
+        return MotionLimits.for_profile(getattr(args, "model", "rmp200"), **settings)
+    except ConfigurationError as exc:
+        raise AopiError(str(exc)) from None
+
+
 def session_factory(args: argparse.Namespace, base_seed: int) -> Any:
     """A function i -> a fresh Session (sim: a new emulated robot per episode at the
-    origin, seeded base_seed + i; robot: the one robot, odometry reset per episode)."""
+    origin, seeded base_seed + i; robot: the one robot, odometry reset per episode). The
+    robot's bus configuration is checked here, before anything is opened or created."""
     from aopi_hw.session import open_robot, open_sim
 
+    limits = limits_from_args(args)
     if args.sim:
         def make(i: int) -> Any:
             return open_sim(seed=base_seed + i, model=args.model, mode=args.mode,
-                            realtime=args.realtime, can_log=_log_name(args, i))
+                            realtime=args.realtime, can_log=_log_name(args, i), limits=limits)
         return make
-    if not (getattr(args, "interface", None) or getattr(args, "channel", None)):
-        import os
-        if not os.environ.get("CAN_INTERFACE") and not os.path.exists(os.path.expanduser("~/.canrc")):
-            raise AopiError("no robot given: pass --sim for the emulated robot, or bus options "
-                            "(-i/--interface, -c/--channel) for a real one")
+    from rmp_can.bus import resolve_bus_configs
+    from rmp_can.errors import ConfigurationError
+    try:
+        resolve_bus_configs(args)
+    except ConfigurationError as exc:
+        if getattr(args, "interface", None) or getattr(args, "channel", None):
+            raise AopiError(str(exc)) from None
+        raise AopiError("no robot given: pass --sim for the emulated robot, or bus options "
+                        "(-i/--interface, -c/--channel; or CAN_INTERFACE, ~/.canrc) for a "
+                        "real one") from None
+
+    mode = arm_mode(args)
+    keys = open_console(mode)
 
     def make_robot(i: int) -> Any:
-        s = open_robot(args, model=args.model, can_log=_log_name(args, i))
-        if i > 0:
-            input(f"place the robot at the start pose for episode {i + 1} and press Enter ")
-        s.driver.reset_integrators()
+        s = open_robot(args, model=args.model, can_log=_log_name(args, i), limits=limits)
+        try:
+            s.keys = keys
+            if i > 0 and mode != "key":
+                input(f"place the robot at the start pose for episode {i + 1} and press Enter ")
+            s.driver.reset_integrators()
+            if mode == "key" and not arm_session(s, i):
+                s.close()
+                raise OperatorQuit("the operator quit before arming; nothing moved")
+            if mode == "now":
+                print("robot ARMED by --arm now: it moves as soon as the run starts "
+                      "(Ctrl-C stops it)", file=sys.stderr)
+        except BaseException:
+            s.close()
+            raise
         return s
     return make_robot
+
+
+class OperatorQuit(AopiError):
+    """The operator quit at the arming prompt (exit status 130)."""
+
+
+def arm_mode(args: argparse.Namespace) -> str:
+    """``--arm``, defaulting to ``now`` for --sim and ``key`` for a robot; ``key`` needs a
+    terminal (checked before anything is opened)."""
+    mode = getattr(args, "arm", None) or ("now" if getattr(args, "sim", False) else "key")
+    if mode == "key" and not getattr(args, "sim", False):
+        from aopi_hw.teleop.keyboard import TerminalKeys
+        if not TerminalKeys.available():
+            raise AopiError("nothing moves on a robot until the operator arms it, and stdin is "
+                            "not a terminal to press Enter in: run this in a terminal, or pass "
+                            "--arm now to arm it from the command line")
+    if mode == "deadman" and not (getattr(args, "joystick", None) or getattr(args, "keyboard", False)):
+        raise AopiError("--arm deadman needs the pad: add --joystick [PATH|NAME] (or --keyboard)")
+    return mode
+
+
+def open_console(mode: str) -> Any:
+    """The operator's keys (Enter arms, space stops) for ``--arm key``, else None."""
+    if mode != "key":
+        return None
+    from aopi_hw.teleop.keyboard import TerminalKeys
+    return TerminalKeys(name="console")
+
+
+ARM_KEYS_HELP = "[Enter] arm  [q] quit"
+RUN_KEYS_HELP = "space=STOP"
+
+
+def arm_session(session: Any, i: int = 0, *, goal: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                rearm: bool = False) -> bool:
+    """Hold the robot at zero until the operator presses Enter (True) or quits (False)."""
+    from aopi_hw.arming import hold_until_armed
+    from aopi_hw.teleop.status_line import StatusLine
+    what = "re-arm (a new execution)" if rearm else (
+        "arm" if i == 0 else f"arm episode {i + 1} (robot at its start pose?)")
+    status = StatusLine(sys.stderr, banner="NOT ARMED", keys=f"[Enter] {what} [q] quit")
+    try:
+        return hold_until_armed(session.driver, session.clock, session.keys, goal,
+                                on_status=status, on_refused=status.message,
+                                clear_faults=rearm)
+    finally:
+        status.finish()
 
 
 def _log_name(args: argparse.Namespace, i: int) -> str | None:

@@ -73,6 +73,8 @@ def run(args: argparse.Namespace) -> int:
     if person and args.sim and not args.realtime:
         raise AopiError("a person drives in real time: add --realtime to --sim")
     goals = goals_for(args)
+    if person and getattr(args, "arm", None) is None:
+        args.arm = "deadman"      # a person's demonstration is armed by the pad's deadman
     sessions = session_factory(args, demo_session_seed(args.seed, 0))
     pad = None
     if person:  # open the pad first: a missing pad must not leave a new dataset behind
@@ -100,15 +102,19 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, pad: Any
                 source = make_source(args, session, i, pad)
                 teacher = "synthetic" if args.synthetic else "human"
                 status = None
+                recorder: list[Any] = [None]
                 if person:
                     from aopi_hw.teleop.status_line import StatusLine
-                    status = StatusLine(sys.stderr)
+                    status = StatusLine(sys.stderr, points=lambda: (
+                        recorder[0].n_points if recorder[0] is not None else 0),
+                        keys="deadman=drive start=rec")
                 try:
                     ep = run_episode(
                         session, source, tuple(goal), dataset=ds, teacher=teacher,
                         rules=TELEOP_RULES if person else TEACH_RULES,
                         meta={"seed": args.seed, "index": i}, on_status=status,
                         on_loop=lambda loop: current.__setitem__(0, loop),
+                        on_recorder=lambda r: recorder.__setitem__(0, r),
                         record_if=(lambda rec: bool((rec.extra or {}).get("recording")))
                         if person else None)
                 finally:
@@ -117,10 +123,12 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, pad: Any
                         status.finish()
             results.append(ep)
             if not args.json:
-                print(f"demo {i + 1}/{len(goals)}: run {ep.run_id} {ep.status}, "
-                      f"{ep.result.ticks} points, goal ({goal[0]:.2f}, {goal[1]:.2f}, {goal[2]:.2f}), "
-                      f"e_xy {ep.position_error_m:.3f} m, e_theta {ep.heading_error_rad:.3f} rad "
-                      f"[{ep.result.reason}]")
+                stored = ep.points_stored or 0
+                note = "" if ep.status == "complete" or not stored else " (not in D)"
+                print(f"demo {i + 1}/{len(goals)}: run {ep.run_id} {ep.status} "
+                      f"[{ep.result.reason}], {stored} points stored{note}")
+                print(f"  goal ({goal[0]:.2f}, {goal[1]:.2f}, {goal[2]:.2f}): "
+                      f"e_xy {ep.position_error_m:.3f} m, e_theta {ep.heading_error_rad:.3f} rad")
             if ep.end.reason is EndReason.STOP_REQUESTED:
                 break
     if args.json:

@@ -48,7 +48,7 @@ from aopi_hw.teleop.devices import DeviceLost, InputEvent
 
 log = logging.getLogger(__name__)
 
-__all__ = ["KeyboardDevice", "KEY_AXIS_YAW", "KEY_AXIS_LINEAR", "KEY_BUTTONS"]
+__all__ = ["KeyboardDevice", "KEY_AXIS_YAW", "KEY_AXIS_LINEAR", "KEY_BUTTONS", "TerminalKeys"]
 
 KEY_AXIS_YAW, KEY_AXIS_LINEAR = 0, 1
 KEY_BUTTONS = {"deadman": 0, "turbo": 1, "start": 2, "save": 3, "discard": 4, "abort": 5}
@@ -88,6 +88,89 @@ def _tokenise(buf: str) -> tuple[list[str], str]:
     return out, ""
 
 
+class TerminalKeys:
+    """Keys typed on a terminal descriptor, read without blocking: the one seam to the
+    terminal for the keyboard pad and the run's arm/stop keys.
+
+    The descriptor (default stdin) is put in cbreak mode when it is a tty (and
+    ``configure_tty``), and restored on :meth:`close` (also registered with ``atexit``).
+    :meth:`read` returns the key tokens typed since the last call (arrows as ``up`` ...);
+    end of file or a read error raises :class:`~aopi_hw.teleop.devices.DeviceLost`.
+    """
+
+    def __init__(self, fd: int | None = None, *, configure_tty: bool = True,
+                 name: str = "keyboard") -> None:
+        self.fd: int | None = sys.stdin.fileno() if fd is None else fd
+        self.name = name
+        self._saved_tty: Any = None
+        self._tail = ""
+        self._lost: DeviceLost | None = None
+        if configure_tty and os.isatty(self.fd):
+            import termios
+            import tty
+            self._saved_tty = termios.tcgetattr(self.fd)
+            tty.setcbreak(self.fd)
+            atexit.register(self.close)
+            log.info("%s: terminal in cbreak mode (restored on exit)", name)
+
+    @staticmethod
+    def available(fd: int | None = None) -> bool:
+        """Whether ``fd`` (default stdin) is a terminal a person can type in."""
+        try:
+            return os.isatty(sys.stdin.fileno() if fd is None else fd)
+        except (OSError, ValueError):
+            return False
+
+    def _lose(self, why: str, exc: BaseException | None = None) -> DeviceLost:
+        self._lost = DeviceLost(f"{self.name} lost: {why}")
+        if exc is not None:
+            self._lost.__cause__ = exc
+        log.warning("%s", self._lost)
+        self.close()
+        return self._lost
+
+    def _read_available(self) -> str:
+        if self._lost is not None:
+            raise self._lost
+        if self.fd is None:
+            raise DeviceLost(f"{self.name} is closed")
+        chunks: list[bytes] = []
+        for _ in range(64):
+            try:
+                ready, _, _ = select.select([self.fd], [], [], 0)
+            except (OSError, ValueError) as exc:
+                raise self._lose(str(exc), exc) from exc
+            if not ready:
+                break
+            try:
+                data = os.read(self.fd, 1024)
+            except BlockingIOError:
+                break
+            except OSError as exc:
+                raise self._lose(str(exc), exc) from exc
+            if not data:
+                raise self._lose("end of input")
+            chunks.append(data)
+        return b"".join(chunks).decode("utf-8", errors="ignore")
+
+    def read(self) -> list[str]:
+        """The key tokens typed since the last read (never blocks)."""
+        tokens, self._tail = _tokenise(self._tail + self._read_available())
+        return tokens
+
+    def close(self) -> None:
+        """Restore the terminal (idempotent). The descriptor itself is not closed."""
+        if self._saved_tty is not None and self.fd is not None:
+            import termios
+            try:
+                termios.tcsetattr(self.fd, termios.TCSADRAIN, self._saved_tty)
+            except (OSError, termios.error):
+                log.debug("could not restore the terminal", exc_info=True)
+            self._saved_tty = None
+            atexit.unregister(self.close)
+        self.fd = None
+
+
 class KeyboardDevice:
     """Keys of the terminal on ``fd`` (default stdin) as a virtual pad (module docstring).
 
@@ -105,57 +188,16 @@ class KeyboardDevice:
         if not (hold_s > 0 and first_hold_s >= hold_s):
             raise ValueError(f"need 0 < hold_s <= first_hold_s, got {hold_s}, {first_hold_s}")
         self._clock = clock
-        self._fd: int | None = sys.stdin.fileno() if fd is None else fd
+        self._keys = TerminalKeys(fd, configure_tty=configure_tty)
         self.path: str | None = None
         self.name = "keyboard"
         self.first_hold_s, self.hold_s = float(first_hold_s), float(hold_s)
-        self._saved_tty: Any = None
-        if configure_tty and os.isatty(self._fd):
-            import termios
-            import tty
-            self._saved_tty = termios.tcgetattr(self._fd)
-            tty.setcbreak(self._fd)
-            atexit.register(self.close)
-            log.info("keyboard teleop: terminal in cbreak mode (restored on exit)")
-        self._tail = ""
         self._key: str | None = None
         self._deadline_s = 0.0
         self._axes = [0.0, 0.0]             # yaw, linear
         self._deadman = False
         self._turbo = False
-        self._lost: DeviceLost | None = None
         self.last_alive_s: float | None = clock.now()
-
-    # --- reading ---------------------------------------------------------------------------
-
-    def _read_available(self) -> str:
-        assert self._fd is not None
-        chunks: list[bytes] = []
-        for _ in range(64):
-            try:
-                ready, _, _ = select.select([self._fd], [], [], 0)
-            except (OSError, ValueError) as exc:
-                raise self._lose(str(exc), exc) from exc
-            if not ready:
-                break
-            try:
-                data = os.read(self._fd, 1024)
-            except BlockingIOError:
-                break
-            except OSError as exc:
-                raise self._lose(str(exc), exc) from exc
-            if not data:
-                raise self._lose("end of input")
-            chunks.append(data)
-        return b"".join(chunks).decode("utf-8", errors="ignore")
-
-    def _lose(self, why: str, exc: BaseException | None = None) -> DeviceLost:
-        self._lost = DeviceLost(f"keyboard lost: {why}")
-        if exc is not None:
-            self._lost.__cause__ = exc
-        log.warning("%s", self._lost)
-        self.close()
-        return self._lost
 
     # --- state -> events -------------------------------------------------------------------
 
@@ -174,14 +216,9 @@ class KeyboardDevice:
 
     def poll(self) -> list[InputEvent]:
         """Read the keys typed since the last poll and expire a key whose repeats stopped."""
-        if self._lost is not None:
-            raise self._lost
-        if self._fd is None:
-            raise DeviceLost("keyboard is closed")
-        text = self._read_available()
+        tokens = self._keys.read()
         now = self._clock.now()
         self.last_alive_s = now
-        tokens, self._tail = _tokenise(self._tail + text)
         out: list[InputEvent] = []
         for tok in tokens:
             if tok in _MOTION:
@@ -203,15 +240,7 @@ class KeyboardDevice:
 
     def close(self) -> None:
         """Restore the terminal (idempotent). The descriptor itself is not closed."""
-        if self._saved_tty is not None and self._fd is not None:
-            import termios
-            try:
-                termios.tcsetattr(self._fd, termios.TCSADRAIN, self._saved_tty)
-            except (OSError, termios.error):
-                log.debug("could not restore the terminal", exc_info=True)
-            self._saved_tty = None
-            atexit.unregister(self.close)
-        self._fd = None
+        self._keys.close()
 
     def __enter__(self) -> "KeyboardDevice":
         return self
