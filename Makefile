@@ -3,14 +3,16 @@ PYTHON ?= python3
 VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
+# what make installs: the robot stack plus every extra the demo, the tests and lint use
+EXTRAS := advise,experiment,test,lint
 
-.PHONY: demo test bench fuzz clean venv
+.PHONY: demo test lint bench fuzz clean venv
 
 venv: $(STAMP)
 
 $(STAMP): pyproject.toml constraints.txt
 	test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[test]"
+	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[$(EXTRAS)]"
 	touch $(STAMP)
 
 demo: $(STAMP)
@@ -21,6 +23,12 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# layering contracts (import-linter), style (ruff) and types (mypy: strict for rmp_can)
+lint: $(STAMP)
+	$(VENV)/bin/lint-imports
+	$(VENV)/bin/ruff check rmp_can virtual_rmp aopi_hw tools tests
+	$(VENV)/bin/mypy
 
 # BENCH_LOOP_S: real-time loop run length (the figures in the README are from 600 s)
 BENCH_LOOP_S ?= 60

@@ -106,7 +106,9 @@ def test_source_exception_stops_the_robot(driver, clock):
         return SourceAction(0.2, 0.0)
     res = make(driver, clock, Scripted(boom)).run()
     assert res.reason == "source_error:RuntimeError"
-    assert driver.sent[-1][1:] == (0.0, 0.0) or driver.cmd == (0.0, 0.0)
+    # the failing tick itself commands zero (not a ramp), and the run ends on it
+    assert len(driver.sent) == 4 and driver.sent[3][1:] == (0.0, 0.0)
+    assert driver.sent[2][1] > 0.0
 
 
 def test_stop_request_sends_zero_then_ends(driver, clock):
