@@ -23,6 +23,14 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
+#: Optional dependencies -> the extra that installs them (pip install 'aopi-hw[EXTRA]').
+EXTRAS: dict[str, str] = {
+    "textual": "advise", "rich": "advise",
+    "matplotlib": "experiment", "joblib": "experiment", "tqdm": "experiment",
+    "evdev": "evdev",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     return framework.build_parser(
         "aopi", "A-OPI on a Segway RMP: demonstrations, policy runs, advice.", SUBCOMMANDS)
@@ -32,7 +40,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from aopi_hw.errors import AopiError
     from rmp_can.errors import RMPError
 
-    return framework.run_cli(build_parser(), argv, (AopiError, RMPError))
+    return framework.run_cli(build_parser(), argv, (AopiError, RMPError), extras=EXTRAS)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -129,6 +129,10 @@ def execute(seeds: list[int], cfg: Any, out: Path, jobs: int, progress: bool = T
 
 
 def run(args: argparse.Namespace) -> int:
+    # the extra's modules first: a missing one is reported before anything is written
+    import joblib  # noqa: F401
+    import tqdm  # noqa: F401
+
     from aopi_hw.experiment.report import machine, write_outputs
 
     if args.jobs == 0:

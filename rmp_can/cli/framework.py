@@ -38,13 +38,25 @@ def build_parser(prog: str, description: str, subcommands: Mapping[str, str]
         try:
             importlib.import_module(module).add_parser(sub)
         except ImportError as exc:  # a subcommand whose optional dependency is missing
-            p = sub.add_parser(name, help=f"(unavailable: {exc})")
+            p = sub.add_parser(name, help=f"(unavailable: {exc}; see the extras in the README)")
             p.set_defaults(_unavailable=str(exc))
     return parser
 
 
+def missing_extra(exc: ImportError, extras: Mapping[str, str], dist: str) -> str | None:
+    """The one-line advice for an optional dependency that is not installed: which extra of
+    ``dist`` brings it (``extras``: top-level module -> extra name), or None."""
+    name = (getattr(exc, "name", None) or "").split(".")[0]
+    extra = extras.get(name)
+    if extra is None:
+        return None
+    return (f"needs the optional '{extra}' dependencies (module {name} is not installed): "
+            f"pip install '{dist}[{extra}]'")
+
+
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
-            errors: tuple[type[BaseException], ...]) -> int:
+            errors: tuple[type[BaseException], ...], *,
+            extras: Mapping[str, str] | None = None, dist: str = "aopi-hw") -> int:
     args = parser.parse_args(argv)
     logging.basicConfig(level=(logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)],
                         format="%(levelname)s %(name)s: %(message)s")
@@ -54,6 +66,12 @@ def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
         return 2
     try:
         return int(args.func(args) or 0)
+    except ImportError as exc:
+        advice = missing_extra(exc, extras or {}, dist)
+        if advice is None:
+            raise
+        print(f"{where}: {advice}", file=sys.stderr)
+        return 2
     except errors as exc:
         print(f"{where}: error: {exc}", file=sys.stderr)
         return 1
