@@ -136,7 +136,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
         if recorder is None or (record_if is not None and not record_if(rec)):
             return
         action = rec.measured if demo else rec.source_action
-        extra = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
+        extra: dict[str, Any] = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
                  "safety": rec.safety_reason, "stale": rec.stale}
         if rec.extra:
             extra.update(rec.extra)

@@ -81,12 +81,23 @@ class ActionSource(Protocol):
 class LoopState(RobotState, Protocol):
     """What the loop reads of a robot state (:class:`rmp_can.status.RMPState`)."""
 
-    t_s: float | None
-    x_m: float
-    y_m: float
-    theta_rad: float
-    left_wheel_mps: float
-    right_wheel_mps: float
+    @property
+    def t_s(self) -> float | None: ...
+
+    @property
+    def x_m(self) -> float: ...
+
+    @property
+    def y_m(self) -> float: ...
+
+    @property
+    def theta_rad(self) -> float: ...
+
+    @property
+    def left_wheel_mps(self) -> float: ...
+
+    @property
+    def right_wheel_mps(self) -> float: ...
 
 
 class Driver(Protocol):

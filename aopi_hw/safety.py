@@ -59,9 +59,14 @@ class SafetyStop:
 class RobotState(Protocol):
     """What the safety layer reads of a robot state (:class:`rmp_can.status.RMPState`)."""
 
-    motors_enabled: bool
-    estop_open: bool
-    sensor_faults: tuple[Any, ...]
+    @property
+    def motors_enabled(self) -> bool: ...
+
+    @property
+    def estop_open(self) -> bool: ...
+
+    @property
+    def sensor_faults(self) -> tuple[Any, ...]: ...
 
     def is_stale(self, now_s: float) -> bool: ...
 

@@ -15,15 +15,41 @@ import itertools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
-from rmp_can.clock import MonotonicClock
+from aopi_hw.loop import Driver
+
+from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 
+if TYPE_CHECKING:
+    from virtual_rmp.node import VirtualRMP
+
 Pose = tuple[float, float, float]
 _sim_channels = itertools.count()
+
+
+class Steppable(Protocol):
+    """What the lockstep clock drives: the emulator's time line."""
+
+    @property
+    def now_s(self) -> float: ...
+
+    def step(self, until_s: float) -> Any: ...
+
+
+class SessionDriver(Driver, Protocol):
+    """The driver a session holds: the loop's :class:`~aopi_hw.loop.Driver` plus what the
+    commands use between runs (:class:`rmp_can.driver.RMPDriver` is the implementation)."""
+
+    def reset_integrators(self, mask: int = ..., *, software_fallback: bool = ...,
+                          settle_s: float = ...) -> object: ...
+
+    def clear_faults(self) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class LockstepClock:
@@ -32,7 +58,7 @@ class LockstepClock:
     in simulation; real-time figures come from the benchmarks). The emulator integrates in
     whole 1 ms steps, so the clock keeps its own time and never runs behind a deadline."""
 
-    def __init__(self, node: Any) -> None:
+    def __init__(self, node: Steppable) -> None:
         self.node = node
         self.t = float(node.now_s)
 
@@ -49,13 +75,13 @@ class LockstepClock:
 class Session:
     """What an episode needs; close it (or use ``with``) to release buses and threads."""
 
-    driver: Any
-    clock: Any
+    driver: SessionDriver
+    clock: Clock
     model: str
     simulated: bool
     lockstep: bool
     ground_truth: Callable[[], Pose] | None = None
-    node: Any = None
+    node: VirtualRMP | None = None
     limits: MotionLimits = field(default_factory=MotionLimits)
     #: the operator's console keys (arming, the stop key) on an armed robot; None in sim
     keys: Any = None
@@ -116,7 +142,7 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
         far = can.Bus(interface="virtual", channel=chan, receive_own_messages=False)
         near = can.Bus(interface="virtual", channel=chan, receive_own_messages=False)
         node = VirtualRMP(far, profile=model, seed=seed, mode=mode, faults=faults, **node_kwargs)
-        clock = MonotonicClock(spin_s=0.001)
+        clock: Clock = MonotonicClock(spin_s=0.001)
         runner = RealTimeRunner(node)
         tapped = _tap(near, can_log)
         driver = RMPDriver(tapped, profile=model, clock=clock, limits=limits,
