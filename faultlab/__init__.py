@@ -15,9 +15,24 @@ outcome), :mod:`~faultlab.lockstep` and :mod:`~faultlab.pty` (the rigs),
 
 from faultlab.campaign import run_scenario, scenario_names
 from faultlab.records import (
-    DATA_AGE_SLACK_S, ONSET_S, PTY_ONSET_S, STALE_AFTER_S, Outcome, Result,
+    DATA_AGE_SLACK_S,
+    ONSET_S,
+    PTY_ONSET_S,
+    STALE_AFTER_S,
+    Outcome,
+    Result,
 )
 from faultlab.scenarios import lockstep_specs, pty_specs
 
-__all__ = ["DATA_AGE_SLACK_S", "ONSET_S", "Outcome", "PTY_ONSET_S", "Result", "STALE_AFTER_S",
-           "lockstep_specs", "pty_specs", "run_scenario", "scenario_names"]
+__all__ = [
+    "DATA_AGE_SLACK_S",
+    "ONSET_S",
+    "PTY_ONSET_S",
+    "STALE_AFTER_S",
+    "Outcome",
+    "Result",
+    "lockstep_specs",
+    "pty_specs",
+    "run_scenario",
+    "scenario_names",
+]

@@ -21,9 +21,17 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
+
 from faultlab.records import (
-    DATA_AGE_SLACK_S, REST_V_MPS, REST_W_RADPS, STALE_AFTER_S, STATUS_PERIOD_S, Outcome,
-    Received, Result, Sent,
+    DATA_AGE_SLACK_S,
+    REST_V_MPS,
+    REST_W_RADPS,
+    STALE_AFTER_S,
+    STATUS_PERIOD_S,
+    Outcome,
+    Received,
+    Result,
+    Sent,
 )
 
 #: A run that reached its goal ends within this distance of it (odometry or ground truth).

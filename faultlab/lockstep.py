@@ -19,15 +19,34 @@ from typing import Any
 
 from aopi_hw.dataset import Dataset
 from aopi_hw.episode import run_episode
-from aopi_hw.loop import ControlLoop, SourceAction, TerminationRules, TickInput, TickRecord
+from aopi_hw.loop import (
+    ControlLoop,
+    SourceAction,
+    TerminationRules,
+    TickInput,
+    TickRecord,
+)
 from aopi_hw.session import LockstepClock, Session
 from aopi_hw.sources import SyntheticTeacher
 from faultlab.judge import (
-    assess, first_forced_zero, judge_commands, judge_stop, rest_after, stale_latencies,
+    assess,
+    first_forced_zero,
+    judge_commands,
+    judge_stop,
+    rest_after,
+    stale_latencies,
 )
 from faultlab.records import (
-    GOAL, ONSET_S, RULES, STALE_AFTER_S, STATUS_PERIOD_S, Outcome, Received, Result,
-    WitnessDriver, capture_logs,
+    GOAL,
+    ONSET_S,
+    RULES,
+    STALE_AFTER_S,
+    STATUS_PERIOD_S,
+    Outcome,
+    Received,
+    Result,
+    WitnessDriver,
+    capture_logs,
 )
 from faultlab.runrecord import record_latch, record_run
 from faultlab.scenarios import LockstepSpec

@@ -31,10 +31,25 @@ from aopi_hw.episode import EpisodeResult, run_episode
 from aopi_hw.loop import ControlLoop, SourceAction, TickInput, TickRecord
 from aopi_hw.session import Session
 from aopi_hw.sources import SyntheticTeacher
-from faultlab.judge import assess, first_forced_zero, judge_commands, judge_stop, rest_after
+from faultlab.judge import (
+    assess,
+    first_forced_zero,
+    judge_commands,
+    judge_stop,
+    rest_after,
+)
 from faultlab.records import (
-    DATA_AGE_SLACK_S, PTY_GOAL, PTY_ONSET_S, RULES, STALE_AFTER_S, Outcome, Received, Result,
-    Sent, WitnessDriver, capture_logs,
+    DATA_AGE_SLACK_S,
+    PTY_GOAL,
+    PTY_ONSET_S,
+    RULES,
+    STALE_AFTER_S,
+    Outcome,
+    Received,
+    Result,
+    Sent,
+    WitnessDriver,
+    capture_logs,
 )
 from faultlab.rt import VOID_GAP_S, promote_process, promote_thread, stream_gap_s
 from faultlab.runrecord import record_latch, record_run
@@ -329,7 +344,7 @@ def _actions(spec: PtySpec, emu: EmulatorProcess, relay: CableRelay
         elif what == "tamper":
             tamper = relay.tamper
             assert tamper is not None
-            acts.append((t, lambda d=arg[1]: tamper.begin(time.monotonic(), d)))
+            acts.append((t, lambda d=arg[1], tm=tamper: tm.begin(time.monotonic(), d)))
         else:
             raise ValueError(f"unknown pty action {what!r}")
     if spec.stall_s:

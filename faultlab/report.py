@@ -17,8 +17,8 @@ def _stopped(r: Result) -> str:
 def table(results: Sequence[Result]) -> str:
     """One row per scenario: the designed outcome and what happened, the robot-side
     timings, what the stack said and what the run's record says."""
-    rows = ["| fault | rig | expected | survived | violations | robot got 0 after | non-zero "
-            "after the stop | robot at rest after | latched | run record | reported as |",
+    rows = [("| fault | rig | expected | survived | violations | robot got 0 after | non-zero "
+             "after the stop | robot at rest after | latched | run record | reported as |"),
             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in results:
         latched = r.safety_fault or "—"

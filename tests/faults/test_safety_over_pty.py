@@ -13,14 +13,16 @@ when the fault began, and when each command arrived.
 Judged on those recorded timestamps, for every fault class: the first zero command within
 0.25 s of the onset (the stall: 0.4 s, its 0.3 s window + a tick), no non-zero command
 after it for the rest of the run and after it (an E-stop released 1 s later included: the
-robot stays stopped), one ``SAFETY STOP`` line naming the fault on stderr, and the run's
-record: the EpisodeResult says ``safety_stop`` with the latched fault, the dataset holds the
-run as ended by safety (``aborted`` until the dataset's status migration lands; never
-``complete``) and its last point's ``extra.safety`` names the fault.
+robot stays stopped), one ``*** SAFETY STOP: <fault>: <detail>`` line on stderr and exit
+status 3, and the run's record: the EpisodeResult says ``safety_stop`` with the latched
+fault, the dataset holds the run as ended by safety (``aborted`` until the dataset's status
+migration lands; never ``complete``) and its last point's ``extra.safety`` names the fault.
 
-Real time (marked ``realtime``). The robot thread runs SCHED_FIFO where permitted: a real
-robot has its own processor and never pauses because the host's machine is busy. A run in
-which the robot itself still paused (a gap in its own cycle times) is void and retried.
+The host runs as a script runs it on a robot: ``aopi run --arm now`` (on a real bus nothing
+moves until armed). Real time (marked ``realtime``): the robot thread runs SCHED_FIFO where
+permitted, since a real robot has its own processor and never pauses because the host's
+machine is busy; a run in which the robot itself still paused (a gap in its own cycle
+times before the onset) is void and retried.
 """
 
 from __future__ import annotations
@@ -41,10 +43,18 @@ from pathlib import Path
 
 import pytest
 
+from aopi_hw.cli.run import EXIT_SAFETY_STOP
 from rmp_can import codec, ids
 from rmp_can.messages import (
-    Attitude, BodyDisplacement, CommandEcho, CUStatus, Header, MotorTorque, Power,
-    WheelDisplacement, WheelSpeeds,
+    Attitude,
+    BodyDisplacement,
+    CommandEcho,
+    CUStatus,
+    Header,
+    MotorTorque,
+    Power,
+    WheelDisplacement,
+    WheelSpeeds,
 )
 from rmp_can.units import RMP200
 from rmp_can.usbframe import CHANNEL_A, CHANNEL_B, USBDeframer, build_rmp_packet
@@ -296,8 +306,8 @@ def _attempt(fc: FaultClass, demos: Path, workdir: Path) -> Attempt:
     try:
         proc = subprocess.run(
             [sys.executable, "-m", "aopi_hw.cli", "run", "-i", "rmp_usb", "-c", link,
-             "--goal", "2.5,-0.8,-0.5", "--dataset", str(dataset), "--json"],
-            capture_output=True, text=True, timeout=120, cwd=str(ROOT))
+             "--arm", "now", "--goal", "2.5,-0.8,-0.5", "--dataset", str(dataset), "--json"],
+            check=False, capture_output=True, text=True, timeout=120, cwd=str(ROOT))
         # the robot goes on after the host exited: the E-stop is released, and it listens
         done = time.monotonic()
         until = done + 1.5
@@ -330,7 +340,7 @@ def test_the_host_stops_and_stays_stopped(fc, demos, tmp_path):
             break
         voids.append(a.void)
     robot, proc = a.robot, a.proc
-    assert proc.returncode == 0, proc.stderr
+    assert proc.returncode == EXIT_SAFETY_STOP, proc.stderr
     onset = robot.onset_s
     assert onset is not None, "the host never drove the robot: no fault was started"
     before = [c for c in robot.commands if c.t_s < onset and c.config_id == 0]
@@ -349,10 +359,10 @@ def test_the_host_stops_and_stays_stopped(fc, demos, tmp_path):
     if fc.fault_s is not None:         # released: the robot listened on for >= 1 s after
         assert robot.released_s is not None
         assert robot.cycle_times[-1] >= robot.released_s + 1.0
-    # a clear one-line reason on stderr
-    lines = [ln for ln in proc.stderr.splitlines() if "SAFETY STOP" in ln]
+    # a clear one-line reason on stderr, printed loudly by `aopi run`
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("*** SAFETY STOP")]
     assert len(lines) == 1, proc.stderr
-    assert f"SAFETY STOP: {fc.safety_fault}" in lines[0] and fc.detail in lines[0], lines[0]
+    assert lines[0].startswith(f"*** SAFETY STOP: {fc.safety_fault}") and fc.detail in lines[0]
     # ... and in the run's record
     out = json.loads(proc.stdout)
     assert out["status"] == "safety_stop" and out["end_reason"] == "safety_stop"
