@@ -25,6 +25,8 @@ Behaviour:
 from __future__ import annotations
 
 import logging
+import os
+import select
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -191,14 +193,46 @@ class RMPUSBBus(can.BusABC):
         try:
             if timeout is not None and timeout != ser.write_timeout:
                 ser.write_timeout = timeout
-            written = ser.write(packet)  # POSIX pyserial writes straight to the fd; no
-            # flush(): tcdrain would block the control loop until the FTDI drained the URB
+            written = self._write(packet)  # no flush(): tcdrain would block the control
+            # loop until the FTDI drained the URB
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             raise can.CanOperationError(f"writing {self.channel!r} failed: {exc}") from exc
         if written is not None and written != len(packet):
             raise can.CanOperationError(
                 f"short write on {self.channel!r}: {written} of {len(packet)} bytes")
         self._counts.bytes_written += len(packet)
+
+    def _write(self, packet: bytes) -> int | None:
+        """Write ``packet``; the number of bytes the port took.
+
+        On a POSIX port this writes to the (non-blocking) descriptor itself and judges the
+        write by the bytes taken, never by the time it took: pyserial's ``write`` raises
+        "Write timeout" after a *complete* write when the thread was descheduled for longer
+        than ``write_timeout`` meanwhile, so on a loaded machine a command the robot did get
+        looked failed (the run ended ``transport_error``, the record missed it). Only a full
+        transmit buffer waits, up to ``write_timeout``. URL ports (``loop://`` ...) keep
+        pyserial's own write."""
+        ser = self._serial
+        try:
+            fd = ser.fileno()
+        except (AttributeError, NotImplementedError, ValueError, serial.SerialException):
+            return ser.write(packet)
+        view = memoryview(packet)
+        sent = 0
+        wait_s = ser.write_timeout if ser.write_timeout is not None else 0.1
+        deadline: float | None = None
+        while sent < len(packet):
+            try:
+                sent += os.write(fd, view[sent:])
+                continue
+            except (BlockingIOError, InterruptedError):
+                pass
+            now = time.monotonic()
+            if deadline is None:
+                deadline = now + wait_s
+            if now >= deadline or not select.select([], [fd], [], deadline - now)[1]:
+                break  # the buffer stayed full: a short write, reported by the caller
+        return sent
 
     # --- lifecycle ------------------------------------------------------------------------
 

@@ -201,3 +201,34 @@ def test_python_can_logger_records_frames_from_the_pty(pty_pair, tmp_path, cycle
     ids = {line.split()[2].split("#")[0] for line in lines if line.startswith("(")}
     assert {"400", "401", "402", "403", "404", "405", "406", "407", "680"} <= ids
     assert all(line.split()[1] == "A" for line in lines if line.startswith("("))
+
+
+def test_a_complete_write_is_not_a_failure_however_long_it_took(pty_pair, monkeypatch):
+    """Regression (fault campaign, on a loaded machine): pyserial's write raised "Write
+    timeout" after a complete write when the thread had been descheduled for longer than
+    the write timeout, so a command the robot did receive looked failed. Time here jumps
+    0.5 s at every look (pyserial's Timeout clock): the packet is still sent, once."""
+    import serial.serialutil
+
+    t = [0.0]
+
+    def jumpy() -> float:
+        t[0] += 0.5
+        return t[0]
+    monkeypatch.setattr(serial.serialutil.Timeout, "TIME", staticmethod(jumpy))
+    master, path = pty_pair
+    with RMPUSBBus(path) as bus:
+        bus.send(can.Message(arbitration_id=0x413, data=bytes(8), is_extended_id=False))
+        assert read_exactly(master, 18) == bytes.fromhex(
+            "F0 55 00 00 00 00 04 13 00 00 00 00 00 00 00 00 00 A3")
+        assert bus.stats.bytes_written == 18
+
+
+def test_a_full_transmit_buffer_is_a_short_write(pty_pair):
+    """Nobody drains the port: the write waits at most write_timeout, then says so."""
+    _master, path = pty_pair
+    with RMPUSBBus(path, write_timeout_s=0.01) as bus:
+        msg = can.Message(arbitration_id=0x413, data=bytes(8), is_extended_id=False)
+        with pytest.raises(can.CanOperationError, match="short write|failed"):
+            for _ in range(100_000):       # fill the pty until it refuses
+                bus.send(msg)
