@@ -138,10 +138,12 @@ def classify(result: Result) -> str:
     """What the run did, as an :class:`Outcome` value ("other" if none fits)."""
     st = result.run_status
     reasons = result.run_reason
+    # the link gone: the host sees the port fail, or (if the silence comes first) stale data
+    if len(st) == 2 and reasons[0].startswith(("transport_error", "safety_stop:stale_state")) \
+            and st[1] == "complete":
+        return Outcome.RERUN.value
     if st and st[-1] == "safety_stop":
         return Outcome.SAFETY_STOP.value
-    if len(st) == 2 and reasons[0].startswith("transport_error") and st[1] == "complete":
-        return Outcome.RERUN.value
     if st == ["complete"]:
         return Outcome.GOAL.value
     if st == ["aborted"]:

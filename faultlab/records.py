@@ -120,6 +120,8 @@ class Result:
     data_lost: int = 0
     #: real-time attempts voided because the robot's side itself paused (faultlab.rt)
     rig_voids: list[str] = field(default_factory=list)
+    robot_lag_s: float | None = None      # how far the robot's side fell behind its clock
+    link_lag_s: float | None = None       # how late the link delivered the robot's bytes
     wall_s: float = 0.0
     error: str | None = None
 
@@ -170,12 +172,20 @@ class WitnessDriver:
     def __init__(self, driver: Any, clock: Any) -> None:
         self.inner, self.clock = driver, clock
         self.sent: list[Sent] = []
+        #: (time after the poll, bytes the port had read): where the port counts them
+        self.reads: list[tuple[float, int]] = []
+        stats = getattr(driver.buses[0], "stats", None) if hasattr(driver, "buses") else None
+        self._port_stats = stats if hasattr(stats, "bytes_read") else None
+        self._bus = driver.buses[0] if self._port_stats is not None else None
 
     def __getattr__(self, name: str) -> Any:
         return getattr(self.inner, name)
 
     def poll(self) -> Any:
-        return self.inner.poll()
+        st = self.inner.poll()
+        if self._bus is not None:
+            self.reads.append((self.clock.now(), self._bus.stats.bytes_read))
+        return st
 
     def _before(self) -> tuple[float, float, int | None, bool]:
         st = self.inner.state

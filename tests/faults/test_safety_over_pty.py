@@ -18,11 +18,14 @@ status 3, and the run's record: the EpisodeResult says ``safety_stop`` with the 
 fault, the dataset holds the run as ended by safety (``aborted`` until the dataset's status
 migration lands; never ``complete``) and its last point's ``extra.safety`` names the fault.
 
-The host runs as a script runs it on a robot: ``aopi run --arm now`` (on a real bus nothing
-moves until armed). Real time (marked ``realtime``): the robot thread runs SCHED_FIFO where
-permitted, since a real robot has its own processor and never pauses because the host's
-machine is busy; a run in which the robot itself still paused (a gap in its own cycle
-times before the onset) is void and retried.
+The host runs as a script runs it on a robot: ``aopi run --arm now --rt`` (on a real bus
+nothing moves until armed; ``--rt`` asks for SCHED_FIFO, mlockall and a frozen GC, each
+applied or refused, never fatal: the 0.25 s windows are a real-time property, and on this
+shared 2-core machine an unprivileged host's ticks wake up to 200 ms late under load).
+Real time (marked ``realtime``): the robot thread runs SCHED_FIFO where permitted, since a
+real robot has its own processor and never pauses because the host's machine is busy; a
+run in which the robot itself still fell behind its own clock before the onset
+(``faultlab.rt.stream_lag_s`` on its recorded cycle times) is void and retried.
 """
 
 from __future__ import annotations
@@ -44,6 +47,7 @@ from pathlib import Path
 import pytest
 
 from aopi_hw.cli.run import EXIT_SAFETY_STOP
+from faultlab.rt import VOID_LAG_S, stream_lag_s
 from rmp_can import codec, ids
 from rmp_can.messages import (
     Attitude,
@@ -66,7 +70,6 @@ PERIOD_S = 0.01                    # one status cycle per servo frame
 FAULT_AFTER_MOTION_S = 1.5
 WINDOW_S = 0.25
 STALL_WINDOW_S = 0.4
-VOID_GAP_S = 0.05                  # a pause of the robot's own stream voids the run
 ATTEMPTS = 3
 MOTORS_ENABLED, BALANCE_MODE, ESTOP_BITS = 0x0080, 0x0100, 0x0202
 TRACK_M = RMP200.track_m
@@ -90,6 +93,7 @@ class HandRobot:
     fault_s: float | None = None
     commands: list[Arrival] = field(default_factory=list)
     cycle_times: list[float] = field(default_factory=list)
+    stream: list[tuple[float, int]] = field(default_factory=list)   # (sent, servo counter)
     onset_s: float | None = None
     released_s: float | None = None
 
@@ -246,6 +250,7 @@ class HandRobot:
         except OSError:
             pass                              # nobody reads: the host is gone
         self.cycle_times.append(now)
+        self.stream.append((now, self.servo))
 
     # --- what the robot saw -------------------------------------------------------------
 
@@ -306,7 +311,7 @@ def _attempt(fc: FaultClass, demos: Path, workdir: Path) -> Attempt:
     try:
         proc = subprocess.run(
             [sys.executable, "-m", "aopi_hw.cli", "run", "-i", "rmp_usb", "-c", link,
-             "--arm", "now", "--goal", "2.5,-0.8,-0.5", "--dataset", str(dataset), "--json"],
+             "--arm", "now", "--rt", "--goal", "2.5,-0.8,-0.5", "--dataset", str(dataset), "--json"],
             check=False, capture_output=True, text=True, timeout=120, cwd=str(ROOT))
         # the robot goes on after the host exited: the E-stop is released, and it listens
         done = time.monotonic()
@@ -318,12 +323,11 @@ def _attempt(fc: FaultClass, demos: Path, workdir: Path) -> Attempt:
     finally:
         robot.stop()
     void = None
-    end = robot.onset_s if robot.onset_s is not None else math.inf
-    prev = None
-    for t in robot.cycle_times:
-        if prev is not None and t <= end and t - prev > VOID_GAP_S:
-            void = f"the robot's own stream paused {1e3 * (t - prev):.0f} ms before the onset"
-        prev = t
+    if robot.cycle_times:
+        end = robot.onset_s if robot.onset_s is not None else robot.cycle_times[-1]
+        lag = stream_lag_s(robot.stream, robot.cycle_times[0], end)
+        if lag > VOID_LAG_S:
+            void = f"the robot fell {1e3 * lag:.0f} ms behind its own clock before the onset"
     return Attempt(robot, proc, void, dataset)
 
 
