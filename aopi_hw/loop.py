@@ -355,17 +355,22 @@ class ControlLoop:
         stop = self._stop_reason or (f"source:{act.stop_reason}" if act.stop_reason else None)
         # the source (or the poll) may have taken long: judge the state again at the moment
         # of sending, so a stall of this process never lets a command computed from stale
-        # state reach the robot. That tick commands zero; it does not latch (the robot's
-        # data was fresh when read; the next tick reads the frames that queued meanwhile).
+        # state reach the robot. After a stall (the tick took longer than a period) that
+        # tick commands zero and does not latch (the robot's data was fresh when read; the
+        # next tick reads the frames that queued meanwhile). In an ordinary tick the data
+        # simply aged past the limit: they are stale, which latches as it would at wake.
         send_s = clock.now()
         stale = cond.stale
         if stop is None and cond.fault is None and send_s > wake \
                 and state.is_stale(send_s):
             stale = True          # what the record says: the state was stale when sent
             self.health.stale_ticks += 1
-            stop = f"host_stall:{1e3 * (send_s - wake):.0f}ms"
-            self._warn(send_s, "the tick took %.0f ms: the state went stale before sending; "
-                       "commanding zero this tick", 1e3 * (send_s - wake))
+            if send_s - wake > period:
+                stop = f"host_stall:{1e3 * (send_s - wake):.0f}ms"
+                self._warn(send_s, "the tick took %.0f ms: the state went stale before "
+                           "sending; commanding zero this tick", 1e3 * (send_s - wake))
+            else:
+                cond = RobotCondition.from_state(state, send_s)
         dt = period if self._last_send_s is None else wake - self._last_send_s
         was_latched = self.safety.latched
         decision = self.safety.filter(act.linear_mps, act.yaw_rate_radps, cond, stop, dt,

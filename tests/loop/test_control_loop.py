@@ -168,3 +168,26 @@ def test_a_tick_that_went_stale_while_it_worked_is_recorded_stale(driver, clock)
     assert rec[10].stale
     assert res.health["stale_ticks"] == sum(r.stale for r in rec) == 1
     assert res.reason == "timeout"         # not latched: the robot's data were fresh
+
+
+def test_data_that_age_past_the_limit_in_an_ordinary_tick_latch_at_once(driver, clock):
+    """Regression (fault campaign, pty): a state 95 ms old at wake and 105 ms old at sending,
+    after 10 ms of work, was taken for a stall of this process ("the tick took 10 ms"):
+    zero without a latch, and the stale stop came one tick later. The robot's data, not
+    this process, were late: that tick latches stale_state."""
+    orig = driver.poll
+
+    def aging_poll():
+        st = orig()
+        if driver.polls == 31:
+            driver.clock.advance(0.010)
+            st.t_s = driver.clock.now() - 0.010 - 0.095
+        return st
+    driver.poll = aging_poll
+    rec = []
+    res = make(driver, clock, Scripted(lambda t: SourceAction(0.3, 0.0)), on_tick=rec.append).run()
+    assert res.end.reason.value == "safety_stop" and res.end.detail.startswith("stale_state")
+    last = rec[-1]
+    assert last.index == 30 and last.stale and last.safety_reason == "stale_state"
+    assert last.commanded == (0.0, 0.0)
+    assert not any(r.safety_reason and "host_stall" in r.safety_reason for r in rec)
