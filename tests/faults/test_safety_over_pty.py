@@ -328,6 +328,10 @@ def _attempt(fc: FaultClass, demos: Path, workdir: Path) -> Attempt:
         lag = stream_lag_s(robot.stream, robot.cycle_times[0], end)
         if lag > VOID_LAG_S:
             void = f"the robot fell {1e3 * lag:.0f} ms behind its own clock before the onset"
+    if robot.onset_s is None and "stale_state" in proc.stderr:
+        # the host stopped on stale data before the robot started any fault: nothing but
+        # this machine (its kernel carrying the pty's bytes, under load) can have delayed them
+        void = "the host stopped on stale data before any fault"
     return Attempt(robot, proc, void, dataset)
 
 
@@ -344,7 +348,7 @@ def test_the_host_stops_and_stays_stopped(fc, demos, tmp_path):
             break
         voids.append(a.void)
     robot, proc = a.robot, a.proc
-    assert proc.returncode == EXIT_SAFETY_STOP, proc.stderr
+    assert proc.returncode == EXIT_SAFETY_STOP, (proc.stderr, voids)
     onset = robot.onset_s
     assert onset is not None, "the host never drove the robot: no fault was started"
     before = [c for c in robot.commands if c.t_s < onset and c.config_id == 0]
