@@ -47,6 +47,10 @@ DEFAULT_BAUDRATE = 460800
 #: Largest single blocking read slice; bounds how late a shutdown is noticed (s).
 DEFAULT_READ_TIMEOUT_S = 0.005
 _READ_CHUNK = 4096
+#: A read this large emptied a full tty line-discipline buffer (4 KB): more may be queued.
+_TTY_FULL = 4000
+_REFILL_WAIT_S = 0.005
+_MAX_BACKLOG = 1 << 16
 
 
 @dataclass
@@ -145,6 +149,8 @@ class RMPUSBBus(can.BusABC):
             waiting = ser.in_waiting
             if waiting:
                 data = ser.read(min(waiting, _READ_CHUNK))
+                if waiting >= _TTY_FULL:
+                    data += self._read_backlog()
             elif blocking:
                 data = ser.read(1)  # waits up to read_timeout_s
                 if data:
@@ -158,6 +164,30 @@ class RMPUSBBus(can.BusABC):
             raise can.CanOperationError(f"reading {self.channel!r} failed: {exc}") from exc
         if data:
             self._ingest(data)
+
+    def _read_backlog(self) -> bytes:
+        """The rest of a backlog, after a read that emptied a full tty buffer.
+
+        A tty hands its reader at most its line-discipline buffer (4 KB, about 12 status
+        cycles) at a time; the kernel refills it from what queued behind, shortly after the
+        read. So after a stall of the host (over ~120 ms) the first read holds only the
+        oldest frames, and a drain that stopped there would judge the robot by data 100 ms
+        old (a safety stop for stale data) while the newest frames wait in the kernel. Wait
+        up to :data:`_REFILL_WAIT_S` for each refill (only after such a read), at most
+        :data:`_MAX_BACKLOG` bytes."""
+        ser = self._serial
+        try:
+            fd = ser.fileno()
+        except (AttributeError, NotImplementedError, ValueError, serial.SerialException):
+            return b""
+        out = bytearray()
+        while len(out) < _MAX_BACKLOG:
+            ready, _, _ = select.select([fd], [], [], _REFILL_WAIT_S)
+            n = ser.in_waiting if ready else 0
+            if not n:
+                break
+            out += ser.read(min(n, _READ_CHUNK))
+        return bytes(out)
 
     def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
         if self._is_shutdown:

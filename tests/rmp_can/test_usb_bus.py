@@ -232,3 +232,65 @@ def test_a_full_transmit_buffer_is_a_short_write(pty_pair):
         with pytest.raises(can.CanOperationError, match="short write|failed"):
             for _ in range(100_000):       # fill the pty until it refuses
                 bus.send(msg)
+
+
+class TtyLikeSerial:
+    """A hand-written stand-in for a tty after a stall of its reader: ``backlog`` bytes are
+    queued, but the reader sees at most the line discipline's 4095 bytes at a time, and the
+    kernel refills that buffer only while the reader waits on the descriptor
+    (:meth:`waited`, called by the test's ``select``)."""
+
+    def __init__(self, backlog: bytes) -> None:
+        self.queued = bytearray(backlog)
+        self.visible = min(4095, len(self.queued))
+        self.write_timeout = 0.1
+
+    def waited(self) -> None:
+        self.visible = min(4095, len(self.queued))      # the kernel pushes the next piece
+
+    @property
+    def in_waiting(self) -> int:
+        return self.visible
+
+    def read(self, n: int) -> bytes:
+        n = min(n, self.visible)
+        out = bytes(self.queued[:n])
+        del self.queued[:n]
+        self.visible -= n
+        return out
+
+    def fileno(self) -> int:
+        return 99
+
+    def close(self) -> None:
+        pass
+
+
+def test_a_backlog_behind_a_full_tty_buffer_is_read_in_the_same_poll(pty_pair, cycle,
+                                                                     monkeypatch):
+    """Regression (fault campaign, pty): after a 200 ms stall of the host the tty held 4 KB
+    (the oldest ~12 cycles) and the rest waited in the kernel; the drain stopped at the
+    first 4 KB, so the host judged the robot by data 110 ms old and latched a stale stop
+    for its own pause. The whole backlog is read in one drain now, newest frame included."""
+    _master, path = pty_pair
+    frames = [f for k in range(60) for f in cycle(k + 1)]          # 0.6 s, ~19 KB with B
+    stream = b"".join(build_rmp_packet(i, d, CHANNEL_A) + build_rmp_packet(i, d, 0xBB)
+                      for i, d in frames)
+    tty = TtyLikeSerial(stream)
+
+    def waiting_select(r, w, x, timeout):
+        tty.waited()
+        return (r, [], [])
+    monkeypatch.setattr(usb_bus.select, "select", waiting_select)
+    with RMPUSBBus(path) as bus:
+        real = bus._serial
+        bus._serial = tty
+        try:
+            got = []
+            while (msg := bus.recv(0)) is not None:                # one non-blocking drain
+                got.append(msg)
+        finally:
+            bus._serial.close()
+            bus._serial = real
+    assert len(got) == len(frames)
+    assert bytes(got[-1].data) == frames[-1][1]
