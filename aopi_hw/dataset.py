@@ -687,46 +687,66 @@ class Dataset:
         return num[:, 0:3].copy(), num[:, 3:5].copy(), num[:, 5].astype(np.int64)
 
     # ------------------------------------------------------------------ export
-    def _table(self, name: str) -> tuple[list[str], list[tuple[Any, ...]]]:
-        cur = self._c.execute(f"SELECT * FROM {name}")  # name comes from a fixed list below
+    #: (table, SQL filter for one run) of the exported tables, in export order.
+    _EXPORT_TABLES: tuple[tuple[str, str], ...] = (
+        ("runs", "id = ?"),
+        ("points", "run_id = ?"),
+        ("advice", "run_id = ?"),
+        ("advice_points", "advice_id IN (SELECT id FROM advice WHERE run_id = ?)"),
+    )
+
+    def _table(self, name: str, where: str | None = None, run_id: int | None = None
+               ) -> tuple[list[str], list[tuple[Any, ...]]]:
+        # name and where come from the fixed _EXPORT_TABLES, never from a caller
+        if run_id is None:
+            cur = self._c.execute(f"SELECT * FROM {name}")
+        else:
+            cur = self._c.execute(f"SELECT * FROM {name} WHERE {where}", (int(run_id),))
         return [d[0] for d in cur.description], cur.fetchall()
 
-    _EXPORT_TABLES = ("runs", "points", "advice", "advice_points")
-
-    def export_npz(self, path: str | os.PathLike[str]) -> Path:
+    def export_npz(self, path: str | os.PathLike[str], *, run_id: int | None = None) -> Path:
         """Write every table plus D to ``path`` (.npz; loads with ``allow_pickle=False``).
 
         Keys are ``<table>.<column>`` (text columns as unicode arrays, NULL -> NaN or '') and
-        ``train.Z``, ``train.A``, ``train.groups``.
+        ``train.Z``, ``train.A``, ``train.groups``. With ``run_id``: only that run's rows
+        (its ``runs`` row, its points, its advice and their points) and no ``train.*`` keys.
         """
+        if run_id is not None:
+            self.run(run_id)
         arrays: dict[str, np.ndarray] = {}
-        for name in self._EXPORT_TABLES:
-            cols, rows = self._table(name)
+        for name, where in self._EXPORT_TABLES:
+            cols, rows = self._table(name, where, run_id)
             for j, col in enumerate(cols):
                 vals = [r[j] for r in rows]
                 if any(isinstance(v, str) for v in vals):
                     arrays[f"{name}.{col}"] = np.array(["" if v is None else v for v in vals], dtype=np.str_)
                 else:
                     arrays[f"{name}.{col}"] = np.array([np.nan if v is None else v for v in vals], dtype=float)
-        z, a, g = self.training_set()
-        arrays.update({"train.Z": z, "train.A": a, "train.groups": g})
+        if run_id is None:
+            z, a, g = self.training_set()
+            arrays.update({"train.Z": z, "train.A": a, "train.groups": g})
         out = Path(path)
         with open(out, "wb") as fh:
             np.savez(fh, **arrays)  # type: ignore[arg-type]
         return out
 
-    def export_csv(self, directory: str | os.PathLike[str]) -> list[Path]:
+    def export_csv(self, directory: str | os.PathLike[str], *, run_id: int | None = None) -> list[Path]:
         """Write ``runs.csv``, ``points.csv``, ``advice.csv``, ``advice_points.csv`` and
-        ``training_set.csv`` (z0, z1, z2, v_mps, w_radps, group) into ``directory``."""
+        ``training_set.csv`` (z0, z1, z2, v_mps, w_radps, group) into ``directory``.
+        With ``run_id``: the same files (same columns) holding only that run's rows, and no
+        ``training_set.csv``."""
+        if run_id is not None:
+            self.run(run_id)
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         written = []
-        for name in self._EXPORT_TABLES:
-            cols, rows = self._table(name)
+        for name, where in self._EXPORT_TABLES:
+            cols, rows = self._table(name, where, run_id)
             written.append(self._write_csv(d / f"{name}.csv", cols, rows))
-        z, a, g = self.training_set()
-        rows2 = [(*z[i].tolist(), *a[i].tolist(), int(g[i])) for i in range(len(g))]
-        written.append(self._write_csv(d / "training_set.csv", ["z0", "z1", "z2", "v_mps", "w_radps", "group"], rows2))
+        if run_id is None:
+            z, a, g = self.training_set()
+            rows2 = [(*z[i].tolist(), *a[i].tolist(), int(g[i])) for i in range(len(g))]
+            written.append(self._write_csv(d / "training_set.csv", ["z0", "z1", "z2", "v_mps", "w_radps", "group"], rows2))
         return written
 
     @staticmethod

@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -112,19 +114,33 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
-                record_if: Callable[[TickRecord], bool] | None = None) -> EpisodeResult:
+                record_if: Callable[[TickRecord], bool] | None = None,
+                on_tick: Callable[[TickRecord], None] | None = None) -> EpisodeResult:
     """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given.
-    ``record_if``: store only the ticks it accepts (teleop: from the pad's start button)."""
+    ``record_if``: store only the ticks it accepts (teleop: from the pad's start button).
+    ``on_tick``: called with every tick after it was recorded (a live path, a plot)."""
     kind = getattr(source, "kind", "execution")
     state = session.driver.poll()
     start = (float(state.x_m), float(state.y_m), float(state.theta_rad))
     recorder = None
     if dataset is not None:
+        meta = dict(meta or {})
+        # where the raw frames of this run are, and the clock time its t_s = 0 is at, so an
+        # export can put the raw CAN log on the run's time line
+        meta.setdefault("clock_start_s", float(session.clock.now()))
+        meta.setdefault("wall_start_s", time.time())
+        if getattr(session, "can_log", None):
+            meta.setdefault("can_log", os.path.abspath(session.can_log))
+            # lockstep logs carry the emulator's time line; every other log the wall clock
+            meta.setdefault("can_log_timebase", "clock" if getattr(session, "lockstep", False)
+                            else "wall")
         recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
-                                     start, session.model, meta=meta or {})
+                                     start, session.model, meta=meta)
     demo = kind == "demonstration"
 
-    def on_tick(rec: TickRecord) -> None:
+    def record(rec: TickRecord) -> None:
+        if on_tick is not None:
+            on_tick(rec)
         if recorder is None or (record_if is not None and not record_if(rec)):
             return
         action = rec.measured if demo else rec.source_action
@@ -138,7 +154,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                         rec.measured, extra)
 
     loop = ControlLoop(session.driver, source, goal, clock=session.clock, period_s=period_s,
-                       limits=limits, termination=rules, on_tick=on_tick, on_status=on_status,
+                       limits=limits, termination=rules, on_tick=record, on_status=on_status,
                        track_m=session.track_m)
     if on_loop is not None:
         on_loop(loop)

@@ -205,13 +205,17 @@ class Evaluation:
 def evaluate_policy(policy: Any, goals: np.ndarray, session_for: Callable[[int], Any], *,
                     dataset: Any = None, rules: TerminationRules = EXECUTION_RULES,
                     limits: Any = None, meta: dict[str, Any] | None = None,
-                    progress: Callable[[int, EpisodeResult], None] | None = None) -> Evaluation:
-    """Execute ``policy`` to each goal (a fresh session from ``session_for(i)`` per goal)."""
+                    progress: Callable[[int, EpisodeResult], None] | None = None,
+                    on_tick: Callable[[int, Any], None] | None = None) -> Evaluation:
+    """Execute ``policy`` to each goal (a fresh session from ``session_for(i)`` per goal).
+    ``on_tick(i, tick_record)``: every tick of execution ``i`` (e.g. to plot the paths)."""
     episodes = []
     for i, goal in enumerate(np.asarray(goals, dtype=float)):
         with session_for(i) as session:
             ep = run_episode(session, PolicySource(policy), tuple(goal), dataset=dataset,
                              teacher="policy", rules=rules, limits=limits,
+                             on_tick=None if on_tick is None else
+                             (lambda rec, i=i: on_tick(i, rec)),
                              meta={**(meta or {}), "purpose": "evaluation", "goal_index": i})
         episodes.append(ep)
         if progress is not None:

@@ -55,6 +55,8 @@ class Session:
     lockstep: bool
     ground_truth: Callable[[], Pose] | None = None
     node: Any = None
+    #: the raw CAN log this session writes (``--can-log``), recorded in each run's meta
+    can_log: str | None = None
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def close(self) -> None:
@@ -77,12 +79,13 @@ class Session:
         return get_profile(self.model).track_m
 
 
-def _tap(bus: Any, can_log: str | None) -> Any:
-    """``bus``, or ``bus`` with its raw traffic logged by python-can's ``can.Logger``."""
+def _tap(bus: Any, can_log: str | None, now: Callable[[], float] | None = None) -> Any:
+    """``bus``, or ``bus`` with its raw traffic logged by python-can's ``can.Logger``.
+    ``now`` stamps sent frames (lockstep: the emulator's time line, as received frames)."""
     if not can_log:
         return bus
     from rmp_can.tap import logging_bus
-    return logging_bus(bus, can_log)
+    return logging_bus(bus, can_log, now=now)
 
 
 def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
@@ -106,7 +109,7 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
         tapped = _tap(near, can_log)
         driver = RMPDriver(tapped, profile=model, clock=clock, stale_after_s=stale_after_s)
         s = Session(driver, clock, model, simulated=True, lockstep=False, node=node,
-                    ground_truth=lambda: _pose(node.ground_truth))
+                    ground_truth=lambda: _pose(node.ground_truth), can_log=can_log)
         s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, runner.stop,
                        driver.close]
         runner.start()
@@ -117,10 +120,10 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
     near, far = make_link_pair("aopi-sim")
     node = VirtualRMP(far, profile=model, seed=seed, mode=mode, faults=faults, **node_kwargs)
     clock = LockstepClock(node)
-    tapped = _tap(near, can_log)
+    tapped = _tap(near, can_log, now=clock.now)
     driver = RMPDriver(tapped, profile=model, clock=clock, stale_after_s=stale_after_s)
     s = Session(driver, clock, model, simulated=True, lockstep=True, node=node,
-                ground_truth=lambda: _pose(node.ground_truth))
+                ground_truth=lambda: _pose(node.ground_truth), can_log=can_log)
     s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, driver.close]
     clock.sleep_until(clock.now() + warmup_s)
     driver.poll()
@@ -145,7 +148,7 @@ def open_robot(bus_args: Any, *, model: str = "rmp200", stale_after_s: float = 0
     clock = MonotonicClock(spin_s=spin_s)
     driver = RMPDriver(buses if len(buses) > 1 else buses[0], profile=model, clock=clock,
                        stale_after_s=stale_after_s, owns_bus=True)
-    s = Session(driver, clock, model, simulated=False, lockstep=False)
+    s = Session(driver, clock, model, simulated=False, lockstep=False, can_log=can_log)
     s._closers.append(driver.close)
     try:
         driver.wait_for_cycle(status_timeout_s)

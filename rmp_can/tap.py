@@ -19,8 +19,12 @@ class TapBus(can.BusABC):
     """Wraps ``bus``; every received and sent message is passed to each listener."""
 
     def __init__(self, bus: can.BusABC, listeners: Iterable[Callable[[can.Message], Any]],
-                 *, owns_bus: bool = False, **kwargs: Any) -> None:
+                 *, owns_bus: bool = False, now: Callable[[], float] | None = None,
+                 **kwargs: Any) -> None:
         self.inner = bus
+        # stamps sent frames that carry no timestamp; defaults to the wall clock. A lockstep
+        # simulation passes its own clock so sent and received frames share one time line.
+        self._now = now or time.time
         self.listeners = list(listeners)
         self.owns_bus = owns_bus
         self.channel_info = f"tap({getattr(bus, 'channel_info', bus)})"
@@ -39,7 +43,7 @@ class TapBus(can.BusABC):
     def send(self, msg: can.Message, timeout: float | None = None) -> None:
         self.inner.send(msg, timeout)
         if not msg.timestamp:
-            msg.timestamp = time.time()
+            msg.timestamp = self._now()
         msg.is_rx = False
         self._show(msg)
 
@@ -55,6 +59,8 @@ class TapBus(can.BusABC):
             self.inner.shutdown()
 
 
-def logging_bus(bus: can.BusABC, path: str, *, owns_bus: bool = False) -> TapBus:
-    """``bus`` with its traffic written to ``path`` by ``can.Logger`` (format by suffix)."""
-    return TapBus(bus, [can.Logger(path)], owns_bus=owns_bus)
+def logging_bus(bus: can.BusABC, path: str, *, owns_bus: bool = False,
+                now: Callable[[], float] | None = None) -> TapBus:
+    """``bus`` with its traffic written to ``path`` by ``can.Logger`` (format by suffix);
+    ``now`` stamps sent frames without a timestamp (default: the wall clock)."""
+    return TapBus(bus, [can.Logger(path)], owns_bus=owns_bus, now=now)

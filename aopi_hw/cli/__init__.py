@@ -20,6 +20,8 @@ SUBCOMMANDS: dict[str, str] = {
     "advice": "aopi_hw.cli.advice",
     "practice": "aopi_hw.cli.practice",
     "experiment": "aopi_hw.cli.experiment",
+    "show": "aopi_hw.cli.show",
+    "export": "aopi_hw.cli.export",
 }
 
 

@@ -118,6 +118,19 @@ def stop_on_signals(get_loop: Any) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def open_dataset_read_only(path: str) -> Any:
+    """Open an existing dataset for reading only (``aopi show``, ``aopi export``).
+
+    Uses the dataset's read-only mode where it has one; never creates a file."""
+    import inspect
+
+    from aopi_hw.dataset import Dataset
+
+    if "read_only" in inspect.signature(Dataset.__init__).parameters:
+        return Dataset.open(path, create=False, read_only=True)  # type: ignore[call-arg]
+    return Dataset.open(path, create=False)
+
+
 def emit_json(obj: Any) -> None:
     json.dump(obj, sys.stdout, indent=2)
     sys.stdout.write("\n")

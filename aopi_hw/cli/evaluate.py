@@ -28,6 +28,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed for random goals and the emulator")
     p.add_argument("--store", action="store_true", help="store the test executions in the dataset")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
+    p.add_argument("--plot", metavar="FILE.png", default=None,
+                   help="draw the test goals and every executed path on one figure (PNG)")
     add_robot_arguments(p)
     add_policy_arguments(p)
     p.set_defaults(func=run)
@@ -48,6 +50,9 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.evaluation import derive_policy, evaluate_policy, test_session_seed
 
     goals = test_goals(args)
+    if args.plot is not None and not args.plot.lower().endswith(".png"):
+        raise AopiError(f"--plot {args.plot}: the figure is a PNG; give a name ending in .png")
+    paths: dict[int, list[tuple[float, float, float]]] = {}
     apply_rt_options(args)
     with Dataset.open(args.dataset, create=False) as ds:
         derived = derive_policy(ds, fallback=args.out_of_support)
@@ -55,7 +60,16 @@ def run(args: argparse.Namespace) -> int:
                              dataset=ds if args.store else None,
                              progress=None if args.json else
                              lambda i, e: print(f"  goal {i + 1}/{len(goals)}: e_xy "
-                                                f"{e.position_error_m:.2f} m", file=sys.stderr))
+                                                f"{e.position_error_m:.2f} m", file=sys.stderr),
+                             on_tick=None if args.plot is None else
+                             lambda i, rec: paths.setdefault(i, []).append(rec.pose))
+    if args.plot is not None:
+        from aopi_hw.runview import PathSeries, plot_paths
+        plot_paths([PathSeries(np.array(paths.get(i, []), dtype=float).reshape(-1, 3),
+                               tuple(e.result.goal), e.success, str(i))
+                    for i, e in enumerate(ev.episodes)], args.plot,
+                   title=f"{len(ev.episodes)} test goals: strict success "
+                         f"{100 * ev.success_rate:.0f}%")
     if args.json:
         emit_json({"policy": derived.describe(), **ev.to_dict()})
     else:

@@ -1,0 +1,51 @@
+"""``aopi show``: one stored run's summary, and a PNG of its path and speeds.
+
+    aopi show 12 --dataset D.db                  # summary; figure to run-12.png
+    aopi show 12 --dataset D.db --out fig.png
+    aopi show 12 --dataset D.db --no-plot --json
+
+The figure: the path against the goal (odometric, and the emulator's true pose where it was
+recorded; the dotted circle is the 1 m success bound) beside the linear and yaw-rate
+timelines, commanded against measured. The dataset is only read.
+"""
+
+from __future__ import annotations
+
+import argparse
+from typing import Any
+
+from aopi_hw.cli.common import emit_json, open_dataset_read_only
+
+
+def add_parser(sub: Any) -> None:
+    p = sub.add_parser("show", help="one run's summary and a PNG of its path and speeds",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("run", type=int, metavar="RUN", help="run id (see aopi runs)")
+    p.add_argument("--dataset", required=True, help="dataset file")
+    p.add_argument("--out", metavar="FILE.png", default=None,
+                   help="where the figure goes (default run-RUN.png in the current directory)")
+    p.add_argument("--no-plot", action="store_true", help="print the summary only")
+    p.add_argument("--json", action="store_true", help="print the summary as JSON")
+    p.set_defaults(func=run)
+
+
+def run(args: argparse.Namespace) -> int:
+    from aopi_hw.runview import plot_run, summarize
+
+    out = None if args.no_plot else (args.out or f"run-{args.run}.png")
+    if out is not None and not out.lower().endswith(".png"):
+        from aopi_hw.errors import AopiError
+        raise AopiError(f"--out {out}: the figure is a PNG; give a name ending in .png")
+    with open_dataset_read_only(args.dataset) as ds:
+        info, pts = ds.run(args.run), ds.points(args.run)
+    summary = summarize(info, pts)
+    if out is not None:
+        plot_run(info, pts, out, summary=summary)
+    if args.json:
+        emit_json({**summary.to_dict(), "figure": out})
+    else:
+        for line in summary.lines():
+            print(line)
+        if out is not None:
+            print(f"figure: {out}")
+    return 0
