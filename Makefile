@@ -17,6 +17,7 @@ demo: $(STAMP)
 	$(VENV)/bin/aopi demo
 	@echo
 	@echo "== the paper's comparison, reduced (aopi experiment --quick; the full run is in docs/experiment/) =="
+	rm -rf out/experiment-quick   # the outputs of an earlier make demo: a rerun replaces them
 	$(VENV)/bin/aopi experiment --quick --out out/experiment-quick
 
 test: $(STAMP)

@@ -66,6 +66,12 @@ _CONTROLLER_DETAILS: tuple[tuple[int, str], ...] = (
 DEFAULT_MAX_FRAMES_PER_POLL = 2000
 RESET_SETTLE_S = 0.25
 RESET_TOLERANCE = 1e-3  # m or rad: below this an integrator counts as reset (pitfall 7)
+#: While a reset is being judged the robot may move (a balancing RMP sways; a control loop
+#: starts driving at once): an integrator also counts as reset if it holds no more than the
+#: distance its wheels covered since the command, times this margin (speed quantisation,
+#: the 10 ms frame granularity). A counter the RMP did not reset keeps its old value on top.
+RESET_TRAVEL_MARGIN = 1.25
+SERVO_FRAME_S = 0.01  # s per servo frame (docs/protocol.md, 0x402)
 #: A servo-frame counter that goes back by more than this many frames is a restarted base
 #: (brown-out, power cycle), not reordering or a delayed frame (a few frames at most).
 RESTART_MIN_BACKSTEP = 16
@@ -262,6 +268,14 @@ class RMPDriver:
         self._reset_mask = 0
         self._reset_deadline_s: float | None = None
         self._reset_holds_pose = False
+        # |distance| each integrator (right, left, yaw, fore/aft; m, m, rad, m) can have
+        # moved since the pending reset was sent, from the wheel speeds (see RESET_TRAVEL_MARGIN)
+        self._reset_travel = [0.0, 0.0, 0.0, 0.0]
+        # servo frames (the RMP's own 10 ms clock) since the reset was sent, and how many the
+        # decision waits for: frames still queued in the transport when the command went out
+        # were made before the RMP saw it, whatever our clock says
+        self._reset_frames = 0
+        self._reset_settle_frames = 0
         self._base_restarted = False
         self.integrator_reset_result: str | None = None
         self._faults_of: Any = None
@@ -432,6 +446,16 @@ class RMPDriver:
                                 last, frames)
             elif gap > 1:
                 self._n.dropped_cycles += gap - 1
+        if self._reset_deadline_s is not None:
+            step = 1 if last is None or not 0 < gap < 0x8000 else gap
+            self._reset_frames += step
+            dt = SERVO_FRAME_S * step
+            vl, vr = abs(m.left_wheel_mps), abs(m.right_wheel_mps)
+            tr = self._reset_travel
+            tr[0] += vr * dt
+            tr[1] += vl * dt
+            tr[2] += (vl + vr) / self.profile.track_m * dt
+            tr[3] += max(vl, vr) * dt
         self._last_servo = frames
 
     def _on_body_displacement(self, m: Any) -> None:
@@ -458,7 +482,8 @@ class RMPDriver:
         now = self.clock.now()
         self._cycle_t_s = now
         self._dirty = True
-        if self._reset_deadline_s is not None and now >= self._reset_deadline_s:
+        if self._reset_deadline_s is not None and now >= self._reset_deadline_s \
+                and self._reset_frames >= self._reset_settle_frames:
             self._resolve_reset()
 
     def _build_state(self) -> RMPState:
@@ -563,8 +588,9 @@ class RMPDriver:
         left, right = ((round(wd.left_wheel_m * kd), round(wd.right_wheel_m * kd))
                        if wd is not None else (0, 0))
         raw = (right, left, self._yaw_counts, self._fa_counts)
+        tol = tuple(RESET_TOLERANCE + RESET_TRAVEL_MARGIN * t for t in self._reset_travel)
         ok = self.offsets.resolve(self._reset_mask, raw,
-                                  (1 / kd, 1 / kd, 1 / self._k_yaw, 1 / kd), RESET_TOLERANCE)
+                                  (1 / kd, 1 / kd, 1 / self._k_yaw, 1 / kd), tol)
         self.integrator_reset_result = "hardware" if ok else "software"
         if not ok:
             log.warning("integrator reset (mask 0x%X) did not take effect in the RMP; using "
@@ -705,9 +731,13 @@ class RMPDriver:
         0x08 fore/aft). Does not block.
 
         When the mask includes yaw or fore/aft, the odometry pose restarts at (0, 0, 0).
-        With ``software_fallback`` (pitfall 7): for ``settle_s`` (~0.25 s) the pose is held
-        (the counters may jump to zero at any frame), then the first complete cycle decides:
-        all masked integrators below 1e-3 (m or rad) = the reset worked; otherwise the current
+        With ``software_fallback`` (docs/protocol.md, pitfall 7): for ``settle_s`` (~0.25 s)
+        the pose is held (the counters may jump to zero at any frame), then the first
+        complete cycle that is also ``settle_s`` later on the RMP's own servo-frame clock
+        (frames still in the transport's queue were made before the RMP saw the reset)
+        decides: every masked integrator within 1e-3 (m or rad) of zero, plus
+        what the wheels travelled since this call (the robot may be moving: a balancing base
+        sways, a control loop drives at once), means the reset worked; otherwise the current
         values become software offsets. See :attr:`integrator_reset_pending` and
         :attr:`integrator_reset_result` (``"hardware"``/``"software"``; ``"sent"`` without the
         fallback)."""
@@ -718,6 +748,9 @@ class RMPDriver:
         if software_fallback:
             self._reset_mask = mask
             self._reset_deadline_s = self.clock.now() + settle_s
+            self._reset_travel = [0.0, 0.0, 0.0, 0.0]
+            self._reset_frames = 0
+            self._reset_settle_frames = int(round(settle_s / SERVO_FRAME_S))
             self._reset_holds_pose = touches_pose
             self.integrator_reset_result = None
         else:

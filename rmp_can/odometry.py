@@ -126,11 +126,13 @@ class IntegratorOffsets:
 
     def resolve(self, mask: int, raw_counts: tuple[int, int, int, int],
                 si_per_count: tuple[float, float, float, float],
-                tolerance: float = 1e-3) -> bool:
+                tolerance: float | tuple[float, float, float, float] = 1e-3) -> bool:
         """Decide after a reset: returns True when the hardware reset took effect (offsets
-        cleared), False when the current raw values were adopted as offsets."""
+        cleared), False when the current raw values were adopted as offsets. ``tolerance``
+        (m or rad): one for all four integrators, or one each (right, left, yaw, fore/aft)."""
+        tol = (tolerance,) * 4 if isinstance(tolerance, (int, float)) else tuple(tolerance)
         bits = [(bit, i) for bit, i in _RESET_BITS if mask & bit]
-        hardware_ok = all(abs(raw_counts[i] * si_per_count[i]) < tolerance for _, i in bits)
+        hardware_ok = all(abs(raw_counts[i] * si_per_count[i]) < tol[i] for _, i in bits)
         for _, i in bits:
             self.counts[i] = 0 if hardware_ok else raw_counts[i]
         return hardware_ok

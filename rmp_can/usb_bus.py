@@ -18,6 +18,9 @@ Behaviour:
   :attr:`RMPUSBBus.stats`, never raised.
 - Filters are applied inside the bus, so a filtered-out frame does not end a ``recv(0)``.
 - ``send`` writes exactly one host->RMP packet (18 bytes) per message.
+- The port is opened exclusively (pyserial's ``exclusive=True``: an ``flock`` on the device):
+  two clients on one port would each get only some of the frames, so a second client is
+  refused with a message naming the cause. ``exclusive=False`` allows it anyway.
 - Serial failures surface as ``can.CanInitializationError`` (opening) or
   ``can.CanOperationError`` (reading/writing), the python-can convention; the cause is kept.
 """
@@ -25,6 +28,8 @@ Behaviour:
 from __future__ import annotations
 
 import logging
+import os
+import select
 import time
 from collections import deque
 from dataclasses import asdict, dataclass
@@ -76,6 +81,7 @@ class RMPUSBBus(can.BusABC):
     :param keep_channel_b: deliver channel-B duplicates too (default: drop them).
     :param read_timeout_s: longest single blocking read (s); ``recv(timeout)`` loops over these.
     :param write_timeout_s: serial write timeout (s).
+    :param exclusive: lock the port so that no second client can open it (default True).
     :param can_filters: python-can filters.
     :param kwargs: other python-can options (``bitrate``, ``single_handle``, ...) are accepted
         and ignored: the USB bridge has no CAN settings of its own.
@@ -85,6 +91,7 @@ class RMPUSBBus(can.BusABC):
                  keep_channel_b: bool = False,
                  read_timeout_s: float = DEFAULT_READ_TIMEOUT_S,
                  write_timeout_s: float = 0.1,
+                 exclusive: bool = True,
                  can_filters: can.typechecking.CanFilters | None = None,
                  **kwargs: Any) -> None:
         if not channel:
@@ -103,10 +110,24 @@ class RMPUSBBus(can.BusABC):
         try:
             self._serial = serial.serial_for_url(
                 self.channel, baudrate=int(baudrate), timeout=float(read_timeout_s),
-                write_timeout=float(write_timeout_s))
+                write_timeout=float(write_timeout_s), exclusive=bool(exclusive))
         except (serial.SerialException, OSError, ValueError) as exc:
+            if "exclusively lock" in str(exc):
+                raise can.CanInitializationError(
+                    f"RMP USB port {self.channel!r} is already in use by another program "
+                    "(two clients on one port would steal each other's frames); close the "
+                    "other one first") from exc
             raise can.CanInitializationError(
                 f"cannot open RMP USB port {self.channel!r}: {exc}") from exc
+        self._write_timeout_s = float(write_timeout_s)
+        # a real device or pty: write to its descriptor ourselves (see _write_fd)
+        self._fd: int | None = None
+        if isinstance(self._serial, serial.Serial) and type(self._serial).__module__ == \
+                "serial.serialposix":
+            try:
+                self._fd = self._serial.fileno()
+            except (serial.SerialException, OSError, AttributeError):
+                self._fd = None
         super().__init__(channel=self.channel, can_filters=can_filters, **kwargs)
 
     # --- receiving ------------------------------------------------------------------------
@@ -188,17 +209,43 @@ class RMPUSBBus(can.BusABC):
         except CodecError as exc:
             raise can.CanOperationError(f"cannot frame {msg}: {exc}") from exc
         ser = self._serial
+        fd = self._fd
         try:
-            if timeout is not None and timeout != ser.write_timeout:
-                ser.write_timeout = timeout
-            written = ser.write(packet)  # POSIX pyserial writes straight to the fd; no
-            # flush(): tcdrain would block the control loop until the FTDI drained the URB
+            if fd is not None:
+                self._write_fd(fd, packet, self._write_timeout_s if timeout is None else timeout)
+                written: int | None = len(packet)
+            else:  # a pyserial URL transport (loop://, socket://): its own write
+                if timeout is not None and timeout != ser.write_timeout:
+                    ser.write_timeout = timeout
+                written = ser.write(packet)
+            # no flush(): tcdrain would block the control loop until the FTDI drained the URB
         except (serial.SerialException, OSError, TypeError, AttributeError) as exc:
             raise can.CanOperationError(f"writing {self.channel!r} failed: {exc}") from exc
         if written is not None and written != len(packet):
             raise can.CanOperationError(
                 f"short write on {self.channel!r}: {written} of {len(packet)} bytes")
         self._counts.bytes_written += len(packet)
+
+    def _write_fd(self, fd: int, packet: bytes, timeout_s: float) -> None:
+        # pyserial's own write() waits for the port to be writable again *after* writing all
+        # the bytes and raises "Write timeout" if that takes longer than the timeout (a busy
+        # machine, a slow reader on a pty): a packet that went out would end the run as a
+        # transport error. Here only bytes still unsent when the timeout passes are an error.
+        view = memoryview(packet)
+        deadline = time.monotonic() + max(float(timeout_s), 0.0)
+        while view:
+            try:
+                n = os.write(fd, view)
+            except (BlockingIOError, InterruptedError):
+                n = 0
+            view = view[n:]
+            if not view:
+                return
+            left = deadline - time.monotonic()
+            if left <= 0 or not select.select([], [fd], [], left)[1]:
+                raise can.CanOperationError(
+                    f"writing {self.channel!r} timed out: {len(view)} of {len(packet)} bytes "
+                    f"not accepted within {timeout_s:g} s (is the RMP reading its port?)")
 
     # --- lifecycle ------------------------------------------------------------------------
 

@@ -26,7 +26,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-from rmp_can.cli.framework import positive_seconds
+from rmp_can.cli.framework import plain_help, positive_seconds
 from rmp_can.errors import RMPError
 from rmp_can.units import PROFILES
 from virtual_rmp.faults import FaultConfig, burst
@@ -50,26 +50,43 @@ def build_parser() -> argparse.ArgumentParser:
     where.add_argument("--channel", "-c", help="python-can channel (e.g. vcan0)")
     where.add_argument("--bitrate", "-b", type=int, help="python-can bitrate (the RMP: 500000)")
     ap.add_argument("--socketcand-channel", default="can0", help="channel name socketcand serves")
-    ap.add_argument("--model", default="rmp200", choices=sorted(PROFILES))
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--model", default="rmp200", choices=sorted(PROFILES),
+                    help="RMP model profile: its scale factors, track and limits (default rmp200)")
+    ap.add_argument("--seed", type=int, default=0,
+                    help="seed of the emulator's noise and of random faults; the same seed "
+                         "replays the same run (default 0)")
     ap.add_argument("--mode", default="balance",
-                    choices=("disabled", "tractor", "balance", "power_down"))
+                    choices=("disabled", "tractor", "balance", "power_down"),
+                    help="operational mode at power-up, as 0x406 reports it (default balance; "
+                         "changeable with rmp-can config mode)")
     ap.add_argument("--duration", type=positive_seconds, help="stop after this many seconds")
-    ap.add_argument("--log-level", default="WARNING")
+    ap.add_argument("--log-level", default="WARNING",
+                    help="Python logging level: DEBUG, INFO, WARNING (default), ERROR")
     f = ap.add_argument_group("faults (also settable while running via JSON lines on stdin)")
-    f.add_argument("--drop-fraction", type=float, default=0.0)
-    f.add_argument("--duplicate-fraction", type=float, default=0.0)
-    f.add_argument("--reorder-fraction", type=float, default=0.0)
-    f.add_argument("--corrupt-fraction", type=float, default=0.0)
-    f.add_argument("--delay", type=float, default=0.0, metavar="SECONDS", dest="delay_s")
+    f.add_argument("--drop-fraction", type=float, default=0.0, metavar="F",
+                   help="drop this fraction (0-1) of the frames it sends")
+    f.add_argument("--duplicate-fraction", type=float, default=0.0, metavar="F",
+                   help="send this fraction (0-1) of its frames twice")
+    f.add_argument("--reorder-fraction", type=float, default=0.0, metavar="F",
+                   help="hold back this fraction (0-1) of its frames and send each after the next")
+    f.add_argument("--corrupt-fraction", type=float, default=0.0, metavar="F",
+                   help="damage this fraction (0-1) of its frames (USB: a wrong checksum byte; "
+                        "CAN: a truncated payload)")
+    f.add_argument("--delay", type=float, default=0.0, metavar="SECONDS", dest="delay_s",
+                   help="hold every frame this long before sending it (default 0)")
     f.add_argument("--drop-burst", nargs=2, type=float, action="append", default=[],
-                   metavar=("START_S", "DURATION_S"))
+                   metavar=("START_S", "DURATION_S"),
+                   help="send nothing from START_S for DURATION_S seconds (repeatable)")
     f.add_argument("--silent", action="store_true", help="send no status, obey commands")
     f.add_argument("--bus-off", action="store_true", help="send error frames instead of status")
-    f.add_argument("--stuck-encoder", choices=("left", "right"))
-    f.add_argument("--low-battery", action="store_true")
-    f.add_argument("--estop", action="store_true")
-    return ap
+    f.add_argument("--stuck-encoder", choices=("left", "right"),
+                   help="this wheel's encoder stops counting (its speed reads 0, its integrator "
+                        "stops)")
+    f.add_argument("--low-battery", action="store_true",
+                   help="report the powerbase battery below its minimum voltage")
+    f.add_argument("--estop", action="store_true",
+                   help="start with the E-stop open: motors disabled, the E-stop flag set in 0x680")
+    return plain_help(ap)
 
 
 def faults_from_args(args: argparse.Namespace) -> FaultConfig:

@@ -25,11 +25,16 @@ def add_parser(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", help="keep the dataset here (must not exist yet); default: a "
                    "temporary file")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--demos", type=int, default=9)
-    p.add_argument("--test-goals", type=int, default=25)
-    p.add_argument("--model", default="rmp200")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--seed", type=int, default=1,
+                   help="one seed for the demonstration goals, the test goals and every emulated "
+                        "run: the same seed prints the same numbers (default 1)")
+    p.add_argument("--demos", type=int, default=9,
+                   help="synthetic demonstrations of the baseline (default 9, as the paper)")
+    p.add_argument("--test-goals", type=int, default=25,
+                   help="test goals drawn within the paper's bounds (default 25, as the paper)")
+    p.add_argument("--model", default="rmp200", help="emulated RMP model profile (default rmp200)")
+    p.add_argument("--json", action="store_true",
+                   help="print every number as JSON instead of the tables")
     p.set_defaults(func=run)
 
 

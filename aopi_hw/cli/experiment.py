@@ -1,6 +1,6 @@
 """``aopi experiment``: the paper's comparison on the emulated robot, over several seeds.
 
-    aopi experiment --quick                              # one seed, short budgets (< 3 min)
+    aopi experiment --quick                              # one seed, short budgets
     aopi experiment --n-seeds 5 --jobs 2 --out out/experiment
     aopi experiment --seeds 1,2,3 --budget 30 --json
 
@@ -11,7 +11,8 @@ runs is spent (see docs/experiment.md). Writes results.json (every number), run.
 report.md and fig5..fig8 PNGs into --out, and each strategy's dataset under --out/seedN/.
 
 Seeds run in parallel with joblib (``--jobs``); any joblib backend works, e.g. a dask or
-ray cluster through ``joblib.parallel_config(backend=...)`` around :func:`run`.
+ray cluster through ``joblib.parallel_config(backend=...)`` around
+:func:`aopi_hw.cli.experiment.run`.
 """
 
 from __future__ import annotations
@@ -26,7 +27,8 @@ from typing import Any
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
 
-#: --quick: one seed and short budgets, so ``make demo`` can show it in under 3 minutes.
+#: --quick: one seed and short budgets, so ``make demo`` can show the comparison (its time
+#: on this machine is measured by tools/measure_docs.py, not promised here).
 QUICK = {"budget": 10, "eval_every": 5, "patience": 1, "min_improvements": 5, "hybrid_demos": 5}
 
 
@@ -41,6 +43,8 @@ def _seeds(text: str) -> list[int]:
 
 
 def add_parser(sub: Any) -> None:
+    from aopi_hw.experiment.protocol import ProtocolConfig as C
+
     p = sub.add_parser("experiment", help="reproduce the paper's comparison (baseline, advised, "
                        "hybrid, teleoperation)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -49,13 +53,19 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--n-seeds", type=int, help="seeds 1..N (default 5; --quick: 1)")
     p.add_argument("--jobs", type=int, default=1, help="parallel workers (joblib n_jobs; -1: all CPUs)")
     p.add_argument("--out", default="out/experiment", help="output directory (must be empty or new)")
-    p.add_argument("--quick", action="store_true", help="one seed, short budgets (a few minutes)")
-    p.add_argument("--budget", type=int, help="practice runs per strategy (default 40; quick 6)")
-    p.add_argument("--eval-every", type=int, help="test-set evaluation every N improvements")
-    p.add_argument("--patience", type=int, help="evaluations without a new best before stopping")
-    p.add_argument("--hybrid-demos", type=int, help="demonstrations before the hybrid advises (14)")
-    p.add_argument("--test-goals", type=int, help="test-set size (default 25)")
-    p.add_argument("--demos", type=int, help="baseline demonstrations (default 9)")
+    p.add_argument("--quick", action="store_true",
+                   help=f"one seed, short budgets (budget {QUICK['budget']}, evaluation every "
+                        f"{QUICK['eval_every']}, patience {QUICK['patience']})")
+    p.add_argument("--budget", type=int, help="practice runs per strategy (default "
+                   f"{C.budget}; --quick: {QUICK['budget']})")
+    p.add_argument("--eval-every", type=int, help="test-set evaluation every N improvements (default "
+                   f"{C.eval_every}; --quick: {QUICK['eval_every']})")
+    p.add_argument("--patience", type=int, help="evaluations without a new best before stopping "
+                   f"(default {C.patience}; --quick: {QUICK['patience']})")
+    p.add_argument("--hybrid-demos", type=int, help="demonstrations before the hybrid advises (default "
+                   f"{C.hybrid_demos}; --quick: {QUICK['hybrid_demos']})")
+    p.add_argument("--test-goals", type=int, help=f"test-set size (default {C.n_test_goals})")
+    p.add_argument("--demos", type=int, help=f"baseline demonstrations (default {C.n_demos})")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)

@@ -46,7 +46,9 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(out)
     else:
-        fp = ep.final_pose
+        from aopi_hw.observation import wrap_angle
+        # headings as the status line shows them: wrapped into (-pi, pi]
+        fp = (ep.final_pose[0], ep.final_pose[1], float(wrap_angle(ep.final_pose[2])))
         print(f"run {ep.run_id}: {ep.status} [{ep.result.reason}] after {ep.result.ticks} ticks "
               f"({ep.result.duration_s:.1f} s)")
         print(f"final pose ({fp[0]:.3f}, {fp[1]:.3f}, {fp[2]:.3f}); goal "

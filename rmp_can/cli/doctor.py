@@ -4,6 +4,12 @@ Checks: python-can, SocketCAN (AF_CAN), CAN interfaces (up, bitrate 500000, rest
 txqueuelen; via ``ip -details -json link``), RMP USB devices (FTDI 0403:e729) and their
 permissions and latency timer, the udev rule, and the real-time limits (rtprio, memlock).
 Each check prints OK, WARN or FAIL with the fix; the exit status is 1 if any check FAILs.
+
+With bus options (``-i rmp_usb -c /tmp/rmp``, ``-i socketcan -c can0``, or python-can's
+configuration through ``--connection``), it also opens that connection and waits for one
+complete status cycle: any transport python-can or the ``rmp_usb`` plugin opens, a
+pseudo-terminal to ``virtual-rmp`` included. A working given connection is enough for the
+final "RMP connection" check.
 """
 
 from __future__ import annotations
@@ -20,7 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from rmp_can.bus import DEFAULT_BITRATE
+from rmp_can.bus import DEFAULT_BITRATE, add_bus_arguments
+from rmp_can.cli.framework import positive_seconds
 from rmp_can.usb_bus import RMP_USB_PID, RMP_USB_VID
 
 OK, WARN, FAIL = "OK", "WARN", "FAIL"
@@ -238,8 +245,39 @@ def check_rt_limits(p: SystemProbe) -> list[Check]:
     return out
 
 
-def run_checks(probe: SystemProbe) -> list[Check]:
-    """All checks, in order; a final FAIL when neither CAN nor USB can reach an RMP."""
+def _describe(args: argparse.Namespace) -> str:
+    chans = ",".join(str(c) for c in (args.channel or [])) or "(configured channel)"
+    return f"{args.interface or '(configured interface)'} {chans}"
+
+
+def check_connection(args: argparse.Namespace, timeout_s: float, model: str = "rmp200"
+                     ) -> list[Check]:
+    """Open the bus the options name and wait ``timeout_s`` for one complete status cycle."""
+    from rmp_can.driver import RMPDriver
+    from rmp_can.errors import RMPError
+
+    where = _describe(args)
+    name = f"connection {where}"
+    try:
+        with RMPDriver.open(args, profile=model) as driver:
+            state = driver.wait_for_cycle(timeout_s)
+    except RMPError as exc:
+        return [Check(FAIL, name, str(exc),
+                      "check the device path or interface, that the RMP is powered (USB: "
+                      "connected before power-on), and the bitrate (500000)")]
+    detail = (f"status cycle received: mode {state.mode}, motors "
+              f"{'enabled' if state.motors_enabled else 'off'}, powerbase "
+              f"{state.base_battery_v:.1f} V, build {state.build_id}")
+    checks = [Check(OK, name, detail)]
+    if state.faults:
+        checks.append(Check(WARN, f"{name} faults", ", ".join(state.faults),
+                            "see rmp-can status for the status words"))
+    return checks
+
+
+def run_checks(probe: SystemProbe, connection: list[Check] | None = None) -> list[Check]:
+    """All checks, in order; a final FAIL when neither CAN nor USB can reach an RMP (a
+    ``connection`` check that received a status cycle counts as reaching one)."""
     checks: list[Check] = []
     checks += check_python_can(probe)
     checks += check_af_can(probe)
@@ -248,7 +286,11 @@ def run_checks(probe: SystemProbe) -> list[Check]:
     checks += can_checks + usb_checks
     checks += check_udev(probe)
     checks += check_rt_limits(probe)
-    if not can_usable and not usb_usable:
+    reached = False
+    if connection is not None:
+        checks += connection
+        reached = any(c.level == OK and c.name.startswith("connection ") for c in connection)
+    if not can_usable and not usb_usable and not reached:
         checks.append(Check(FAIL, "RMP connection",
                             "no usable CAN interface and no accessible RMP USB device",
                             "connect the RMP by USB (before powering it on) or bring a CAN "
@@ -264,12 +306,23 @@ def format_check(c: Check) -> str:
 def add_parser(sub: Any) -> None:
     p = sub.add_parser("doctor", help="check this machine's setup for the RMP",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    add_bus_arguments(p)
+    p.add_argument("--connection", action="store_true",
+                   help="check the connection python-can's configuration names (CAN_INTERFACE, "
+                        "~/.canrc) even without -i/-c")
+    p.add_argument("--timeout", type=positive_seconds, default=2.0, metavar="S",
+                   help="with a connection: seconds to wait for a status cycle (default 2)")
+    p.add_argument("--model", default="rmp200", help="RMP model profile (default rmp200)")
     p.set_defaults(func=run, probe_factory=SystemProbe)
 
 
 def run(args: argparse.Namespace) -> int:
     factory: Callable[[], SystemProbe] = getattr(args, "probe_factory", SystemProbe)
-    checks = run_checks(factory())
+    connection = None
+    if getattr(args, "interface", None) or getattr(args, "channel", None) or \
+            getattr(args, "connection", False):
+        connection = check_connection(args, args.timeout, args.model)
+    checks = run_checks(factory(), connection)
     for c in checks:
         print(format_check(c))
     fails = sum(c.level == FAIL for c in checks)

@@ -12,6 +12,7 @@ import argparse
 import importlib
 import logging
 import os
+import re
 import sys
 from collections.abc import Mapping, Sequence
 
@@ -28,6 +29,53 @@ def positive_seconds(text: str) -> float:
     return v
 
 
+# --- help text from docstrings ---------------------------------------------------------------
+# Subcommand descriptions are their modules' docstrings, written in Sphinx/reST for the API
+# docs. A terminal shows them plain: ``x`` -> x, :func:`~a.b.c` -> c, :ref:`text <t>` -> text,
+# `x` -> x, "Examples::" -> "Examples:".
+_ROLE = re.compile(r":[a-z]+(?::[a-z]+)?:`(~?)([^`<]*?)\s*(?:<([^`>]*)>)?`")
+_LITERAL = re.compile(r"``(.+?)``")
+_INTERPRETED = re.compile(r"(?<![`\w])`([^`\n]+)`(?![`\w])")
+
+
+def _role(m: re.Match[str]) -> str:
+    tilde, text, target = m.group(1), m.group(2).strip(), m.group(3)
+    if target is not None and text:
+        return text
+    name = text or (target or "")
+    return name.rsplit(".", 1)[-1] if tilde else name
+
+
+def plain_text(text: str) -> str:
+    """``text`` (a reST docstring) with its inline markup removed, for ``--help``."""
+    text = _ROLE.sub(_role, text)
+    text = _LITERAL.sub(r"\1", text)
+    text = _INTERPRETED.sub(r"\1", text)
+    return re.sub(r"(?<=\w)::$", ":", text, flags=re.MULTILINE)
+
+
+def plain_help(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
+    """Remove reST markup from ``parser``'s description, epilog and every help text, and
+    from all its subparsers' (recursively). Returns ``parser``."""
+    for attr in ("description", "epilog"):
+        value = getattr(parser, attr)
+        if isinstance(value, str):
+            setattr(parser, attr, plain_text(value))
+    for action in parser._actions:
+        if isinstance(action.help, str):
+            action.help = plain_text(action.help)
+        if isinstance(action, argparse._SubParsersAction):
+            for choice in action._choices_actions:
+                if isinstance(choice.help, str):
+                    choice.help = plain_text(choice.help)
+            for sub in set(action.choices.values()):
+                plain_help(sub)
+    for group in parser._action_groups:
+        if isinstance(group.description, str):
+            group.description = plain_text(group.description)
+    return parser
+
+
 def build_parser(prog: str, description: str, subcommands: Mapping[str, str]
                  ) -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog=prog, description=description)
@@ -40,7 +88,7 @@ def build_parser(prog: str, description: str, subcommands: Mapping[str, str]
         except ImportError as exc:  # a subcommand whose optional dependency is missing
             p = sub.add_parser(name, help=f"(unavailable: {exc})")
             p.set_defaults(_unavailable=str(exc))
-    return parser
+    return plain_help(parser)
 
 
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
