@@ -277,3 +277,19 @@ def test_evaluate_plot_draws_every_path(runs, capsys):
     assert main(["evaluate", "--sim", "--dataset", str(runs["db"]), "--random", "2", "--seed", "5",
                  "--plot", str(png)]) == 0
     _png_is_a_real_figure(png)
+
+
+def test_run_prints_the_heading_wrapped(tmp_path, capsys):
+    db = tmp_path / "two.db"
+    assert main(["teach", "--sim", "--synthetic", "--demos", "2", "--seed", "1",
+                 "--dataset", str(db), "--json"]) == 0
+    capsys.readouterr()
+    argv = ["run", "--sim", "--goal", "2.0,-1.0,-0.5", "--dataset", str(db), "--no-store"]
+    assert main([*argv, "--json"]) == 0
+    raw = json.loads(capsys.readouterr().out)["final_pose"][2]
+    assert abs(raw) > math.pi      # this execution circles: the raw heading has wound up
+    assert main(argv) == 0
+    line = next(ln for ln in capsys.readouterr().out.splitlines() if ln.startswith("final pose"))
+    printed = float(line.split("(")[1].split(")")[0].split(",")[2])
+    assert -math.pi < printed <= math.pi
+    assert printed == pytest.approx(math.remainder(raw, 2 * math.pi), abs=1e-3)
