@@ -10,8 +10,14 @@ right by 10, page up/down by 100, home/end to the run's ends, ``s`` types a segm
 operator (or up/down + enter in its list), ``p`` changes its parameter (cw/ccw, less/more,
 ac/de; a goal ``x,y,theta`` for operator 0); ``c`` commits, ``l`` leaves the execution as is,
 ``u`` undoes the advice highlighted in the history, ``n`` executes the next practice goal
-(only with an executor), ``escape`` stops a running execution, ``q`` quits. Mouse: a click on a
-timeline or on the path moves the active marker there.
+(only with an executor), ``escape`` stops a running execution, ``z`` zooms the path (the whole
+run, the selected segment, the goal region), ``q`` quits. Mouse: a click on a timeline or on
+the path moves the active marker there.
+
+The preview re-derives the policy in a worker thread (a busy indicator shows meanwhile);
+the title carries the run's end reason, final errors and strict success; while a practice
+execution runs, the path view draws the live path. Below :data:`MIN_SIZE` the app says so
+instead of drawing empty boxes, and below :data:`COMPACT_BELOW` it uses a compact layout.
 
 The control loop never imports this module; the app reaches the robot only through the
 injected ``executor`` (a callable returning the new run's id, run in a worker thread).
@@ -43,10 +49,13 @@ from aopi_hw.advise.core import (
     Advising,
     Execution,
     Preview,
+    PreviewResult,
     Selection,
+    compute_preview,
     parse_param,
 )
 from aopi_hw.advise.plot import (
+    ZOOMS,
     actions_table,
     column_to_index,
     nearest_index,
@@ -58,9 +67,18 @@ from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
 from aopi_hw.operators import OPERATORS, OperatorSpec
 
-__all__ = ["AdviseApp"]
+__all__ = ["AdviseApp", "COMPACT_BELOW", "MIN_SIZE"]
 
 log = logging.getLogger(__name__)
+
+#: The smallest terminal (columns, rows) on which every pane shows its content (measured by
+#: tests/advise/test_advise_layout.py); below it the app says so instead of drawing boxes.
+MIN_SIZE = (91, 26)
+#: Below this many columns or rows the compact layout is used (shorter bottom row, the
+#: marker line folded into the path's border, narrower side lists).
+COMPACT_BELOW = (117, 33)
+#: How often the live path of a running practice execution is redrawn (s).
+LIVE_REFRESH_S = 0.25
 
 #: Plain-words help for each operator, shown in the preview pane.
 OPERATOR_HELP: dict[int, str] = {
@@ -97,21 +115,30 @@ class PathView(Widget):
         super().__init__(**kwargs)
         self.execution: Execution | None = None
         self.marks: tuple[int, int] = (0, 0)
+        self.zoom = ZOOMS[0]
+        #: while a practice execution runs: ((n, 4) x, y, theta, v so far, its goal)
+        self.live: tuple[np.ndarray, tuple[float, float, float]] | None = None
         self._transform: Any = None
 
     def render(self) -> RenderableType:
+        w, h = self.content_size.width, max(1, self.content_size.height - 1)
+        if self.live is not None:
+            pts, goal = self.live
+            v = pts[:, 3] if len(pts) else np.zeros(0)
+            text, _ = path_view(pts[:, :3], v, goal, w, h, zoom="run")
+            return Group(text, Text(f"live: {len(pts)} ticks, executing (escape stops the robot)",
+                                    "bold yellow", no_wrap=True, overflow="ellipsis"))
         ex = self.execution
         if ex is None:
             return Text("no execution loaded", "dim")
-        w, h = self.content_size.width, max(1, self.content_size.height - 1)
         v = ex.points.actions[:, 0]
         text, self._transform = path_view(ex.points.poses, v, ex.info.goal, w, h,
-                                          selection=self.marks, markers=self.marks)
+                                          selection=self.marks, markers=self.marks, zoom=self.zoom)
         return Group(text, path_legend(float(np.max(np.abs(v))) if v.size else 0.0))
 
     def on_click(self, event: events.Click) -> None:
         off = event.get_content_offset(self)
-        if off is None or self.execution is None or self._transform is None:
+        if off is None or self.execution is None or self._transform is None or self.live is not None:
             return
         x, y = self._transform.cell_to_world(off.x, off.y)
         self.post_message(self.Picked(nearest_index(self.execution.points.poses, x, y)))
@@ -173,6 +200,21 @@ class TextPrompt(ModalScreen[str | None]):
         self.dismiss(None)
 
 
+def run_title(info: Any, points: Any) -> str:
+    """The title line of a run: id, kind, goal, size, and how it ended (end reason, final
+    errors, strict success)."""
+    from aopi_hw.runview import summarize
+
+    sm = summarize(info, points)
+    g = info.goal
+    errs = ("" if sm.position_error_m is None else
+            f" · e_xy {sm.position_error_m:.2f} m, e_θ {sm.heading_error_rad:.2f} rad")
+    success = {True: "success", False: "failure", None: "success ?"}[sm.success]
+    return (f"run {info.id} ({info.kind}, {info.status}) · goal ({g[0]:.2f}, {g[1]:.2f}, "
+            f"{g[2]:.2f}) · {sm.n_points} points, {sm.duration_s:.1f} s · ended "
+            f"{sm.end if sm.end is not None else '?'}{errs} · {success}")
+
+
 def short_advice(rec: Any) -> str:
     """A history-list line: ``#3 op 7 ac 10:20``."""
     p = rec.parameter
@@ -201,11 +243,19 @@ class AdviseApp(App[None]):
     #marks { height: 4; border: round $primary; padding: 0 1; }
     #bottom { height: 14; }
     #ops { width: 31; }
-    #preview { width: 1fr; border: round $secondary; padding: 0 1; }
-    #history { width: 30; }
+    #preview { width: 1fr; height: 100%; border: round $secondary; padding: 0 1; }
+    #history { width: 26; }
     #status { height: 1; padding: 0 1; background: $panel; }
     #status.error { background: $error 40%; }
     #status.ok { background: $success 30%; }
+    #toosmall { display: none; width: 1fr; height: 1fr; content-align: center middle;
+                text-align: center; }
+    .compact #bottom { height: 11; }
+    .compact #marks { display: none; }
+    .compact #history { display: none; }
+    .compact #path { padding: 0; }
+    .too-small #top, .too-small #bottom, .too-small #status { display: none; }
+    .too-small #toosmall { display: block; }
     """
     BINDINGS = [
         Binding("left_square_bracket", "pick(0)", "start", priority=True),
@@ -226,6 +276,7 @@ class AdviseApp(App[None]):
         Binding("u", "undo", "undo"),
         Binding("n", "next", "next run"),
         Binding("escape", "stop", "stop run", show=False),
+        Binding("z", "zoom", "zoom"),
         Binding("q", "quit", "quit"),
     ]
 
@@ -249,6 +300,13 @@ class AdviseApp(App[None]):
         self.preview: Preview | None = None
         self.message = ""
         self.executing = False
+        self._preview_gen = 0          # the newest preview asked for; older results are dropped
+        self._announce_op = False      # the next preview states the operator in the status line
+        self._live: list[tuple[float, float, float, float]] = []
+        self._live_goal: tuple[float, float, float] | None = None
+        self._live_timer: Any = None
+        if executor is not None and hasattr(executor, "on_tick"):
+            executor.on_tick = self._on_live_tick  # called in the executing thread
 
     # ------------------------------------------------------------------ layout
     def compose(self) -> ComposeResult:
@@ -265,10 +323,12 @@ class AdviseApp(App[None]):
             yield Static(id="preview")
             yield OptionList(id="history")
         yield Static(id="status")
+        yield Static(id="toosmall")
         yield Footer()
 
     def on_mount(self) -> None:
-        self.query_one("#path").border_title = "path"
+        self._fit_layout(self.size.width, self.size.height)
+        self._path_title()
         self.query_one("#ops").border_title = "operators (0-8)"
         self.query_one("#preview").border_title = "preview"
         self.query_one("#history").border_title = "history (u: undo)"
@@ -280,6 +340,35 @@ class AdviseApp(App[None]):
             self.set_status(str(exc), "error")
         if self.execute_on_start and self.executor is not None:
             self.action_next()
+
+    def on_resize(self, event: events.Resize) -> None:
+        self._fit_layout(event.size.width, event.size.height)
+
+    def _fit_layout(self, width: int, height: int) -> None:
+        """The compact layout below :data:`COMPACT_BELOW`, a message below :data:`MIN_SIZE`."""
+        small = width < MIN_SIZE[0] or height < MIN_SIZE[1]
+        self.screen.set_class(small, "too-small")
+        self.screen.set_class(width < COMPACT_BELOW[0] or height < COMPACT_BELOW[1], "compact")
+        if small:
+            self.query_one("#toosmall", Static).update(Text(
+                f"the terminal is {width}x{height}: the advising terminal needs at least "
+                f"{MIN_SIZE[0]}x{MIN_SIZE[1]} (columns x rows).\nEnlarge the window, or "
+                "use scripted advice: aopi advise --op N --segment A:B", "bold"))
+
+    @property
+    def too_small(self) -> bool:
+        """True while the terminal is below :data:`MIN_SIZE` (the message is shown)."""
+        return self.screen.has_class("too-small")
+
+    def _path_title(self) -> None:
+        path = self.query_one(PathView)
+        path.border_title = f"path · zoom {path.zoom} (z)"
+        if self.screen.has_class("compact") and self.execution is not None:
+            s, e = self.marks
+            path.border_subtitle = Text(f"[ {s} t={self.execution.time_at(s):.2f} s · ] {e} · "
+                                        f"{max(0, e - s)} points")  # Text: no markup parsing
+        else:
+            path.border_subtitle = ""
 
     def on_unmount(self) -> None:
         self._stop_executor()
@@ -295,9 +384,7 @@ class AdviseApp(App[None]):
         self.marks, self.active = [0, n], 0
         self.preview = None
         info = self.execution.info
-        g = info.goal
-        self.sub_title = (f"run {info.id} ({info.kind}, {info.status}) · goal ({g[0]:.2f}, {g[1]:.2f}, "
-                          f"{g[2]:.2f}) · {n} points · {self.execution.time_at(n - 1):.1f} s")
+        self.sub_title = run_title(info, self.execution.points)
         for w in (self.query_one(PathView), *self.query(TimelineView)):
             w.execution = self.execution
         self.refresh_views()
@@ -322,6 +409,7 @@ class AdviseApp(App[None]):
             tl.marks, tl.active = marks, self.active
             tl.refresh()
         self.query_one("#marks", Static).update(self._marks_text())
+        self._path_title()
         self.update_preview()
 
     def _marks_text(self) -> Text:
@@ -358,18 +446,47 @@ class AdviseApp(App[None]):
         if self.op.choices or self.op.number == 0:
             head.append(" (p)", "dim")
         head.append(f"\n{OPERATOR_HELP.get(self.op.number, self.op.parameter_doc)}", "italic")
+        self._preview_gen += 1
+        gen = self._preview_gen
         try:
-            pv = self.advising.preview(self.execution, self.op, self.param, self.selection())
+            req = self.advising.preview_request(self.execution, self.op, self.param,
+                                                self.selection())
         except AopiError as exc:
             self.set_status(str(exc), "error")
+            pane.loading = False
             pane.update(Group(head, Text(f"cannot preview: {exc}", "bold red")))
             return
-        self.preview = pv
+        self._preview_head = head
+        pane.update(Group(head, Text("re-deriving the policy for this advice…", "italic yellow")))
+        pane.loading = True
+        self.run_worker(lambda: self._compute_preview(req, gen), thread=True, group="preview",
+                        name=f"preview-{gen}", exclusive=True, exit_on_error=False)
+
+    def _compute_preview(self, req: Any, gen: int) -> tuple[int, PreviewResult]:
+        # in a worker thread: numpy only (the dataset connection stays in the UI thread)
+        return gen, compute_preview(req, cancelled=lambda: gen != self._preview_gen)
+
+    def _show_preview(self, gen: int, result: PreviewResult) -> None:
+        if gen != self._preview_gen or self.advising is None:
+            return  # a newer selection or operator was asked for meanwhile
+        pane = self.query_one("#preview", Static)
+        pane.loading = False
+        self.advising.adopt(result)
+        pv = self.preview = result.preview
         table = actions_table(pv.source_idx, pv.times_s, pv.before_actions, pv.after_actions,
                               pv.policy_now, pv.policy_after, max_rows=6)
         foot = Text(f"executed→advised; policy: now→re-derived. {len(pv.selection)} points would join D. "
                     "c: commit", "dim")
-        pane.update(Group(head, table, foot))
+        pane.update(Group(self._preview_head, table, foot))
+        if self.op is not None and self._announce_op:
+            self._announce_op = False
+            self.set_status(f"op {self.op.number} {self.op.description} [{self._param_text()}] on "
+                            f"{self.selection()}: c commits")
+
+    @property
+    def preview_busy(self) -> bool:
+        """True while the preview's policy is being re-derived."""
+        return bool(self.query_one("#preview", Static).loading)
 
     def _param_text(self) -> str:
         if self.op is None:
@@ -387,6 +504,10 @@ class AdviseApp(App[None]):
         if self.execution is None or self.advising is None:
             return
         recs = self.advising.history(self.execution.run_id)
+        in_d = [r for r in recs if not r.retracted]
+        # the compact layout hides the history list: its gist goes in the preview's border
+        self.query_one("#preview").border_subtitle = Text(
+            f"{len(in_d)} advice in D on this run" + (f" · u undoes #{in_d[-1].id}" if in_d else ""))
         hist.add_options([Option(Text(short_advice(r), "strike dim" if r.retracted else ""), id=str(r.id))
                           for r in recs])
         if recs:
@@ -396,6 +517,14 @@ class AdviseApp(App[None]):
     def action_pick(self, which: int) -> None:
         self.active = int(which)
         self.refresh_views()
+
+    def action_zoom(self) -> None:
+        """Cycle the path view through the whole run, the selection and the goal region."""
+        path = self.query_one(PathView)
+        path.zoom = ZOOMS[(ZOOMS.index(path.zoom) + 1) % len(ZOOMS)]
+        self._path_title()
+        path.refresh()
+        self.set_status(f"path zoom: {path.zoom}")
 
     def _set_mark(self, value: int) -> None:
         if self.execution is None:
@@ -457,10 +586,8 @@ class AdviseApp(App[None]):
         ops = self.query_one("#ops", OptionList)
         if ops.highlighted != spec.number:
             ops.highlighted = spec.number
+        self._announce_op = True   # said once the preview is ready (see _show_preview)
         self.refresh_views()
-        if self.preview is not None:
-            self.set_status(f"op {spec.number} {spec.description} [{self._param_text()}] on "
-                            f"{self.selection()}: c commits")
 
     def on_option_list_option_selected(self, event: OptionList.OptionSelected) -> None:
         if event.option_list.id == "ops" and event.option.id is not None:
@@ -528,10 +655,19 @@ class AdviseApp(App[None]):
         if self.advising is None:
             return
         hist = self.query_one("#history", OptionList)
-        if hist.highlighted is None or hist.option_count == 0:
+        if self.screen.has_class("compact"):
+            # the history list is hidden: undo the latest advice on this run still in D
+            live = [r for r in self.advising.history(self.execution.run_id if self.execution
+                                                     else None) if not r.retracted]
+            if not live:
+                self.set_status("nothing to undo: no advice in D on this run", "error")
+                return
+            advice_id = live[-1].id
+        elif hist.highlighted is None or hist.option_count == 0:
             self.set_status("nothing to undo: no advice on this run", "error")
             return
-        advice_id = int(hist.get_option_at_index(hist.highlighted).id or 0)
+        else:
+            advice_id = int(hist.get_option_at_index(hist.highlighted).id or 0)
         try:
             self.advising.undo(advice_id)
         except AopiError as exc:
@@ -550,17 +686,55 @@ class AdviseApp(App[None]):
             self.set_status("an execution is already running (escape stops it)", "error")
             return
         self.executing = True
+        self._live = []
+        goal = getattr(self.executor, "next_goal", lambda: None)()
+        self._live_goal = tuple(goal) if goal is not None else None
+        if self._live_goal is not None and hasattr(self.executor, "on_tick"):
+            self._live_timer = self.set_interval(LIVE_REFRESH_S, self._draw_live)
         self.set_status("executing the policy to the next practice goal… (escape stops the robot)")
         self.run_worker(self._execute, thread=True, exclusive=True, group="execute", name="execute",
                         exit_on_error=False)
+
+    def _on_live_tick(self, rec: Any) -> None:
+        # the executing thread: a list append is atomic; the UI thread draws on its timer
+        pose = getattr(rec, "pose", None)
+        if pose is not None:
+            measured = getattr(rec, "measured", (0.0, 0.0)) or (0.0, 0.0)
+            self._live.append((float(pose[0]), float(pose[1]), float(pose[2]), float(measured[0])))
+
+    def _draw_live(self) -> None:
+        if not self.executing or self._live_goal is None:
+            return
+        path = self.query_one(PathView)
+        pts = np.array(self._live[:], dtype=float).reshape(-1, 4)
+        path.live = (pts, self._live_goal)
+        path.refresh()
+
+    def _end_live(self) -> None:
+        if self._live_timer is not None:
+            self._live_timer.stop()
+            self._live_timer = None
+        path = self.query_one(PathView)
+        path.live = None
+        path.refresh()
 
     def _execute(self) -> int:
         assert self.executor is not None
         return int(self.executor())
 
     def on_worker_state_changed(self, event: Worker.StateChanged) -> None:
+        if event.worker.group == "preview":
+            if event.state == WorkerState.SUCCESS and event.worker.result is not None:
+                gen, result = event.worker.result
+                self._show_preview(gen, result)
+            elif event.state == WorkerState.ERROR:
+                self.query_one("#preview", Static).loading = False
+                self.set_status(f"preview failed: {event.worker.error}", "error")
+            return
         if event.worker.group != "execute":
             return
+        if event.state in (WorkerState.SUCCESS, WorkerState.ERROR, WorkerState.CANCELLED):
+            self._end_live()
         if event.state == WorkerState.SUCCESS:
             self.executing = False
             try:

@@ -49,7 +49,10 @@ __all__ = [
     "Decision",
     "Execution",
     "Preview",
+    "PreviewRequest",
+    "PreviewResult",
     "Selection",
+    "compute_preview",
     "describe_advice",
     "latest_execution_id",
     "parse_param",
@@ -213,6 +216,7 @@ class Preview:
     policy_after: np.ndarray | None
     segment_out: Segment
     dataset_version: int
+    sigma_inv: np.ndarray | None = None
 
     def summary(self) -> dict[str, Any]:
         """Means over the segment, JSON-able (what the CLI prints)."""
@@ -230,6 +234,71 @@ class Preview:
                              "policy_now": mean(self.policy_now, 1), "policy_after": mean(self.policy_after, 1)},
             "observations_changed": bool(not np.array_equal(self.before_observations, self.after_observations)),
         }
+
+
+@dataclass(frozen=True, eq=False)
+class PreviewRequest:
+    """Everything a preview needs, read from the dataset (in the dataset's thread): the
+    corrected points and D. :func:`compute_preview` turns it into a :class:`Preview` with no
+    dataset access, so the advising app runs that part in a worker thread."""
+
+    run_id: int
+    op: OperatorSpec
+    param: Any
+    selection: Selection
+    before: Segment
+    out: Segment
+    train: tuple[np.ndarray, np.ndarray, np.ndarray] | None   # None: without the policy
+    sigma_inv: np.ndarray | None                               # None: tune on D
+    policy: LWLPolicy | None                                   # the current D's, if cached
+    dataset_version: int
+
+
+@dataclass(frozen=True, eq=False)
+class PreviewResult:
+    """A computed preview and the policy of the current D it used (for the next request)."""
+
+    preview: Preview
+    policy: LWLPolicy | None
+
+
+def _tuned_sigma_inv(z: np.ndarray, a: np.ndarray, g: np.ndarray) -> np.ndarray:
+    # the same rule as aopi_hw.evaluation.derive_policy: leave one execution out, or one
+    # point out while D holds a single execution
+    from aopi_hw.tuning import tune_sigma_inv
+
+    scheme = "loeo" if len(set(g.tolist())) >= 2 else "loo"
+    return np.asarray(tune_sigma_inv(z, a, g, scheme=scheme).sigma_inv, dtype=float)
+
+
+def compute_preview(req: PreviewRequest, cancelled: Any = None) -> PreviewResult:
+    """The preview of ``req``: pure numpy, no dataset (safe in any thread). ``cancelled()``
+    is asked between the expensive steps; when it says True the result is None-filled."""
+    now = after = None
+    policy = req.policy
+    sigma = req.sigma_inv
+    if req.train is not None and len(req.train[0]):
+        z, a, g = req.train
+        if sigma is None:
+            sigma = _tuned_sigma_inv(z, a, g)
+        if policy is None:
+            policy = LWLPolicy(z, a, sigma)
+        now = policy.predict_batch(req.out.observations)
+        if not (cancelled is not None and cancelled()):
+            derived = LWLPolicy(np.vstack([z, req.out.observations]),
+                                np.vstack([a, req.out.actions]), policy.sigma_inv)
+            after = derived.predict_batch(req.out.observations)
+        else:
+            now = None
+    b, o, sel = req.before, req.out, req.selection
+    pv = Preview(
+        run_id=req.run_id, op=req.op, param=req.param, selection=sel,
+        source_idx=np.arange(sel.start, sel.end), times_s=np.array(b.times),
+        before_observations=np.array(b.observations), after_observations=np.array(o.observations),
+        before_actions=np.array(b.actions), after_actions=np.array(o.actions),
+        policy_now=now, policy_after=after, segment_out=o, dataset_version=req.dataset_version,
+        sigma_inv=None if sigma is None else np.asarray(sigma, dtype=float))
+    return PreviewResult(pv, policy)
 
 
 @dataclass(frozen=True)
@@ -288,12 +357,10 @@ class Advising:
     def current_sigma_inv(self) -> np.ndarray | None:
         """The Sigma^-1 previews use (tuned on first call if not given); None if D is empty."""
         if self.sigma_inv is None:
-            z, _, _ = self.training_set()
+            z, a, g = self.training_set()
             if len(z) == 0:
                 return None
-            from aopi_hw.evaluation import derive_policy
-
-            self.sigma_inv = tuple(float(s) for s in derive_policy(self.dataset).policy.sigma_inv)
+            self.sigma_inv = tuple(float(s) for s in _tuned_sigma_inv(z, a, g))
         return np.asarray(self.sigma_inv, dtype=float)
 
     def current_policy(self) -> LWLPolicy | None:
@@ -330,23 +397,32 @@ class Advising:
 
         ``with_policy=False`` skips the policy (no tuning): ``policy_now``/``policy_after`` None.
         """
+        result = compute_preview(self.preview_request(execution, op, param, selection,
+                                                      with_policy=with_policy))
+        self.adopt(result)
+        return result.preview
+
+    def preview_request(self, execution: Execution, op: OperatorSpec | int | str, param: Any,
+                        selection: Selection, *, with_policy: bool = True) -> PreviewRequest:
+        """The dataset part of :meth:`preview` (validation, the corrected points, D): call it
+        in the dataset's thread, then :func:`compute_preview` anywhere."""
         spec, value, out = self.synthesise(execution, op, param, selection)
         before = execution.segment.slice(selection.start, selection.end)
-        now = after = None
-        policy = self.current_policy() if with_policy else None
-        if policy is not None:
-            now = policy.predict_batch(out.observations)
-            z, a, _ = self.training_set()
-            derived = LWLPolicy(np.vstack([z, out.observations]), np.vstack([a, out.actions]),
-                                policy.sigma_inv)
-            after = derived.predict_batch(out.observations)
-        return Preview(
-            run_id=execution.run_id, op=spec, param=value, selection=selection,
-            source_idx=np.arange(selection.start, selection.end), times_s=np.array(before.times),
-            before_observations=np.array(before.observations), after_observations=np.array(out.observations),
-            before_actions=np.array(before.actions), after_actions=np.array(out.actions),
-            policy_now=now, policy_after=after, segment_out=out, dataset_version=self.dataset.version,
-        )
+        version = self.dataset.version
+        train = self.training_set() if with_policy else None
+        policy = self._policy if (self._policy is not None and self._policy_version == version
+                                  and self.sigma_inv is not None) else None
+        sigma = None if self.sigma_inv is None else np.asarray(self.sigma_inv, dtype=float)
+        return PreviewRequest(execution.run_id, spec, value, selection, before, out, train,
+                              sigma, policy, version)
+
+    def adopt(self, result: PreviewResult) -> None:
+        """Keep what a computed preview tuned and built, for the next previews."""
+        pv = result.preview
+        if self.sigma_inv is None and pv.sigma_inv is not None:
+            self.sigma_inv = tuple(float(x) for x in pv.sigma_inv)
+        if result.policy is not None and pv.dataset_version == self.dataset.version:
+            self._policy, self._policy_version = result.policy, pv.dataset_version
 
     def commit(self, execution: Execution, op: OperatorSpec | int | str, param: Any,
                selection: Selection) -> int:

@@ -31,6 +31,8 @@ __all__ = [
     "path_view",
     "speed_style",
     "timeline",
+    "zoom_points",
+    "ZOOMS",
 ]
 
 #: Path colours from slow to fast (|v| relative to the run's fastest point).
@@ -67,6 +69,7 @@ class BrailleCanvas:
         self._style: list[list[str | None]] = [[None] * self.width for _ in range(self.height)]
         self._prio = np.full((self.height, self.width), -1, dtype=np.int16)
         self._glyphs: dict[tuple[int, int], tuple[str, str]] = {}
+        self._glyph_prio: dict[tuple[int, int], int] = {}
 
     @property
     def dot_width(self) -> int:
@@ -103,11 +106,41 @@ class BrailleCanvas:
         if 0 <= row < self.height and 0 <= col < self.width:
             self._paint(row, col, style, priority)
 
-    def glyph(self, x: float, y: float, char: str, style: str = "") -> None:
-        """Put ``char`` into the cell containing dot (x, y) (clamped onto the canvas)."""
-        col = min(max(int(round(x)) // 2, 0), self.width - 1)
-        row = min(max(int(round(y)) // 4, 0), self.height - 1)
-        self._glyphs[(row, col)] = (char[:1], style)
+    def glyph(self, x: float, y: float, char: str, style: str = "", *, priority: int = 0,
+              clamp: bool = True, displace: bool = False) -> bool:
+        """Put ``char`` into the cell containing dot (x, y); returns whether it was placed.
+
+        ``clamp``: a point off the canvas goes to the nearest edge cell (else it is not
+        drawn). A cell holds one glyph: a lower ``priority`` never replaces a higher one;
+        with ``displace`` a glyph whose cell is taken goes to the nearest free neighbouring
+        cell instead (so a selection marker never hides S, F or G)."""
+        col, row = int(round(x)) // 2, int(round(y)) // 4
+        if clamp:
+            col = min(max(col, 0), self.width - 1)
+            row = min(max(row, 0), self.height - 1)
+        elif not (0 <= col < self.width and 0 <= row < self.height):
+            return False
+        cell = self._free_cell(row, col, priority) if displace else (row, col)
+        if cell is None:
+            return False
+        held = self._glyph_prio.get(cell)
+        if held is not None and held > priority:
+            return False
+        self._glyphs[cell] = (char[:1], style)
+        self._glyph_prio[cell] = priority
+        return True
+
+    def _free_cell(self, row: int, col: int, priority: int) -> tuple[int, int] | None:
+        """(row, col) if no glyph of equal or higher priority holds it, else the nearest
+        neighbour that is free (left and right first: text rows are read sideways)."""
+        for dr, dc in ((0, 0), (0, -1), (0, 1), (-1, 0), (1, 0), (-1, -1), (-1, 1), (1, -1),
+                       (1, 1), (0, -2), (0, 2)):
+            r, c = row + dr, col + dc
+            if 0 <= r < self.height and 0 <= c < self.width:
+                held = self._glyph_prio.get((r, c))
+                if held is None or held < priority:
+                    return (r, c)
+        return None
 
     def rows(self) -> list[str]:
         """The canvas as plain strings (no styles), one per cell row."""
@@ -176,57 +209,100 @@ def speed_style(speed: float, max_speed: float) -> str:
     return SPEED_STYLES[k]
 
 
+#: Zoom modes of the path view: the whole run, the selected segment, the goal region.
+ZOOMS: tuple[str, ...] = ("run", "selection", "goal")
+#: The paper's success bound around the goal (m), drawn as a dotted circle.
+SUCCESS_RADIUS_M = 1.0
+#: Glyph priorities: the goal, start and final pose win over heading arrows and markers.
+_P_GOAL, _P_ENDS, _P_ARROW, _P_MARK = 5, 4, 3, 2
+
+
+def zoom_points(poses: np.ndarray, goal: Sequence[float], mode: str = "run",
+                selection: tuple[int, int] | None = None) -> np.ndarray:
+    """The world points (k, 2) m the path view fits for a zoom ``mode`` (:data:`ZOOMS`).
+
+    ``run``: every pose and the goal. ``selection``: the selected poses (half-open), at least
+    0.5 m across. ``goal``: the goal region, the success circle and the poses within
+    max(1.5 m, 1.2 x the final distance) of the goal, where circling near it shows."""
+    p = np.asarray(poses, dtype=float).reshape(-1, 3)[:, :2]
+    g = np.asarray(goal, dtype=float)[:2]
+    if mode == "selection" and selection is not None and len(p):
+        s, e = max(0, selection[0]), min(len(p), selection[1])
+        if s < e:
+            pts = p[s:e]
+            c = (pts.min(axis=0) + pts.max(axis=0)) / 2
+            return np.vstack([pts, c - 0.25, c + 0.25])
+    if mode == "goal":
+        d_final = float(np.hypot(*(p[-1] - g))) if len(p) else 0.0
+        r = max(1.5, 1.2 * d_final)
+        near = p[np.hypot(p[:, 0] - g[0], p[:, 1] - g[1]) <= r] if len(p) else p
+        box = np.array([g - SUCCESS_RADIUS_M, g + SUCCESS_RADIUS_M])
+        return np.vstack([near, box, g[None, :]])
+    return np.vstack([p, g[None, :]]) if len(p) else g[None, :]
+
+
 def path_view(poses: np.ndarray, speeds_mps: np.ndarray, goal: Sequence[float], width: int,
               height: int, selection: tuple[int, int] | None = None,
-              markers: tuple[int, int] | None = None) -> tuple[Text, PathTransform]:
+              markers: tuple[int, int] | None = None, zoom: str = "run") -> tuple[Text, PathTransform]:
     """The executed path on a braille canvas, and the transform used (for mouse picking).
 
     ``poses`` (n, 3) m, m, rad; ``speeds_mps`` (n,) colours the path (:data:`SPEED_STYLES`);
     ``goal`` (x, y, theta). Drawn: ``S`` the start, ``G`` the goal with a heading line ending in
-    an arrow, ``F`` the final pose with its heading, the ``selection`` (start, end) half-open in
-    :data:`SELECTION_STYLE`, and ``[`` ``]`` at the ``markers`` (start index, end index).
+    an arrow and its 1 m success circle (dotted), ``F`` the final pose with its heading, the
+    ``selection`` (start, end) half-open thick in :data:`SELECTION_STYLE` (when it is not the
+    whole run), and ``[`` ``]`` at the ``markers`` (start index, end index) -- moved to a
+    neighbouring cell rather than over S, F or G. ``zoom`` (:data:`ZOOMS`) chooses what the
+    view fits (:func:`zoom_points`); what lies outside is clipped.
     """
     p = np.asarray(poses, dtype=float).reshape(-1, 3)
     v = np.asarray(speeds_mps, dtype=float).reshape(-1)
     g = np.asarray(goal, dtype=float)
     n = p.shape[0]
     canvas = BrailleCanvas(width, height)
-    pts = np.vstack([p[:, :2], g[None, :2]]) if n else g[None, :2]
-    tf = path_transform(pts, canvas.width, canvas.height)
-    arrow_m = 0.12 * max(float(np.ptp(pts[:, 0])), float(np.ptp(pts[:, 1])), 0.5)
-    # heading arrows may reach beyond the fitted box; that is fine (clipped)
+    fit = zoom_points(p, g, zoom, selection)
+    tf = path_transform(fit, canvas.width, canvas.height)
+    arrow_m = 0.12 * max(float(np.ptp(fit[:, 0])), float(np.ptp(fit[:, 1])), 0.5)
+    # the success circle, dim, under everything else
+    gx, gy = tf.to_dots(g[0], g[1])
+    r_dots = SUCCESS_RADIUS_M * tf.scale
+    for k in range(max(24, int(2 * math.pi * r_dots / 3))):
+        a = 2 * math.pi * k / max(24, int(2 * math.pi * r_dots / 3))
+        canvas.dot(gx + r_dots * math.cos(a), gy - r_dots * math.sin(a), AXIS_STYLE, 0)
     if n:
         xd, yd = tf.to_dots(p[:, 0], p[:, 1])
         vmax = float(np.max(np.abs(v))) if v.size else 0.0
         sel = selection if selection is not None and selection[0] < selection[1] else None
+        if sel is not None and sel[0] <= 0 and sel[1] >= n:
+            sel = None  # the whole run selected: nothing to single out, keep the speed colours
         for k in range(n):
             inside = sel is not None and sel[0] <= k < sel[1]
             style = SELECTION_STYLE if inside else speed_style(v[k] if k < v.size else 0.0, vmax)
             prio = 2 if inside else 1
-            if k + 1 < n:
-                canvas.line(xd[k], yd[k], xd[k + 1], yd[k + 1], style, prio)
-            else:
-                canvas.dot(xd[k], yd[k], style, prio)
+            x1, y1 = (xd[k + 1], yd[k + 1]) if k + 1 < n else (xd[k], yd[k])
+            canvas.line(xd[k], yd[k], x1, y1, style, prio)
+            if inside:  # thick: visible without colour too (SVGs, monochrome terminals)
+                canvas.line(xd[k] + 1, yd[k], x1 + 1, y1, style, prio)
+                canvas.line(xd[k], yd[k] + 1, x1, y1 + 1, style, prio)
     # goal with heading
-    gx, gy = tf.to_dots(g[0], g[1])
     hx, hy = tf.to_dots(g[0] + arrow_m * math.cos(g[2]), g[1] + arrow_m * math.sin(g[2]))
     canvas.line(gx, gy, hx, hy, GOAL_STYLE, 3)
-    canvas.glyph(hx, hy, arrow_for(g[2]), GOAL_STYLE)
+    canvas.glyph(gx, gy, "G", GOAL_STYLE, priority=_P_GOAL, clamp=False)
     if n:
         fx, fy = tf.to_dots(p[-1, 0], p[-1, 1])
+        sx, sy = tf.to_dots(p[0, 0], p[0, 1])
+        canvas.glyph(sx, sy, "S", START_STYLE, priority=_P_ENDS, clamp=False, displace=True)
+        canvas.glyph(fx, fy, "F", FINAL_STYLE, priority=_P_ENDS, clamp=False, displace=True)
         tx, ty = tf.to_dots(p[-1, 0] + 0.6 * arrow_m * math.cos(p[-1, 2]),
                             p[-1, 1] + 0.6 * arrow_m * math.sin(p[-1, 2]))
         canvas.line(fx, fy, tx, ty, FINAL_STYLE, 3)
-        canvas.glyph(tx, ty, arrow_for(p[-1, 2]), FINAL_STYLE)
-        canvas.glyph(fx, fy, "F", FINAL_STYLE)
-        sx, sy = tf.to_dots(p[0, 0], p[0, 1])
-        canvas.glyph(sx, sy, "S", START_STYLE)
+        canvas.glyph(tx, ty, arrow_for(p[-1, 2]), FINAL_STYLE, priority=_P_ARROW, clamp=False)
         if markers is not None:
             for idx, ch in ((markers[0], "["), (min(markers[1], n) - 1, "]")):
                 if 0 <= idx < n:
                     mx, my = tf.to_dots(p[idx, 0], p[idx, 1])
-                    canvas.glyph(mx, my, ch, MARKER_STYLE)
-    canvas.glyph(gx, gy, "G", GOAL_STYLE)
+                    canvas.glyph(mx, my, ch, MARKER_STYLE, priority=_P_MARK, clamp=False,
+                                 displace=True)
+    canvas.glyph(hx, hy, arrow_for(g[2]), GOAL_STYLE, priority=_P_ARROW, clamp=False)
     return canvas.render(), tf
 
 
@@ -284,6 +360,7 @@ def timeline(values: np.ndarray, width: int, height: int = 3, *, label: str = ""
         hi = lo + 1.0
     head = Text(no_wrap=True, overflow="ellipsis")
     head.append(label, "bold").append(f"  {lo:+.2f}..{hi:+.2f} {unit}", "dim")
+    head.truncate(width, overflow="ellipsis")  # one line whatever the renderer does
     canvas = BrailleCanvas(width, height)
     dh = canvas.dot_height - 1
 

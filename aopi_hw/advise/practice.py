@@ -51,7 +51,9 @@ class ExecutionRequest:
 
     ``index``: 0-based practice cycle. ``policy_info``: the derivation (JSON-able, for the
     run's meta). ``on_loop``: call it with the running control loop so :meth:`PracticeLoop.stop`
-    can reach it (``run_episode(..., on_loop=request.on_loop)``).
+    can reach it (``run_episode(..., on_loop=request.on_loop)``). ``on_tick``: None, or call
+    it with every tick record (``run_episode(..., on_tick=request.on_tick)``): the advising
+    app draws the live path from it.
     """
 
     index: int
@@ -60,6 +62,7 @@ class ExecutionRequest:
     policy_info: dict[str, Any]
     dataset: Dataset
     on_loop: Callable[[Any], None]
+    on_tick: Callable[[Any], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -107,6 +110,8 @@ class PracticeLoop:
         self._execute = execute
         self._derive = derive
         self.steps: list[PracticeStep] = []
+        #: called with every tick of a running execution (set by the advising app)
+        self.on_tick: Callable[[Any], None] | None = None
         self._loop: Any = None
         self._lock = threading.Lock()
 
@@ -136,7 +141,8 @@ class PracticeLoop:
         with Dataset.open(self.dataset_path, create=False) as ds:
             derived = self._derive(ds)
             info = derived.describe() if hasattr(derived, "describe") else {}
-            req = ExecutionRequest(index, goal, derived.policy, info, ds, self._set_loop)
+            req = ExecutionRequest(index, goal, derived.policy, info, ds, self._set_loop,
+                                   self.on_tick)
             try:
                 run_id = int(self._execute(req))
             finally:

@@ -56,6 +56,7 @@ def make_executor(args: argparse.Namespace) -> Any:
         with factory(req.index) as session:
             ep = run_episode(session, PolicySource(req.policy), req.goal, dataset=req.dataset,
                              teacher="policy", rules=EXECUTION_RULES, on_loop=req.on_loop,
+                             on_tick=getattr(req, "on_tick", None),
                              meta={"purpose": "practice", "practice_index": req.index,
                                    "seed": args.seed, "policy": req.policy_info})
         if ep.run_id is None:

@@ -17,7 +17,6 @@ from aopi_hw.cli import build_parser, main
 from aopi_hw.dataset import Dataset
 from aopi_hw.observation import PAPER_GOAL_BOUNDS, observe_batch
 
-SHOTS = Path(__file__).resolve().parents[2] / "docs" / "screenshots"
 
 
 class FakeRobot:
@@ -156,11 +155,14 @@ def test_practice_on_the_emulator(tmp_path, h):
             await pilot.pause()
             assert app.execution is not None and app.execution.run_id == loop.steps[0].run_id, app.message
             n = len(app.execution)
+            assert len(app._live) == n  # every tick reached the app's live path
             await pilot.press("right_square_bracket", "end", "shift+left", "shift+left", "shift+left", "7", "p")
             await pilot.pause()
+            await app.workers.wait_for_complete()
+            await pilot.pause()
             assert app.preview is not None and app.param == "de"
-            SHOTS.mkdir(parents=True, exist_ok=True)
-            app.save_screenshot(filename="advise_practice.svg", path=str(SHOTS))
+            shot = Path(app.save_screenshot(filename="advise_practice.svg", path=str(tmp_path)))
+            assert "operators" in shot.read_text(encoding="utf-8")
             await pilot.press("c")
             await pilot.pause()
             assert "committed" in app.message
