@@ -22,7 +22,7 @@ from can.util import cast_from_string
 
 from rmp_can.errors import ConfigurationError, TransportError
 
-DEFAULT_BITRATE = 500000  # bit/s; the RMP's CAN rate (reference section 1)
+DEFAULT_BITRATE = 500000  # bit/s; the RMP's CAN rate (docs/protocol.md §1)
 _NO_INTERFACE = ("no CAN interface given: pass --interface/-i (e.g. -i socketcan -c can0, or "
                  "-i rmp_usb -c /dev/segway_rmp), set CAN_INTERFACE, or add a [default] "
                  "section to ~/.canrc")

@@ -4,7 +4,7 @@ One tick, one thread: the caller calls :meth:`RMPDriver.poll` (drains what the b
 never blocks), reads the returned :class:`RMPState`, and sends a command. Time comes from an
 injected :class:`rmp_can.clock.Clock`, so the same code runs in real time and in lockstep.
 
-Status cycle rule (reference section 7 and the project conventions): 0x400-0x407 (+0x680)
+Status cycle rule (docs/protocol.md §7 and §0): 0x400-0x407 (+0x680)
 arrive every 10 ms and **0x407 closes a cycle**. A 0x407 completes a cycle when
 
 - each of 0x401-0x406 has been received at least once since the driver started, and
@@ -65,7 +65,7 @@ _CONTROLLER_DETAILS: tuple[tuple[int, str], ...] = (
 
 DEFAULT_MAX_FRAMES_PER_POLL = 2000
 RESET_SETTLE_S = 0.25
-RESET_TOLERANCE = 1e-3  # m or rad: below this an integrator counts as reset (pitfall 7)
+RESET_TOLERANCE = 1e-3  # m or rad: below this an integrator counts as reset (docs/protocol.md pitfall 7)
 #: While a reset is being judged the robot may move (a balancing RMP sways; a control loop
 #: starts driving at once): an integrator also counts as reset if it holds no more than the
 #: distance its wheels covered since the command, times this margin (speed quantisation,
@@ -700,7 +700,7 @@ class RMPDriver:
 
     def set_current_limit_scale(self, fraction: float) -> Command:
         """Current limit scale factor, ``fraction`` in [0, 1] (0..256; 1.0 sends 256, not
-        LIB's 0 of pitfall 6)."""
+        LIB's 0 of docs/protocol.md pitfall 6)."""
         return self.send_config("current_limit_scale",
                                 self._fraction_param("current limit scale", fraction, 256))
 

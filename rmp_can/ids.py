@@ -1,4 +1,7 @@
-"""CAN arbitration IDs of the first-generation Segway RMP (reference section 2)."""
+"""CAN arbitration IDs of the first-generation Segway RMP (docs/protocol.md §2).
+
+Source keys in comments (ACFR-LOG, LIB-T, ...) are those of docs/protocol.md's source table.
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,5 @@
-"""RMP messages as frozen dataclasses with SI field names (reference sections 4 and 5).
+"""RMP messages as frozen dataclasses with SI field names (docs/protocol.md §4 and §5; source
+keys such as ACFR-DEFS in comments are those of its source table).
 
 Status messages carry SI values (m, m/s, rad, rad/s, N*m, V), already in the project's
 frames (REP 103, CCW-positive). Bytes whose meaning no source confirms are kept raw

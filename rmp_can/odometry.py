@@ -1,5 +1,5 @@
 """Dead reckoning from the RMP's fore/aft and yaw integrators (0x404), and the integrator
-reset fallback (reference sections 10 and 12, pitfall 7). Pure: no bus, no clock.
+reset fallback (docs/protocol.md §10, pitfall 7). Pure: no bus, no clock.
 
 Rules:
 
@@ -110,7 +110,7 @@ class IntegratorOffsets:
     """Software offsets of the four integrators (right wheel, left wheel, yaw, fore/aft),
     in counts; reported values are ``counter_delta32(raw, offset)``.
 
-    The software-reset fallback (pitfall 7, after the ROS node): after sending the hardware
+    The software-reset fallback (docs/protocol.md pitfall 7, after the ROS node): after sending the hardware
     reset, wait ``settle_s`` (~0.25 s); if every integrator in the mask reads below
     ``tolerance`` in SI units (m or rad) the hardware reset worked and the offsets for the mask
     are cleared; otherwise the current raw values are adopted as the offsets.

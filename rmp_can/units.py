@@ -1,4 +1,4 @@
-"""Model profiles and the project's conventions (``shared/rmp_protocol.md``, top and section 6).
+"""Model profiles and the project's conventions (docs/protocol.md §0 and §6).
 
 Conventions, decided once here and read by both the driver and the emulator:
 
@@ -29,7 +29,7 @@ STANDARD_GRAVITY_MPS2 = 9.80665
 
 @dataclass(frozen=True, slots=True)
 class ModelProfile:
-    """Protocol constants of one RMP model (reference section 6.1 / 6.2).
+    """Protocol constants of one RMP model (docs/protocol.md §6.1 / §6.2).
 
     All ``*_counts_per_*`` fields convert SI to wire counts by multiplication.
     """
@@ -61,7 +61,7 @@ class ModelProfile:
     def track_m(self) -> float:
         """Effective wheel track implied by the yaw integrator: the integrator counts
         (right - left) wheel displacement, so track = counts_per_rad / counts_per_m
-        (0.540 m on the RMP 200, 0.464 m on the RMP 50/100; reference section 6.1)."""
+        (0.540 m on the RMP 200, 0.464 m on the RMP 50/100; docs/protocol.md §6.1)."""
         return self.yaw_counts_per_rad / self.displacement_counts_per_m
 
     @property

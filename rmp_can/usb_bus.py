@@ -1,7 +1,7 @@
 """``rmp_usb``: the Segway RMP's USB port as a python-can interface (plugin).
 
 The RMP's FTDI bridge (VID 0x0403, PID 0xE729) carries one CAN frame per 18-byte packet
-(:mod:`rmp_can.usbframe`, reference section 8). This bus speaks that framing over pyserial,
+(:mod:`rmp_can.usbframe`, docs/protocol.md §8). This bus speaks that framing over pyserial,
 so every python-can tool works on it::
 
     can_logger -i rmp_usb -c /dev/segway_rmp -f run.log
@@ -43,7 +43,7 @@ from rmp_can.usbframe import CHANNEL_B, USBDeframer, build_host_packet
 
 log = logging.getLogger(__name__)
 
-#: FTDI vendor id and the RMP's product id (reference section 1).
+#: FTDI vendor id and the RMP's product id (docs/protocol.md §1).
 RMP_USB_VID = 0x0403
 RMP_USB_PID = 0xE729
 DEFAULT_BAUDRATE = 460800

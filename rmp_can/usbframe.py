@@ -1,4 +1,4 @@
-"""The RMP's USB framing (reference section 8): pure builders, parsers and a deframer.
+"""The RMP's USB framing (docs/protocol.md §8): pure builders, parsers and a deframer.
 
 Every USB message is 18 bytes carrying one CAN frame.
 

@@ -1,5 +1,6 @@
 """The emulated RMP firmware: modes, command semantics, watchdog, configuration, battery and
-the status cycle, as tables where the behaviour is data (reference sections 4, 5, 7, 9, 13).
+the status cycle, as tables where the behaviour is data (docs/protocol.md §4, §5, §7, §9, §13;
+source keys such as ACFR-LOG in comments are those of its source table).
 
 It sits between the bus and :class:`virtual_rmp.dynamics.Dynamics`: :meth:`Firmware.handle`
 takes received frames (decoded with ``rmp_can.codec``), :meth:`Firmware.tick` turns the
@@ -46,7 +47,7 @@ DYNAMICS_FOR_MODE: dict[str, str] = {"disabled": "off", "tractor": "tractor",
 #: Modes in which the motors are powered (unless the E-stop is open).
 MOTOR_MODES = frozenset({"tractor", "balance"})
 
-#: 0x680 status word bits the emulator drives (reference section 4, ACFR-DEFS).
+#: 0x680 status word bits the emulator drives (docs/protocol.md §4, ACFR-DEFS).
 SW1_MOTORS_ENABLED = 0x0080
 SW1_BALANCE_MODE = 0x0100
 SW1_EMPTY_BATTERY = 0x0400
@@ -71,7 +72,7 @@ CURRENT_LIMIT_FULL = 256
 
 @dataclass
 class FirmwareSettings:
-    """Configuration-command state (section 5). Power-on defaults: every scale at full
+    """Configuration-command state (docs/protocol.md §5). Power-on defaults: every scale at full
     (LIB reports the velocity scale starting at 3/4 on some units; set it if you need that)."""
 
     velocity_scale: int = SCALE_FULL
@@ -183,7 +184,7 @@ class Firmware:
             self.configure(cmd.config_id, cmd.config_param)
 
     def configure(self, config_id: int, param: int) -> None:
-        """Apply one configuration command (section 5 table)."""
+        """Apply one configuration command (docs/protocol.md §5 table)."""
         entry = CONFIG_COMMANDS.get(config_id)
         if entry is None:
             log.info("unknown configuration command %d ignored", config_id)

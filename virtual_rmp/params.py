@@ -1,7 +1,7 @@
 """The documented physical parameter set of the emulated RMP (SI units throughout).
 
-Where each number comes from (``[spec]`` = Segway RMP 200 spec sheet / user guide figures as
-quoted in ``shared/rmp_protocol.md`` and the brief; ``[profile]`` = read from the
+Where each number comes from (``[spec]`` = Segway RMP 200 spec sheet / user guide figures,
+the batteries and limits as in docs/protocol.md §9 and its sources; ``[profile]`` = read from the
 ``rmp_can.units`` model profile, i.e. the wire protocol's constants; ``[assumption]`` = a
 plausible engineering value chosen here, with the reasoning given):
 

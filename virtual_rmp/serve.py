@@ -1,6 +1,6 @@
 """Where the emulated RMP attaches, besides any python-can bus (:class:`~virtual_rmp.node.CanPort`):
 
-- :class:`PtyPort`: the RMP's USB protocol (reference section 8) on a pseudo-terminal. Every
+- :class:`PtyPort`: the RMP's USB protocol (docs/protocol.md §8) on a pseudo-terminal. Every
   status frame goes out twice, as 18-byte packets tagged 0xAA then 0xBB
   (``rmp_can.usbframe.build_rmp_packet``); host packets are parsed with
   ``USBDeframer("host_to_rmp")``. ``link_path`` makes a symlink to the pty slave so that

@@ -1,4 +1,4 @@
-"""Golden tests: the captured packets of the reference's section 11 (LIB-T captures)."""
+"""Golden tests: the captured packets of docs/protocol.md §11 (LIB-T captures)."""
 
 import math
 
@@ -80,7 +80,7 @@ def test_captured_frames_reencode_exactly(can_id):
 
 
 def test_cu_status_motors_enabled_is_a_bit_test():
-    # pitfall 16: another low-byte flag alongside 0x80 must not hide "motors enabled"
+    # docs/protocol.md pitfall 16: another low-byte flag alongside 0x80 must not hide "motors enabled"
     m = codec.decode(ids.CU_STATUS, bytes.fromhex("0005 0090 0000 3E57"))
     assert m.motors_enabled and "speed_limit_4mph" in m.flags
     assert m.hardware_mode == 1

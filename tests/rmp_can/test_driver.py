@@ -313,7 +313,7 @@ def test_reset_integrators_falls_back_to_software_offsets(rig, cycle):
     assert cmd == Command(0, 0, 50, 0x0F) and _decoded(r.sent()) == [cmd]
     assert r.driver.integrator_reset_pending
     servo = 2
-    for _ in range(30):  # the RMP ignores the reset and keeps its counters (pitfall 7)
+    for _ in range(30):  # the RMP ignores the reset and keeps its counters (docs/protocol.md pitfall 7)
         r.clock.advance(0.01)
         r.push(cycle(servo, fore_aft_counts=50_000, yaw_counts=9_000, left_counts=7,
                      right_counts=8))

@@ -1,4 +1,4 @@
-"""USB framing: the reference's worked vectors (8.4) and a resynchronising deframer."""
+"""USB framing: the worked vectors of docs/protocol.md §8.4 and a resynchronising deframer."""
 
 import random
 
