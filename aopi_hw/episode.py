@@ -53,6 +53,7 @@ class EpisodeResult:
     final_pose: tuple[float, float, float]      # ground truth in simulation, else odometry
     odometry_pose: tuple[float, float, float]
     source: str
+    points_stored: int | None = None            # points the dataset holds for the run
 
     @property
     def position_error_m(self) -> float:
@@ -87,6 +88,7 @@ class EpisodeResult:
             "odometry_pose": list(self.odometry_pose),
             "position_error_m": self.position_error_m, "heading_error_rad": self.heading_error_rad,
             "success": self.success, "end_pose_success": self.end_pose_success,
+            "points_stored": self.points_stored,
             "loop": self.result.health,
         }
 
@@ -95,6 +97,9 @@ class EpisodeResult:
 _ABORTING_DETAILS = frozenset({"abort", "device_lost"})
 _ABORTING_REASONS = frozenset({EndReason.STOP_REQUESTED, EndReason.OVERRUN,
                                EndReason.SOURCE_ERROR, EndReason.TRANSPORT_ERROR})
+
+
+_STORED_AS = {"safety_stop": "aborted"}
 
 
 def status_for(end: RunEnd) -> str:
@@ -114,6 +119,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
+                on_recorder: Callable[[Any], None] | None = None,
                 record_if: Callable[[TickRecord], bool] | None = None,
                 on_tick: Callable[[TickRecord], None] | None = None) -> EpisodeResult:
     """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given.
@@ -137,6 +143,8 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
         recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
                                      start, session.model, meta=meta)
     demo = kind == "demonstration"
+    if recorder is not None and on_recorder is not None:
+        on_recorder(recorder)
 
     def record(rec: TickRecord) -> None:
         if on_tick is not None:
@@ -144,7 +152,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
         if recorder is None or (record_if is not None and not record_if(rec)):
             return
         action = rec.measured if demo else rec.source_action
-        extra = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
+        extra: dict[str, Any] = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
                  "safety": rec.safety_reason, "stale": rec.stale}
         if rec.extra:
             extra.update(rec.extra)
@@ -154,8 +162,13 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                         rec.measured, extra)
 
     loop = ControlLoop(session.driver, source, goal, clock=session.clock, period_s=period_s,
-                       limits=limits, termination=rules, on_tick=record, on_status=on_status,
+                       limits=limits if limits is not None else getattr(session, "limits", None),
+                       termination=rules, on_tick=record, on_status=on_status,
                        track_m=session.track_m)
+    keys = getattr(session, "keys", None)
+    if keys is not None:  # the operator's stop key, read each tick
+        from aopi_hw.arming import KeyStop
+        loop.source = KeyStop(loop.source, keys, loop.request_stop)
     if on_loop is not None:
         on_loop(loop)
     status = "aborted"
@@ -164,9 +177,12 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
         status = status_for(result.end)
     finally:
         if recorder is not None:
-            recorder.finish(status)
+            # until the dataset schema has the safety_stop status (its next migration), a
+            # run ended by safety is stored as aborted: never as a normal complete execution
+            recorder.finish(_STORED_AS.get(status, status))
     odo = result.final_pose
     final = session.ground_truth() if session.ground_truth is not None else odo
     log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)
     return EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
-                         getattr(source, "name", "?"))
+                         getattr(source, "name", "?"),
+                         getattr(recorder, "n_points", None))

@@ -24,6 +24,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--dataset", required=True, help="dataset file")
     p.add_argument("--out", metavar="FILE.png", default=None,
                    help="where the figure goes (default run-RUN.png in the current directory)")
+    p.add_argument("--dpi", type=int, default=100, metavar="N",
+                   help="figure resolution, dots per inch (default 100: 1100x500 pixels)")
     p.add_argument("--no-plot", action="store_true", help="print the summary only")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
@@ -33,14 +35,17 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.runview import plot_run, summarize
 
     out = None if args.no_plot else (args.out or f"run-{args.run}.png")
+    from aopi_hw.errors import AopiError
+
     if out is not None and not out.lower().endswith(".png"):
-        from aopi_hw.errors import AopiError
         raise AopiError(f"--out {out}: the figure is a PNG; give a name ending in .png")
+    if not 20 <= args.dpi <= 600:
+        raise AopiError(f"--dpi must be within 20..600, got {args.dpi}")
     with open_dataset_read_only(args.dataset) as ds:
         info, pts = ds.run(args.run), ds.points(args.run)
     summary = summarize(info, pts)
     if out is not None:
-        plot_run(info, pts, out, summary=summary)
+        plot_run(info, pts, out, summary=summary, dpi=args.dpi)
     if args.json:
         emit_json({**summary.to_dict(), "figure": out})
     else:
