@@ -49,7 +49,7 @@ import numpy as np
 from aopi_hw.dataset import Dataset, RunInfo, RunPoints
 from aopi_hw.errors import AopiError
 
-__all__ = ["FORMATS", "CAN_FRAME_MSG", "ExportSummary", "export", "run_time_base_ns", "topics_for"]
+__all__ = ["CAN_FRAME_MSG", "FORMATS", "ExportSummary", "export", "run_time_base_ns", "topics_for"]
 
 log = logging.getLogger(__name__)
 
@@ -107,7 +107,7 @@ def topics_for(run_id: int) -> dict[str, str]:
 
 def run_time_base_ns(info: RunInfo) -> int:
     """Bag time (ns since the epoch) of the run's t_s = 0: its ``created_utc``."""
-    return int(round(datetime.fromisoformat(info.created_utc).timestamp() * 1e9))
+    return round(datetime.fromisoformat(info.created_utc).timestamp() * 1e9)
 
 
 def export(ds: Dataset, fmt: str, out: str | os.PathLike[str], run_id: int | None = None
@@ -173,7 +173,7 @@ class _Rosbags:
 def _load_rosbags() -> _Rosbags:
     try:
         from rosbags.rosbag2 import StoragePlugin, Writer
-        from rosbags.typesys import Stores, get_typestore, get_types_from_msg
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     except ImportError as exc:
         raise ExportError(f"the rosbag2 export needs the rosbags library ({exc}): {_EXPORT_HINT}") from exc
     store = get_typestore(Stores.ROS2_HUMBLE)
@@ -239,7 +239,7 @@ def _write_run(w: Any, ts: Any, info: RunInfo, pts: RunPoints, summary: ExportSu
     n = len(pts.t_s)
     if n == 0:
         summary.notes.append(f"run {info.id} has no points: only its record is in the bag")
-    times = [base + int(round(t * 1e9)) for t in pts.t_s]
+    times = [base + round(t * 1e9) for t in pts.t_s]
     conns: dict[str, Any] = {}
 
     def put(role: str, msgtype: str, ns: int, msg: Any) -> None:
@@ -317,7 +317,7 @@ def _write_can(ts: Any, info: RunInfo, pts: RunPoints, base: int, put: Any,
         if not (start <= msg.timestamp <= end):
             outside += 1  # warm-up before the first tick, or frames after the run
             continue
-        ns = base + int(round((msg.timestamp - start) * 1e9))
+        ns = base + round((msg.timestamp - start) * 1e9)
         put("can", "can_msgs/msg/Frame", ns, can_frame_message(ts, ns, msg))
         kept += 1
     if not kept:

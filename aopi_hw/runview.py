@@ -88,8 +88,8 @@ class RunSummary:
     def lines(self) -> list[str]:
         g = self.goal
         out = [f"run {self.run_id}: {self.kind} by {self.teacher}, status {self.status}",
-               f"goal ({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}); {self.n_points} points, "
-               f"{self.duration_s:.1f} s",
+               (f"goal ({g[0]:.3f}, {g[1]:.3f}, {g[2]:.3f}); {self.n_points} points, "
+                f"{self.duration_s:.1f} s"),
                f"ended: {self.end if self.end is not None else 'not recorded'}"]
         if self.final_pose is not None:
             fp = self.final_pose
@@ -126,7 +126,8 @@ def summarize(info: RunInfo, points: RunPoints) -> RunSummary:
             p = points.poses[-1]
             final = (float(p[0]), float(p[1]), float(p[2]))
     e_xy, e_th = pose_errors(info.goal, final) if final is not None else (None, None)
-    return RunSummary(info.id, info.kind, info.teacher, info.status, tuple(info.goal), n,
+    goal = (float(info.goal[0]), float(info.goal[1]), float(info.goal[2]))
+    return RunSummary(info.id, info.kind, info.teacher, info.status, goal, n,
                       float(points.t_s[-1]) if n else 0.0, run_end_of(info), final, source,
                       e_xy, e_th)
 

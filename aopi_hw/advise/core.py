@@ -267,8 +267,9 @@ def _tuned_sigma_inv(z: np.ndarray, a: np.ndarray, g: np.ndarray) -> np.ndarray:
     # point out while D holds a single execution
     from aopi_hw.tuning import tune_sigma_inv
 
-    scheme = "loeo" if len(set(g.tolist())) >= 2 else "loo"
-    return np.asarray(tune_sigma_inv(z, a, g, scheme=scheme).sigma_inv, dtype=float)
+    if len(set(g.tolist())) >= 2:
+        return np.asarray(tune_sigma_inv(z, a, g, scheme="loeo").sigma_inv, dtype=float)
+    return np.asarray(tune_sigma_inv(z, a, g, scheme="loo").sigma_inv, dtype=float)
 
 
 def compute_preview(req: PreviewRequest, cancelled: Any = None) -> PreviewResult:

@@ -242,13 +242,13 @@ def stop_on_signals(get_loop: Any) -> Iterator[None]:
 def open_dataset_read_only(path: str) -> Any:
     """Open an existing dataset for reading only (``aopi show``, ``aopi export``).
 
-    Uses the dataset's read-only mode where it has one; never creates a file."""
-    import inspect
-
+    Uses the dataset's read-only mode where it has one (``Dataset.open_readonly``); never
+    creates a file."""
     from aopi_hw.dataset import Dataset
 
-    if "read_only" in inspect.signature(Dataset.__init__).parameters:
-        return Dataset.open(path, create=False, read_only=True)  # type: ignore[call-arg]
+    open_readonly = getattr(Dataset, "open_readonly", None)
+    if open_readonly is not None:
+        return open_readonly(path)
     return Dataset.open(path, create=False)
 
 

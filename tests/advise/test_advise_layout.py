@@ -14,7 +14,13 @@ import numpy as np
 import pytest
 from rich.console import Console
 
-from aopi_hw.advise.app import COMPACT_BELOW, MIN_SIZE, AdviseApp, PathView, TimelineView
+from aopi_hw.advise.app import (
+    COMPACT_BELOW,
+    MIN_SIZE,
+    AdviseApp,
+    PathView,
+    TimelineView,
+)
 from aopi_hw.advise.plot import actions_table
 
 
@@ -201,7 +207,7 @@ def test_selected_segment_is_drawn_thick_and_only_when_it_is_a_part():
     assert not any(sp.style == SELECTION_STYLE for sp in whole.spans)
     # thick: drawing the selection sets more dots than the same path unselected
     def dots(text):
-        return sum(bin(ord(c) - 0x2800).count("1") for c in text.plain if 0x2800 <= ord(c) <= 0x28FF)
+        return sum((ord(c) - 0x2800).bit_count() for c in text.plain if 0x2800 <= ord(c) <= 0x28FF)
 
     none, _ = path_view(poses, np.full(60, 0.3), (2.0, 1.0, 0.0), 40, 12, selection=None)
     assert dots(part) > dots(none) and dots(whole) == dots(none)

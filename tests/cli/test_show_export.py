@@ -92,7 +92,7 @@ def test_rosbag2_export_reads_back_point_by_point(runs, capsys):
         assert f"{topics[role]}: {n} messages" in printed
     for k in range(n):
         t_ns, odom = got[topics["odom"]][k]
-        assert t_ns == base + int(round(pts.t_s[k] * 1e9))
+        assert t_ns == base + round(pts.t_s[k] * 1e9)
         assert odom.header.frame_id == "odom" and odom.child_frame_id == "base_link"
         assert odom.pose.pose.position.x == pts.poses[k, 0]
         assert odom.pose.pose.position.y == pts.poses[k, 1]
@@ -118,7 +118,7 @@ def test_rosbag2_export_reads_back_point_by_point(runs, capsys):
         assert f.id == m.arbitration_id and f.dlc == m.dlc
         assert bytes(f.data[:m.dlc]) == bytes(m.data)
         assert f.header.frame_id == ("rx" if m.is_rx else "tx")
-        assert t_ns == base + int(round((m.timestamp - start) * 1e9))
+        assert t_ns == base + round((m.timestamp - start) * 1e9)
     # commands the driver sent are in the bag as tx 0x413 frames
     assert sum(1 for _, f in frames if f.header.frame_id == "tx" and f.id == 0x413) >= n - 1
 
