@@ -16,11 +16,10 @@ Markdown the README's tables hold.
 from __future__ import annotations
 
 import argparse
-import contextlib
-import io
 import json
 import os
 import platform
+import subprocess
 import sys
 import tempfile
 import time
@@ -32,17 +31,14 @@ GOAL = "2.0,-1.5,-0.8"
 
 
 def aopi(*argv: str) -> tuple[float, str]:
-    """Run one aopi command in this process; (wall seconds, its stdout). Fails loudly."""
-    from aopi_hw.cli import main
-
-    buf = io.StringIO()
+    """Run one aopi command as a user does (a new process); (wall seconds, its stdout)."""
     t0 = time.perf_counter()
-    with contextlib.redirect_stdout(buf):
-        rc = main(list(argv))
+    proc = subprocess.run([sys.executable, "-m", "aopi_hw.cli", *argv], capture_output=True, check=False,
+                          text=True, cwd=ROOT)
     wall = time.perf_counter() - t0
-    if rc != 0:
-        raise SystemExit(f"aopi {' '.join(argv)} exited {rc}")
-    return wall, buf.getvalue()
+    if proc.returncode != 0:
+        raise SystemExit(f"aopi {' '.join(argv)} exited {proc.returncode}: {proc.stderr[-2000:]}")
+    return wall, proc.stdout
 
 
 def main(argv: list[str] | None = None) -> int:
