@@ -9,6 +9,7 @@ Success is e_xy < 1.0 m and e_theta < pi/2 (section IV-C). Test goals never rece
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from typing import Any
 
@@ -52,6 +53,9 @@ def run(args: argparse.Namespace) -> int:
     goals = test_goals(args)
     if args.plot is not None and not args.plot.lower().endswith(".png"):
         raise AopiError(f"--plot {args.plot}: the figure is a PNG; give a name ending in .png")
+    if args.plot is not None and not os.path.isdir(os.path.dirname(args.plot) or "."):
+        raise AopiError(f"--plot {args.plot}: the directory {os.path.dirname(args.plot)} "
+                        "does not exist")
     paths: dict[int, list[tuple[float, float, float]]] = {}
     apply_rt_options(args)
     with Dataset.open(args.dataset, create=False) as ds:

@@ -12,6 +12,7 @@ timelines, commanded against measured. The dataset is only read.
 from __future__ import annotations
 
 import argparse
+import os
 from typing import Any
 
 from aopi_hw.cli.common import emit_json, open_dataset_read_only
@@ -39,6 +40,8 @@ def run(args: argparse.Namespace) -> int:
 
     if out is not None and not out.lower().endswith(".png"):
         raise AopiError(f"--out {out}: the figure is a PNG; give a name ending in .png")
+    if out is not None and not os.path.isdir(os.path.dirname(out) or "."):
+        raise AopiError(f"--out {out}: the directory {os.path.dirname(out)} does not exist")
     if not 20 <= args.dpi <= 600:
         raise AopiError(f"--dpi must be within 20..600, got {args.dpi}")
     with open_dataset_read_only(args.dataset) as ds:

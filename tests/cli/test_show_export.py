@@ -270,6 +270,14 @@ def test_show_bad_input(runs, capsys):
     assert main(["show", str(runs["run"]), "--dataset", str(runs["db"]), "--out",
                  str(runs["out"] / "x.jpg")]) == 1
     assert ".png" in capsys.readouterr().err
+    assert main(["show", str(runs["run"]), "--dataset", str(runs["db"]), "--out",
+                 str(runs["out"] / "no" / "x.png")]) == 1
+    err = capsys.readouterr().err
+    assert "does not exist" in err and len(err.strip().splitlines()) == 1
+    assert main(["evaluate", "--sim", "--dataset", str(runs["db"]), "--random", "1",
+                 "--plot", str(runs["out"] / "no" / "e.png")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+    assert not (runs["out"] / "no").exists()
 
 
 def test_evaluate_plot_draws_every_path(runs, capsys):
