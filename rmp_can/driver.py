@@ -437,7 +437,7 @@ class RMPDriver:
 
     def set_current_limit_scale(self, fraction: float) -> Command:
         """Current limit scale factor, ``fraction`` in [0, 1] (0..256; 1.0 sends 256, not
-        LIB's 0 of pitfall 6)."""
+        LIB's 0 of docs/protocol.md pitfall 6)."""
         return self.send_config("current_limit_scale",
                                 self._fraction_param("current limit scale", fraction, 256))
 
@@ -468,10 +468,12 @@ class RMPDriver:
         0x08 fore/aft). Does not block.
 
         When the mask includes yaw or fore/aft, the odometry pose restarts at (0, 0, 0).
-        With ``software_fallback`` (pitfall 7): for ``settle_s`` (~0.25 s) the pose is held
-        (the counters may jump to zero at any frame), then the first complete cycle decides:
-        all masked integrators below 1e-3 (m or rad) = the reset worked; otherwise the current
-        values become software offsets. See :attr:`integrator_reset_pending` and
+        With ``software_fallback`` (docs/protocol.md pitfall 7): for ``settle_s`` (~0.25 s)
+        the pose is held (the counters may jump to zero at any frame), then a complete cycle
+        ``settle_s`` later on the RMP's servo-frame clock decides: every masked integrator
+        within 1e-3 (m or rad) of zero, plus what the wheels travelled since this call (the
+        robot may be moving), means the reset worked; otherwise the current values become
+        software offsets (see :meth:`rmp_can.status.StatusAssembler.begin_reset`). See :attr:`integrator_reset_pending` and
         :attr:`integrator_reset_result` (``"hardware"``/``"software"``; ``"sent"`` without the
         fallback)."""
         cmd = self.send_config(CONFIG_IDS["reset_integrators"], mask)

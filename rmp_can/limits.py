@@ -3,7 +3,7 @@ wire), the safety layer (which clamps and rate-limits every source), the advice-
 and the synthetic teacher, so what is recorded as commanded is what the robot was sent.
 
 Built from the model profile (the protocol's full-scale command, docs/protocol.md
-"Command") and the user's settings (``--max-linear``, ``--max-yaw-rate``, a config file);
+§6.2) and the user's settings (``--max-linear``, ``--max-yaw-rate``, a config file);
 a setting beyond what the model can be commanded is refused, not silently clamped.
 """
 

@@ -4,7 +4,7 @@
 the caller), so a recorded capture replays into exactly the states the driver saw, and
 every freshness and plausibility rule is tested on frames without any bus.
 
-Cycle rule (docs/protocol.md, "Timing"): 0x400-0x407 and 0x680 arrive every 10 ms and
+Cycle rule (docs/protocol.md §7): 0x400-0x407 and 0x680 arrive every 10 ms and
 **0x407 closes a cycle**. A 0x407 completes a cycle when every required message
 (:data:`REQUIRED_IDS`) has been received at least once, and a new servo-frame counter (0x402)
 arrived since the previous complete cycle (a replayed or duplicated cycle is not counted
@@ -24,7 +24,7 @@ caller never looked at is not lost):
 - ``undecodable``: a frame of a required ID that the codec refuses (wrong length, a mode
   value the protocol does not define);
 - ``implausible``: a value the base cannot have (:class:`Plausibility`, limits from the
-  model profile and the protocol reference, each with its source);
+  model profile and docs/protocol.md, each with its source);
 - ``stalled``: motion commanded (:meth:`StatusAssembler.note_command`) or wheel speeds
   reported while all four integrators stay bit-identical for ``stall_window_s`` — a dead
   encoder or a stuck firmware task whose servo counter still counts.
@@ -57,7 +57,12 @@ IGNORED_IDS = frozenset({ids.UI_HEARTBEAT, ids.COMMAND})
 STATE_IDS = frozenset({ids.HEADER, *REQUIRED_IDS, ids.COMMAND_ECHO})
 
 RESET_SETTLE_S = 0.25
-RESET_TOLERANCE = 1e-3  # m or rad: below this an integrator counts as reset (pitfall 7)
+RESET_TOLERANCE = 1e-3  # m or rad: an integrator this close to zero is reset (docs/protocol.md pitfall 7)
+#: While a reset is being judged the robot may move (a balancing RMP sways; a control loop
+#: starts driving at once): an integrator also counts as reset if it holds no more than the
+#: distance its wheels covered since the command, times this margin (speed quantisation,
+#: the 10 ms frame granularity). A counter the RMP did not reset keeps its old value on top.
+RESET_TRAVEL_MARGIN = 1.25
 #: A servo-frame counter that goes back by more than this many frames is a restarted base
 #: (brown-out, power cycle), not reordering or a delayed frame (a few frames at most).
 RESTART_MIN_BACKSTEP = 16
@@ -97,15 +102,15 @@ class Plausibility:
 
     - ``max_pitch_rad`` (0.5 rad, 29 deg): beyond what the base can recover from. The
       largest wheel torque the protocol can even report is 32767 / 1094 = 29.95 N*m per
-      wheel (0x405 scale, docs/protocol.md); on 0.24 m wheels under a 64 kg base that is
+      wheel (0x405 scale, docs/protocol.md §4); on 0.24 m wheels under a 64 kg base that is
       at most ~3.9 m/s^2, which holds an inverted pendulum up to atan(3.9 / 9.81) = 22 deg.
       Past 0.5 rad the base has fallen (or the sensor is broken); caster models resting on
       their caster lean a few degrees.
     - ``max_wheel_speed_mps``: 1.5x the model's full-scale command (1176 counts = 8 mph =
-      3.58 m/s on the RMP 200, docs/protocol.md "Command"), so a wheel spinning free on
+      3.58 m/s on the RMP 200, docs/protocol.md §6.2), so a wheel spinning free on
       slippery ground still passes.
     - ``base_battery_v`` (36-100 V): the powerbase pack is 72 V nominal, 66 V minimum, read
-      76-78 V fully charged (docs/protocol.md "Batteries"); half nominal is a dead pack,
+      76-78 V fully charged (docs/protocol.md §9); half nominal is a dead pack,
       and over 100 V no NiMH/Li pack of this size can read.
     - ``ui_battery_v`` (3-16 V): the UI battery is a 12 V-class pack (captures read 6.4-9.3
       V; ACFR's minimum is 6 V).
@@ -266,6 +271,13 @@ class _Reset:
     mask: int
     deadline_s: float
     holds_pose: bool
+    #: servo frames (the RMP's own 10 ms clock) the decision waits for: frames still queued
+    #: in the transport when the command went out were made before the RMP saw it
+    settle_frames: int = 0
+    frames: int = 0
+    #: |distance| each integrator (right, left, yaw, fore/aft; m, m, rad, m) can have moved
+    #: since the command, from the wheel speeds (see RESET_TRAVEL_MARGIN)
+    travel: tuple[float, float, float, float] = (0.0, 0.0, 0.0, 0.0)
 
 
 class StatusAssembler:
@@ -392,16 +404,21 @@ class StatusAssembler:
     def begin_reset(self, mask: int, now_s: float, *, software_fallback: bool = True,
                     settle_s: float = RESET_SETTLE_S) -> None:
         """An integrator reset (mask bits 0x01 right, 0x02 left, 0x04 yaw, 0x08 fore/aft)
-        was just sent. With the fallback (pitfall 7): for ``settle_s`` the pose is held and
-        integrator jumps are expected; then the first complete cycle decides: all masked
-        integrators below 1e-3 (m or rad) = the reset worked, else the current values become
-        software offsets (:attr:`integrator_reset_result` ``hardware``/``software``)."""
+        was just sent. With the fallback (docs/protocol.md pitfall 7): for ``settle_s`` the
+        pose is held and integrator jumps are expected; then the first complete cycle that is
+        also ``settle_s`` later on the robot's servo-frame clock (a backlog in the transport
+        holds frames made before the RMP saw the command) decides: every masked integrator
+        within 1e-3 (m or rad) of zero, plus what the wheels travelled since the command (the
+        robot may move meanwhile: a balancing base sways, a control loop drives at once),
+        means the reset worked; else the current values become software offsets
+        (:attr:`integrator_reset_result` ``hardware``/``software``)."""
         touches_pose = bool(mask & (RESET_YAW | RESET_FORE_AFT))
         if touches_pose:
             self.odometry.reset()
         self._step_ref.clear()
         if software_fallback:
-            self._reset = _Reset(mask, now_s + settle_s, touches_pose)
+            self._reset = _Reset(mask, now_s + settle_s, touches_pose,
+                                 settle_frames=int(round(settle_s / self.profile.servo_frame_s)))
             self.integrator_reset_result = None
         else:
             self.offsets.resolve(mask, (0, 0, 0, 0), (1.0, 1.0, 1.0, 1.0))
@@ -501,6 +518,15 @@ class StatusAssembler:
                     self._step_ref.clear()
             elif gap > 1:
                 self.counters.dropped_cycles += gap - 1
+        reset = self._reset
+        if reset is not None:
+            step = gap if last is not None and 0 < gap < 0x8000 else 1
+            reset.frames += step
+            dt = self.profile.servo_frame_s * step
+            vl, vr = abs(m.left_wheel_mps) * dt, abs(m.right_wheel_mps) * dt
+            tr = reset.travel
+            reset.travel = (tr[0] + vr, tr[1] + vl, tr[2] + (vl + vr) / self.profile.track_m,
+                            tr[3] + max(vl, vr))
         self._last_servo = frames
 
     def _on_body_displacement(self, m: Any) -> None:
@@ -545,7 +571,7 @@ class StatusAssembler:
         self._judge_stall(t_s)
         self._dirty = True
         reset = self._reset
-        if reset is not None and t_s >= reset.deadline_s:
+        if reset is not None and t_s >= reset.deadline_s and reset.frames >= reset.settle_frames:
             self._resolve_reset()
         return True
 
@@ -611,8 +637,9 @@ class StatusAssembler:
         left, right = ((round(wd.left_wheel_m * kd), round(wd.right_wheel_m * kd))
                        if wd is not None else (0, 0))
         raw = (right, left, self._yaw_counts, self._fa_counts)
+        tol = tuple(RESET_TOLERANCE + RESET_TRAVEL_MARGIN * d for d in reset.travel)
         ok = self.offsets.resolve(reset.mask, raw,
-                                  (1 / kd, 1 / kd, 1 / self._k_yaw, 1 / kd), RESET_TOLERANCE)
+                                  (1 / kd, 1 / kd, 1 / self._k_yaw, 1 / kd), tol)
         self.integrator_reset_result = "hardware" if ok else "software"
         self.reset_raw_counts = raw
         self._reset = None

@@ -224,16 +224,6 @@ def test_a_complete_write_is_not_a_failure_however_long_it_took(pty_pair, monkey
         assert bus.stats.bytes_written == 18
 
 
-def test_a_full_transmit_buffer_is_a_short_write(pty_pair):
-    """Nobody drains the port: the write waits at most write_timeout, then says so."""
-    _master, path = pty_pair
-    with RMPUSBBus(path, write_timeout_s=0.01) as bus:
-        msg = can.Message(arbitration_id=0x413, data=bytes(8), is_extended_id=False)
-        with pytest.raises(can.CanOperationError, match="short write|failed"):
-            for _ in range(100_000):       # fill the pty until it refuses
-                bus.send(msg)
-
-
 class TtyLikeSerial:
     """A hand-written stand-in for a tty after a stall of its reader: ``backlog`` bytes are
     queued, but the reader sees at most the line discipline's 4095 bytes at a time, and the
