@@ -189,6 +189,7 @@ class CableRelay:
         for f in self._from_emu.feed(data):
             is_a = f.channel == usbframe.CHANNEL_A
             if is_a and f.can_id == ids.WHEEL_SPEEDS:
+                ws: Any
                 try:
                     ws = codec.decode(f.can_id, f.data)
                 except CodecError:
@@ -218,7 +219,7 @@ class CableRelay:
             if emu is None:                         # the robot is not there to get it
                 self.undelivered += 1
                 continue
-            cmd = codec.decode(f.can_id, f.data, strict=False)
+            cmd: Any = codec.decode(f.can_id, f.data, strict=False)
             self.received.append(Received(now, (cmd.velocity_counts, cmd.turn_counts),
                                           self._servo, max(0.0, now - self._servo_t)))
 

@@ -78,7 +78,7 @@ class RobotPort:
             if can_id != ids.COMMAND:
                 continue
             try:
-                cmd = codec.decode(can_id, data, strict=False)
+                cmd: Any = codec.decode(can_id, data, strict=False)
             except CodecError:
                 continue
             last_cycle_s = node.t0_s + (node._next_cycle_k - 10) * 0.001
@@ -115,6 +115,7 @@ class SamplingClock(LockstepClock):
 
     def __init__(self, node: Any) -> None:
         super().__init__(node)
+        self.emulator: Any = node          # the VirtualRMP (ground truth, firmware)
         self.samples: list[tuple[float, float, float]] = []
         self.watchdog_trips = 0
         self._tripped = True           # the emulator starts tripped (nothing commanded yet)
@@ -126,9 +127,9 @@ class SamplingClock(LockstepClock):
                       * STATUS_PERIOD_S)
             self.node.step(nxt)
             self.t = nxt
-            gt = self.node.ground_truth
+            gt = self.emulator.ground_truth
             self.samples.append((nxt, float(gt.linear_mps), float(gt.yaw_rate_radps)))
-            tripped = bool(self.node.firmware.watchdog_tripped)
+            tripped = bool(self.emulator.firmware.watchdog_tripped)
             if tripped and not self._tripped:
                 self.watchdog_trips += 1
             self._tripped = tripped
@@ -199,13 +200,16 @@ class ScriptedPad:
     """A hand-written pad (an ``InputDevice``): the deadman held and the stick pushed once
     the run starts, confirming liveness at every poll, until :meth:`lose` unplugs it."""
 
-    name, path, num_axes, num_buttons = "scripted pad", None, 8, 11
+    name = "scripted pad"
+    path: str | None = None
+    num_axes: int | None = 8
+    num_buttons: int | None = 11
 
     def __init__(self, clock: Any) -> None:
         self.clock = clock
         self.last_alive_s = clock.now()
         self.lost = False
-        self._queue: list[tuple[str, int, float]] = []
+        self._queue: list[tuple[Any, int, float]] = []
 
     def press_and_push(self) -> None:
         self._queue += [("button", 4, 1.0), ("button", 7, 1.0), ("axis", 1, -0.8),

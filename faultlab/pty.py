@@ -13,6 +13,7 @@ SCHED_FIFO where permitted, as ``aopi run --rt`` runs it on a robot.
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import math
@@ -165,9 +166,9 @@ def _actions(spec: PtySpec, emu: EmulatorProcess, cable: CableProcess
     acts: list[tuple[float, Callable[[], None]]] = []
     for t, what, arg in spec.actions:
         if what == "faults":
-            acts.append((t, lambda arg=arg: emu.faults(arg)))
+            acts.append((t, functools.partial(emu.faults, arg)))
         elif what == "garbage":
-            acts.append((t, lambda n=arg: cable.garbage(n)))
+            acts.append((t, functools.partial(cable.garbage, arg)))
         elif what == "kill":
             acts.append((t, emu.kill))
         elif what == "restart":
@@ -177,11 +178,11 @@ def _actions(spec: PtySpec, emu: EmulatorProcess, cable: CableProcess
         elif what == "plug":
             acts.append((t, cable.plug))
         elif what == "tamper":
-            acts.append((t, lambda d=arg[1]: cable.begin_tamper(d)))
+            acts.append((t, functools.partial(cable.begin_tamper, arg[1])))
         else:
             raise ValueError(f"unknown pty action {what!r}")
     if spec.stall_s:
-        acts.append((PTY_ONSET_S, lambda s=spec.stall_s: time.sleep(s)))
+        acts.append((PTY_ONSET_S, functools.partial(time.sleep, spec.stall_s)))
     return acts
 
 

@@ -96,9 +96,13 @@ class FrameTamper:
                 self.onset_s = t_s
         return out
 
+    def _decode(self, can_id: int, data: bytes) -> Any:
+        # the message type follows from can_id; Any spares a cast per field below
+        return codec.decode(can_id, data, self.profile)
+
     def _replace(self, can_id: int, data: bytes, **changes: Any) -> bytes:
-        p = self.profile
-        return codec.encode(dataclasses.replace(codec.decode(can_id, data, p), **changes), p)
+        return codec.encode(dataclasses.replace(self._decode(can_id, data), **changes),
+                            self.profile)
 
     def _rewrite(self, can_id: int, data: bytes) -> bytes | None:
         k = self.kind
@@ -122,17 +126,17 @@ class FrameTamper:
             return self._replace(can_id, data, left_wheel_mps=98.0, right_wheel_mps=98.0)
         if k == "integrator_jump_50m":
             if can_id == ids.WHEEL_DISPLACEMENT:
-                m = codec.decode(can_id, data, self.profile)
+                m = self._decode(can_id, data)
                 return self._replace(can_id, data, left_wheel_m=m.left_wheel_m + 50.0,
                                      right_wheel_m=m.right_wheel_m + 50.0)
             if can_id == ids.BODY_DISPLACEMENT:
-                m = codec.decode(can_id, data, self.profile)
+                m = self._decode(can_id, data)
                 return self._replace(can_id, data, fore_aft_m=m.fore_aft_m + 50.0)
         if k == "undecodable_0x406" and can_id == ids.POWER:
             if self.usb:
                 return bytes((0, _UNDEFINED_MODE)) + data[2:]
             return data[:6]
         if k == "motors_off" and can_id == ids.CU_STATUS:
-            m = codec.decode(can_id, data, self.profile)
+            m = self._decode(can_id, data)
             return self._replace(can_id, data, status_word_1=m.status_word_1 & ~_MOTORS_ENABLED)
         return data
