@@ -1,27 +1,46 @@
 """The dataset store: runs, their points, advice and the points advice synthesised (SQLite).
 
 One file holds everything a teacher produced. ``D`` (the training set) is the points of every
-*complete demonstration* run plus the points of every advice record not retracted.
+*complete demonstration* run (and of unfinished demonstrations the user chose to keep) plus
+the points of every advice record not retracted whose run is not discarded.
 
-Safety:
+Opening (``Dataset.open(path, mode=...)``):
+
+* ``mode="r"``: read-only. SQLite opens the file through a ``file:...?mode=ro`` URI, so no
+  byte of it changes and no file is created beside it (a file at rest in WAL mode, written
+  by an older version, is opened ``immutable``: meant for one-shot reads). Any write raises
+  :class:`~aopi_hw.errors.ReadOnlyDatasetError`. A missing or empty file is an error.
+* ``mode="w"``: an existing dataset, read-only until the first write; the first write
+  reopens it for writing (migrating an older schema, closing runs left ``recording`` by a
+  dead process as ``interrupted``). A command that ends up not writing changes nothing.
+* ``mode="c"``: as ``"w"``, and a missing or empty file is made a new dataset at once.
+  ``create=True`` / ``False`` (the older keyword) mean ``"c"`` / ``"w"``.
+
+Checks and safety:
 
 * Ours or not: the first 100 bytes (the SQLite header) are read as a plain file before SQLite
-  touches anything. A file that is not SQLite, has another ``PRAGMA application_id`` (and
-  is not an empty database), or a newer ``user_version`` than :data:`SCHEMA_VERSION` raises
-  :class:`~aopi_hw.errors.ForeignDatabaseError` / :class:`~aopi_hw.errors.SchemaVersionError`
-  and no byte of it (nor a -wal/-shm file) is written.
-* WAL mode; every write is one transaction. Points are committed per tick with
+  touches anything (:func:`aopi_hw.dataset_files.inspect_file`). A file that is not SQLite,
+  has another ``PRAGMA application_id``, a newer ``user_version`` than :data:`SCHEMA_VERSION`
+  or fewer bytes than its header says raises and is left untouched.
+* Sound or not: every open runs ``PRAGMA quick_check`` within
+  :data:`~aopi_hw.dataset_files.CHECK_BUDGET_S`; a damaged file raises
+  :class:`~aopi_hw.errors.DamagedDatasetError` (its message says how to save what is
+  readable: :meth:`Dataset.salvage`) and is never written.
+* WAL mode while written, every write one transaction. Points are committed per tick with
   ``synchronous=NORMAL``: in WAL mode a committed transaction survives a crash of the process
-  (SIGKILL included) and the file can never be corrupted; only a power cut may lose the last
-  few ticks. Ending a run and adding or retracting advice (a teacher's decision) is committed
-  with ``synchronous=FULL`` so it survives a power cut as well.
-* New files are created in rollback-journal mode and switched to WAL once the header
-  (application_id, schema) is written, so the header never lives only in a WAL.
+  (SIGKILL included); only a power cut may lose the last few ticks. Ending a run, advice and
+  run edits (a person's decisions) are committed with ``synchronous=FULL``. The last writer
+  to close puts the file back into rollback-journal mode, so that read-only opens need no
+  -wal/-shm files.
+* Crashes: a run records the process recording it (pid, host, boot, process start); a run
+  still ``recording`` whose process is gone is closed as ``interrupted`` on the next open for
+  writing: its points stay, listed, outside D unless kept (:meth:`Dataset.keep`).
+* Nothing is deleted: discarding, restoring, relabelling and keeping a run change its row and
+  add a :class:`RunChange` (who, when, why, old and new value) to ``run_changes``.
 * No pickle, no eval: extra data is JSON text.
 
-Schema v1 (``PRAGMA user_version``): tables ``meta`` (key/value), ``migrations``, ``runs``,
-``points``, ``advice``, ``advice_points``; see ``docs/learning.md``. :data:`MIGRATIONS` holds the
-functions from version v to v+1 (index v); v0 -> v1 creates the schema.
+The schema (``PRAGMA user_version`` 2) and its migrations are in :mod:`aopi_hw.dataset_schema`;
+see ``docs/learning.md``.
 """
 
 from __future__ import annotations
@@ -32,17 +51,22 @@ import logging
 import math
 import os
 import sqlite3
-import struct
 from dataclasses import dataclass
-from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Callable, Iterable, Literal, Sequence
+from typing import Any, Iterable, Literal, Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw import __version__
-from aopi_hw.errors import DatasetError, ForeignDatabaseError, SchemaVersionError
+from aopi_hw.dataset_files import (CHECK_BUDGET_S, damaged_message, inspect_file, quick_check,
+                                   read_only_uri, wal_path, writer_alive, writer_identity)
+from aopi_hw.dataset_schema import (APPLICATION_ID, MIGRATIONS, RUN_STATUSES, SCHEMA_VERSION,
+                                    legacy_views, now_utc)
+from aopi_hw.dataset_records import AdviceRecord, RunChange, RunInfo, RunPoints, _opt_bool, _opt_error, _vec
+from aopi_hw.ending import EndReason, RunEnd
+from aopi_hw.errors import (DamagedDatasetError, DatasetError, DuplicateAdviceError,
+                            ReadOnlyDatasetError, SchemaVersionError)
 
 __all__ = [
     "APPLICATION_ID",
@@ -50,6 +74,7 @@ __all__ = [
     "SCHEMA_VERSION",
     "AdviceRecord",
     "Dataset",
+    "RunChange",
     "RunInfo",
     "RunPoints",
     "RunRecorder",
@@ -57,165 +82,24 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-#: ``PRAGMA application_id`` of our files: ASCII "AOPI".
-APPLICATION_ID = 0x414F5049
-_SQLITE_MAGIC = b"SQLite format 3\x00"
-
 RunKind = Literal["demonstration", "execution"]
 Teacher = Literal["synthetic", "human", "policy"]
-RunStatus = Literal["recording", "complete", "discarded", "aborted"]
+RunStatus = Literal["recording", "complete", "discarded", "aborted", "safety_stop", "interrupted"]
+OpenMode = Literal["r", "w", "c"]
 _KINDS = ("demonstration", "execution")
 _TEACHERS = ("synthetic", "human", "policy")
-_END_STATUSES = ("complete", "discarded", "aborted")
+#: How a recorder may end a run ('interrupted' is only set on reopening after a crash).
+_END_STATUSES = ("complete", "discarded", "aborted", "safety_stop")
+#: Unfinished statuses whose demonstration points the user may keep in D.
+_KEEPABLE = ("aborted", "safety_stop", "interrupted")
+_TRAINING_RUN = ("r.kind = 'demonstration' AND (r.status = 'complete' OR (r.kept = 1 AND "
+                 "r.status IN ('aborted', 'safety_stop', 'interrupted')))")
+#: Who closes a dead process's run (the provenance record's ``who``).
+RECOVERY_WHO = "aopi_hw (reopened after a crash)"
 
 
 def _now() -> str:
-    return datetime.now(timezone.utc).isoformat(timespec="microseconds")
-
-
-_SCHEMA_V1 = """
-CREATE TABLE meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
-CREATE TABLE migrations (version INTEGER PRIMARY KEY, applied_utc TEXT NOT NULL,
-    software_version TEXT NOT NULL);
-CREATE TABLE runs (
-    id INTEGER PRIMARY KEY,
-    kind TEXT NOT NULL CHECK (kind IN ('demonstration', 'execution')),
-    teacher TEXT NOT NULL CHECK (teacher IN ('synthetic', 'human', 'policy')),
-    goal_x_m REAL NOT NULL, goal_y_m REAL NOT NULL, goal_theta_rad REAL NOT NULL,
-    start_x_m REAL NOT NULL, start_y_m REAL NOT NULL, start_theta_rad REAL NOT NULL,
-    robot_model TEXT NOT NULL,
-    software_version TEXT NOT NULL,
-    created_utc TEXT NOT NULL,
-    ended_utc TEXT,
-    status TEXT NOT NULL CHECK (status IN ('recording', 'complete', 'discarded', 'aborted')),
-    notes TEXT NOT NULL DEFAULT '',
-    meta_json TEXT NOT NULL DEFAULT '{}'
-);
-CREATE TABLE points (
-    run_id INTEGER NOT NULL REFERENCES runs(id),
-    idx INTEGER NOT NULL CHECK (idx >= 0),
-    t_s REAL NOT NULL,
-    z0 REAL NOT NULL, z1 REAL NOT NULL, z2 REAL NOT NULL,
-    v_mps REAL NOT NULL, w_radps REAL NOT NULL,
-    x_m REAL NOT NULL, y_m REAL NOT NULL, theta_rad REAL NOT NULL,
-    cmd_v_mps REAL, cmd_w_radps REAL,
-    meas_v_mps REAL, meas_w_radps REAL,
-    extra_json TEXT,
-    PRIMARY KEY (run_id, idx)
-) WITHOUT ROWID;
-CREATE TABLE advice (
-    id INTEGER PRIMARY KEY,
-    run_id INTEGER NOT NULL REFERENCES runs(id),
-    op_number INTEGER NOT NULL,
-    op_name TEXT NOT NULL,
-    parameter_json TEXT NOT NULL,
-    seg_start INTEGER NOT NULL CHECK (seg_start >= 0),
-    seg_end INTEGER NOT NULL CHECK (seg_end > seg_start),
-    advisor TEXT NOT NULL,
-    created_utc TEXT NOT NULL,
-    retracted_utc TEXT
-);
-CREATE INDEX advice_by_run ON advice(run_id);
-CREATE TABLE advice_points (
-    advice_id INTEGER NOT NULL REFERENCES advice(id),
-    idx INTEGER NOT NULL CHECK (idx >= 0),
-    source_idx INTEGER NOT NULL,
-    z0 REAL NOT NULL, z1 REAL NOT NULL, z2 REAL NOT NULL,
-    v_mps REAL NOT NULL, w_radps REAL NOT NULL,
-    x_m REAL NOT NULL, y_m REAL NOT NULL, theta_rad REAL NOT NULL,
-    PRIMARY KEY (advice_id, idx)
-) WITHOUT ROWID;
-"""
-
-
-def _migrate_0_to_1(con: sqlite3.Connection) -> None:
-    for stmt in _SCHEMA_V1.split(";"):
-        if stmt.strip():
-            con.execute(stmt)
-    con.execute("INSERT INTO meta(key, value) VALUES ('revision', '0')")
-    con.execute("INSERT INTO meta(key, value) VALUES ('created_utc', ?)", (_now(),))
-    con.execute("INSERT INTO meta(key, value) VALUES ('created_by', ?)", (f"aopi_hw {__version__}",))
-
-
-#: MIGRATIONS[v] upgrades a database from schema v to v + 1 inside one transaction.
-MIGRATIONS: tuple[Callable[[sqlite3.Connection], None], ...] = (_migrate_0_to_1,)
-#: The schema version this software writes.
-SCHEMA_VERSION = len(MIGRATIONS)
-
-
-@dataclass(frozen=True)
-class RunInfo:
-    """One row of ``runs``. Poses and goals are (x_m, y_m, theta_rad) tuples."""
-
-    id: int
-    kind: str
-    teacher: str
-    goal: tuple[float, float, float]
-    start_pose: tuple[float, float, float]
-    robot_model: str
-    software_version: str
-    created_utc: str
-    ended_utc: str | None
-    status: str
-    notes: str
-    meta: dict[str, Any]
-    n_points: int
-
-
-@dataclass(frozen=True)
-class RunPoints:
-    """The points of one run as arrays (all of length n, in idx order).
-
-    ``commanded`` / ``measured`` are (n, 2) with NaN where not recorded; ``extra`` holds the
-    decoded JSON per point (None where absent).
-    """
-
-    idx: np.ndarray
-    t_s: np.ndarray
-    observations: np.ndarray
-    actions: np.ndarray
-    poses: np.ndarray
-    commanded: np.ndarray
-    measured: np.ndarray
-    extra: list[Any]
-
-
-@dataclass(frozen=True)
-class AdviceRecord:
-    """One row of ``advice``; ``seg_start:seg_end`` is half-open over the run's points."""
-
-    id: int
-    run_id: int
-    op_number: int
-    op_name: str
-    parameter: Any
-    seg_start: int
-    seg_end: int
-    advisor: str
-    created_utc: str
-    retracted_utc: str | None
-
-    @property
-    def retracted(self) -> bool:
-        return self.retracted_utc is not None
-
-
-def _vec(x: ArrayLike | None, n: int, name: str, allow_none: bool = False) -> list[float] | None:
-    if x is None:
-        if allow_none:
-            return None
-        raise DatasetError(f"{name} is required")
-    arr = np.asarray(x, dtype=float).reshape(-1)
-    if arr.shape != (n,):
-        raise DatasetError(f"{name} must have {n} values, got shape {np.shape(x)}")
-    if not np.all(np.isfinite(arr)):
-        raise DatasetError(f"{name} must be finite, got {arr.tolist()}")
-    return [float(v) for v in arr]
-
-
-def _read_header(path: Path) -> bytes:
-    with open(path, "rb") as fh:
-        return fh.read(100)
+    return now_utc()
 
 
 class RunRecorder:
@@ -277,14 +161,41 @@ class RunRecorder:
         self._next_idx += len(rows)
         return list(range(first, self._next_idx))
 
-    def finish(self, status: RunStatus = "complete") -> None:
-        """End the run with ``status`` 'complete', 'discarded' or 'aborted' (once only)."""
+    def finish(self, status: RunStatus = "complete", *, end: RunEnd | None = None,
+               final_pose: ArrayLike | None = None, final_pose_source: str | None = None,
+               position_error_m: float | None = None, heading_error_rad: float | None = None,
+               success: bool | None = None, end_pose_success: bool | None = None) -> None:
+        """End the run (once only) with ``status`` 'complete', 'discarded', 'aborted' or
+        'safety_stop', and what the episode knows of its end: ``end`` (the loop's
+        :class:`~aopi_hw.ending.RunEnd`), ``final_pose`` (x_m, y_m, theta_rad) and its
+        ``final_pose_source`` ('ground_truth' or 'odometry'), the final errors
+        ``position_error_m`` (m, >= 0) and ``heading_error_rad`` (rad, >= 0), ``success``
+        (the strict rule) and ``end_pose_success`` (the lenient one). Each may be None."""
         if status not in _END_STATUSES:
             raise DatasetError(f"a run ends as one of {_END_STATUSES}, got {status!r}")
         if not self._open:
             raise DatasetError(f"run {self.run_id} is already finished")
+        if end is not None and not isinstance(end, RunEnd):
+            raise DatasetError(f"end must be a RunEnd, got {end!r}")
+        if final_pose_source not in (None, "ground_truth", "odometry"):
+            raise DatasetError(f"final_pose_source must be 'ground_truth' or 'odometry', "
+                               f"got {final_pose_source!r}")
+        pose = _vec(final_pose, 3, "final_pose", True) or [None, None, None]
+        values = (status, _now(), None if end is None else end.reason.value,
+                  None if end is None else end.detail, *pose, final_pose_source,
+                  _opt_error(position_error_m, "position_error_m"),
+                  _opt_error(heading_error_rad, "heading_error_rad"),
+                  _opt_bool(success), _opt_bool(end_pose_success), self.run_id)
         with self._ds._write(durable=True) as con:
-            con.execute("UPDATE runs SET status = ?, ended_utc = ? WHERE id = ?", (status, _now(), self.run_id))
+            cur = con.execute(
+                "UPDATE runs SET status = ?, ended_utc = ?, end_reason = ?, end_detail = ?,"
+                " final_x_m = ?, final_y_m = ?, final_theta_rad = ?, final_pose_source = ?,"
+                " position_error_m = ?, heading_error_rad = ?, success = ?, end_pose_success = ?"
+                " WHERE id = ? AND status = 'recording'", values)
+            if cur.rowcount != 1:
+                now = con.execute("SELECT status FROM runs WHERE id = ?", (self.run_id,)).fetchone()
+                raise DatasetError(f"run {self.run_id} was closed by another process "
+                                   f"(status {now[0] if now else 'gone'}); its points are kept")
         self._open = False
 
     def discard(self) -> None:
@@ -302,21 +213,91 @@ class RunRecorder:
 class Dataset:
     """An aopi_hw dataset file (see the module doc). Use as a context manager.
 
-    ``create``: make a new file if ``path`` does not exist (else :class:`DatasetError`).
-    Older schemas are migrated on open.
+    ``mode``: "r" read-only, "w" an existing dataset (written from the first write on), "c"
+    as "w" and create a missing or empty file. Without ``mode``, ``create`` picks "c" (True)
+    or "w" (False). ``check_budget_s``: time allowed for the open-time ``quick_check``.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, create: bool = True) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, create: bool = True,
+                 mode: OpenMode | None = None, check_budget_s: float = CHECK_BUDGET_S) -> None:
         self.path = Path(path)
+        self.mode: OpenMode = mode if mode is not None else ("c" if create else "w")
+        if self.mode not in ("r", "w", "c"):
+            raise ValueError(f"mode must be 'r', 'w' or 'c', got {mode!r}")
         self._con: sqlite3.Connection | None = None
-        fresh = self._check_file(create)
+        self._writable = False
+        self.checked_whole = False
+        state = inspect_file(self.path)
+        if state.kind != "dataset":
+            if self.mode != "c":
+                raise DatasetError(self._missing_message(state.kind))
+            self._open_for_writing(fresh=True)
+            self.checked_whole = True
+            return
+        self._open_for_reading(state.wal, state.user_version, check_budget_s)
+
+    @classmethod
+    def open(cls, path: str | os.PathLike[str], create: bool = True, *,
+             mode: OpenMode | None = None) -> "Dataset":
+        """Open the dataset at ``path``: ``mode`` "r" (read-only), "w" or "c" (see the class);
+        without ``mode``, ``create`` True is "c" and False is "w"."""
+        return cls(path, create=create, mode=mode)
+
+    @classmethod
+    def open_readonly(cls, path: str | os.PathLike[str]) -> "Dataset":
+        """``Dataset.open(path, mode="r")``: never writes, never creates a file."""
+        return cls(path, mode="r")
+
+    @property
+    def read_only(self) -> bool:
+        """True while nothing can have been written through this object."""
+        return not self._writable
+
+    def _missing_message(self, kind: str) -> str:
+        if kind == "missing":
+            return (f"{self.path} does not exist (record demonstrations into a new dataset "
+                    f"with `aopi teach --dataset {self.path}`)")
+        return (f"{self.path} is an empty file, not a dataset yet (`aopi teach --dataset "
+                f"{self.path}` records into it); left unchanged")
+
+    # ------------------------------------------------------------------ opening
+    def _open_for_reading(self, wal: bool, user_version: int, budget_s: float) -> None:
+        no_wal = not wal_path(self.path).exists()
+        if wal and no_wal and self.mode != "r":
+            # A file at rest in WAL mode (written by an older version): a read-only
+            # connection would leave -wal/-shm files behind, an immutable one would not see
+            # other writers; a read-write connection that writes nothing removes them on close.
+            con = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
+        else:
+            con = sqlite3.connect(read_only_uri(self.path, immutable=wal and no_wal), uri=True,
+                                  isolation_level=None, timeout=10.0)
+        try:
+            self.checked_whole = quick_check(con, self.path, budget_s)
+            version = int(con.execute("PRAGMA user_version").fetchone()[0])
+            if version > SCHEMA_VERSION:  # only reachable if the header was stale
+                raise SchemaVersionError(f"{self.path} has schema {version}, newer than ours")
+            legacy_views(con, version)
+        except sqlite3.DatabaseError as exc:
+            con.close()
+            raise DamagedDatasetError(damaged_message(self.path, str(exc))) from exc
+        except BaseException:
+            con.close()
+            raise
+        self._con = con
+
+    def _open_for_writing(self, fresh: bool = False) -> None:
+        """(Re)open with a read-write connection: migrate, WAL, close dead recordings."""
+        if not fresh:
+            state = inspect_file(self.path)  # the file may have changed since it was read
+            if state.kind != "dataset":
+                raise DatasetError(self._missing_message(state.kind))
         con = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
         try:
             if fresh:
                 con.execute(f"PRAGMA application_id = {APPLICATION_ID}")
             current = con.execute("PRAGMA user_version").fetchone()[0]
-            if current > SCHEMA_VERSION:  # only reachable if the header was stale
-                raise SchemaVersionError(self._newer_message(current))
+            if current > SCHEMA_VERSION:
+                raise SchemaVersionError(f"{self.path} has schema {current}, newer than ours")
             for v in range(current, SCHEMA_VERSION):
                 con.execute("BEGIN IMMEDIATE")
                 try:
@@ -335,73 +316,38 @@ class Dataset:
             con.execute("PRAGMA foreign_keys = ON")
         except sqlite3.DatabaseError as exc:
             con.close()
-            raise DatasetError(f"{self.path} is damaged or not a complete dataset ({exc})") from exc
+            raise DamagedDatasetError(damaged_message(self.path, str(exc))) from exc
         except BaseException:
             con.close()
             raise
-        self._con = con
+        old, self._con, self._writable = self._con, con, True
+        if old is not None:
+            old.close()
+        self._close_dead_recordings()
 
-    @classmethod
-    def open(cls, path: str | os.PathLike[str], create: bool = True) -> "Dataset":
-        """Open (or create) the dataset at ``path``."""
-        return cls(path, create=create)
-
-    def _newer_message(self, version: int) -> str:
-        return (
-            f"{self.path} has dataset schema version {version}, newer than this software's "
-            f"{SCHEMA_VERSION} (aopi_hw {__version__}); upgrade aopi_hw to open it. The file was not changed."
-        )
-
-    def _check_file(self, create: bool) -> bool:
-        """Refuse foreign or newer files without writing; True if the file must be initialised."""
-        if not self.path.exists():
-            if not create:
-                raise DatasetError(f"{self.path} does not exist (pass create=True to make a new dataset)")
-            return True
-        if self.path.is_dir():
-            raise DatasetError(f"{self.path} is a directory, not a dataset file")
-        header = _read_header(self.path)
-        if len(header) == 0:
-            return True  # an empty file is an empty database
-        if len(header) < 100 or not header.startswith(_SQLITE_MAGIC):
-            raise ForeignDatabaseError(f"{self.path} is not an SQLite database (and so not an aopi_hw dataset); left unchanged")
-        # a truncated file (a copy cut short, a full disk) is refused before SQLite opens it:
-        # reading a WAL-mode file would create -wal/-shm files beside it
-        page_size = struct.unpack(">H", header[16:18])[0] or 1
-        page_size = 65536 if page_size == 1 else page_size
-        n_pages = struct.unpack(">I", header[28:32])[0]
-        size = self.path.stat().st_size
-        if header[24:28] == header[92:96] and size < n_pages * page_size:
-            raise DatasetError(
-                f"{self.path} is truncated: {size} bytes, but its header says "
-                f"{n_pages * page_size}; left unchanged (restore it from a copy)")
-        app_id, = struct.unpack(">i", header[68:72])
-        user_version, = struct.unpack(">i", header[60:64])
-        if app_id != APPLICATION_ID:
-            if app_id == 0 and user_version == 0 and self._is_empty_sqlite():
-                return True
-            raise ForeignDatabaseError(
-                f"{self.path} is an SQLite database of another application (application_id "
-                f"0x{app_id & 0xFFFFFFFF:08x}, ours is 0x{APPLICATION_ID:08x}); left unchanged"
-            )
-        if user_version > SCHEMA_VERSION:
-            raise SchemaVersionError(self._newer_message(user_version))
-        return False
-
-    def _is_empty_sqlite(self) -> bool:
-        wal = Path(str(self.path) + "-wal")
-        if wal.exists() and wal.stat().st_size > 0:
-            return False  # content may live in the WAL only: not provably empty
-        uri = self.path.resolve().as_uri() + "?mode=ro&immutable=1"
-        try:
-            con = sqlite3.connect(uri, uri=True)
-            try:
-                n = con.execute("SELECT count(*) FROM sqlite_schema").fetchone()[0]
-            finally:
-                con.close()
-        except sqlite3.DatabaseError:
-            return False
-        return n == 0
+    def _close_dead_recordings(self) -> list[int]:
+        """Close as 'interrupted' the runs still 'recording' whose process is gone."""
+        rows = self._c.execute("SELECT id, writer_json FROM runs WHERE status = 'recording'").fetchall()
+        closed = []
+        for run_id, writer_json in rows:
+            writer = json.loads(writer_json) if writer_json else None
+            alive = writer_alive(writer)
+            if alive is None:
+                log.warning("run %d is recording on host %s; left as it is", run_id,
+                            (writer or {}).get("host"))
+                continue
+            if alive:
+                continue
+            who = "" if writer is None else f" (process {writer.get('pid')} on {writer.get('host')})"
+            self._set_status(run_id, "recording", "interrupted", action="interrupted",
+                             who=RECOVERY_WHO,
+                             reason=f"left recording by a process that ended without closing it{who}")
+            closed.append(run_id)
+        if closed:
+            log.warning("%s: run(s) %s were left recording by a crashed process: closed as "
+                        "interrupted (points kept, not in D; `aopi relabel RUN --keep` keeps them)",
+                        self.path, ", ".join(map(str, closed)))
+        return closed
 
     # ------------------------------------------------------------------ plumbing
     @property
@@ -415,6 +361,7 @@ class Dataset:
             self.ds, self.durable = ds, durable
 
         def __enter__(self) -> sqlite3.Connection:
+            self.ds._ensure_writable()
             con = self.ds._c
             if self.durable:
                 con.execute("PRAGMA synchronous = FULL")
@@ -433,13 +380,31 @@ class Dataset:
                 if self.durable:
                     con.execute("PRAGMA synchronous = NORMAL")
 
+    def _ensure_writable(self) -> None:
+        if self._writable:
+            return
+        if self._con is None:
+            raise DatasetError(f"dataset {self.path} is closed")
+        if self.mode == "r":
+            raise ReadOnlyDatasetError(f"{self.path} was opened read-only; nothing was written")
+        self._open_for_writing()
+
     def _write(self, durable: bool) -> "Dataset._Tx":
         return Dataset._Tx(self, durable)
 
     def close(self) -> None:
-        """Close the file (idempotent)."""
-        if self._con is not None:
-            con, self._con = self._con, None
+        """Close the file (idempotent). The last writer leaves it in rollback-journal mode."""
+        if self._con is None:
+            return
+        con, self._con = self._con, None
+        try:
+            if self._writable:
+                try:  # only succeeds with no other connection open; never waits for one
+                    con.execute("PRAGMA busy_timeout = 0")
+                    con.execute("PRAGMA journal_mode = DELETE")
+                except sqlite3.OperationalError:
+                    pass
+        finally:
             con.close()
 
     def __enter__(self) -> "Dataset":
@@ -455,12 +420,16 @@ class Dataset:
 
     @property
     def schema_version(self) -> int:
-        """``PRAGMA user_version`` of the open file."""
+        """``PRAGMA user_version`` of the open file (an older file read without writing
+        keeps its version; it is migrated by the first write)."""
         return int(self._c.execute("PRAGMA user_version").fetchone()[0])
 
     def integrity_check(self) -> str:
-        """SQLite's ``PRAGMA integrity_check`` ('ok' when healthy)."""
-        return str(self._c.execute("PRAGMA integrity_check").fetchone()[0])
+        """SQLite's full ``PRAGMA integrity_check`` ('ok' when healthy; no time budget)."""
+        try:
+            return "; ".join(str(r[0]) for r in self._c.execute("PRAGMA integrity_check(20)"))
+        except sqlite3.DatabaseError as exc:
+            return str(exc)
 
     # ------------------------------------------------------------------ runs
     def begin_run(
@@ -491,26 +460,35 @@ class Dataset:
         with self._write(durable=False) as con:
             cur = con.execute(
                 "INSERT INTO runs (kind, teacher, goal_x_m, goal_y_m, goal_theta_rad, start_x_m, start_y_m,"
-                " start_theta_rad, robot_model, software_version, created_utc, status, notes, meta_json)"
-                " VALUES (?,?,?,?,?,?,?,?,?,?,?,'recording',?,?)",
-                (kind, teacher, *g, *p, model, software_version, _now(), notes, meta_json),  # type: ignore[misc]
+                " start_theta_rad, robot_model, software_version, created_utc, status, notes, meta_json,"
+                " writer_json) VALUES (?,?,?,?,?,?,?,?,?,?,?,'recording',?,?,?)",
+                (kind, teacher, *g, *p, model, software_version, _now(), notes, meta_json,  # type: ignore[misc]
+                 json.dumps(writer_identity())),
             )
             run_id = int(cur.lastrowid or 0)
         return RunRecorder(self, run_id)
 
     def _run_info(self, row: tuple[Any, ...]) -> RunInfo:
+        final = None if row[18] is None else (row[18], row[19], row[20])
         return RunInfo(
             id=row[0], kind=row[1], teacher=row[2], goal=(row[3], row[4], row[5]),
             start_pose=(row[6], row[7], row[8]), robot_model=row[9], software_version=row[10],
             created_utc=row[11], ended_utc=row[12], status=row[13], notes=row[14],
-            meta=json.loads(row[15]), n_points=row[16],
+            meta=json.loads(row[15]), n_points=row[16], end_reason=row[17], end_detail=row[26],
+            final_pose=final, final_pose_source=row[21], position_error_m=row[22],
+            heading_error_rad=row[23], success=None if row[24] is None else bool(row[24]),
+            end_pose_success=None if row[25] is None else bool(row[25]), kept=bool(row[27]),
+            in_training=bool(row[28]), writer=json.loads(row[29]) if row[29] else None,
         )
 
     _RUN_SELECT = (
         "SELECT r.id, r.kind, r.teacher, r.goal_x_m, r.goal_y_m, r.goal_theta_rad, r.start_x_m,"
         " r.start_y_m, r.start_theta_rad, r.robot_model, r.software_version, r.created_utc,"
         " r.ended_utc, r.status, r.notes, r.meta_json,"
-        " (SELECT count(*) FROM points p WHERE p.run_id = r.id) FROM runs r"
+        " (SELECT count(*) FROM points p WHERE p.run_id = r.id), r.end_reason,"
+        " r.final_x_m, r.final_y_m, r.final_theta_rad, r.final_pose_source, r.position_error_m,"
+        " r.heading_error_rad, r.success, r.end_pose_success, r.end_detail, r.kept,"
+        f" ({_TRAINING_RUN}), r.writer_json FROM runs r"
     )
 
     def runs(self, kind: RunKind | None = None, status: RunStatus | None = None) -> list[RunInfo]:
@@ -531,14 +509,17 @@ class Dataset:
             raise DatasetError(f"no run with id {run_id} in {self.path}")
         return self._run_info(row)
 
-    def mark_interrupted(self, status: RunStatus = "aborted") -> list[int]:
-        """End every run still 'recording' (e.g. after a crash) as ``status``; returns their ids."""
-        if status not in _END_STATUSES:
-            raise DatasetError(f"a run ends as one of {_END_STATUSES}, got {status!r}")
+    def mark_interrupted(self, status: RunStatus = "interrupted") -> list[int]:
+        """End *every* run still 'recording' as ``status`` (default 'interrupted'), whether
+        its process lives or not; returns their ids. Opening for writing already closes the
+        runs of dead processes; this is for a caller who knows better (tests, tools)."""
+        if status not in _END_STATUSES + ("interrupted",):
+            raise DatasetError(f"a run ends as one of {_END_STATUSES + ('interrupted',)}, got {status!r}")
+        self._ensure_writable()
         ids = [r[0] for r in self._c.execute("SELECT id FROM runs WHERE status = 'recording'")]
-        if ids:
-            with self._write(durable=True) as con:
-                con.execute("UPDATE runs SET status = ?, ended_utc = ? WHERE status = 'recording'", (status, _now()))
+        for run_id in ids:
+            self._set_status(run_id, "recording", status, action="interrupted", who=RECOVERY_WHO,
+                             reason="closed by mark_interrupted()")
         return ids
 
     def points(self, run_id: int) -> RunPoints:
@@ -566,11 +547,120 @@ class Dataset:
             raise DatasetError(f"run {run_id} has no points")
         return Segment(pts.observations, pts.actions, pts.poses, np.array(info.goal), pts.t_s)
 
+    # ------------------------------------------------------------------ run edits (provenance)
+    def run_changes(self, run_id: int | None = None) -> list[RunChange]:
+        """The provenance records (of one run), oldest first."""
+        sql, args = "SELECT * FROM run_changes", []
+        if run_id is not None:
+            sql, args = sql + " WHERE run_id = ?", [run_id]
+        return [RunChange(*r) for r in self._c.execute(sql + " ORDER BY id", args)]
+
+    def _change(self, con: sqlite3.Connection, run_id: int, action: str, field: str,
+                old: Any, new: Any, who: str, reason: str) -> int:
+        cur = con.execute(
+            "INSERT INTO run_changes (run_id, action, field, old_value, new_value, who, reason,"
+            " created_utc) VALUES (?,?,?,?,?,?,?,?)",
+            (run_id, action, field, None if old is None else str(old),
+             None if new is None else str(new), who, reason, _now()))
+        return int(cur.lastrowid or 0)
+
+    def _set_status(self, run_id: int, old: str, new: str, *, action: str, who: str,
+                    reason: str) -> None:
+        with self._write(durable=True) as con:
+            cur = con.execute("UPDATE runs SET status = ?, ended_utc = coalesce(ended_utc, ?)"
+                              " WHERE id = ? AND status = ?", (new, _now(), run_id, old))
+            if cur.rowcount != 1:
+                raise DatasetError(f"run {run_id} changed while it was being edited; try again")
+            self._change(con, run_id, action, "status", old, new, who, reason)
+
+    @staticmethod
+    def _who(who: str) -> str:
+        if not isinstance(who, str) or not who.strip():
+            raise DatasetError(f"who must be a non-empty name, got {who!r}")
+        return who.strip()
+
+    def discard(self, run_id: int, *, who: str, reason: str = "") -> RunChange:
+        """Take a run out of D (it stays listed, with its points); :meth:`restore` undoes it."""
+        info = self.run(run_id)
+        who = self._who(who)
+        if info.status == "recording":
+            raise DatasetError(f"run {run_id} is still recording; discard it once it has ended")
+        if info.status == "discarded":
+            last = self._last_discard(run_id)
+            by = f" by {last.who} at {last.created_utc}" if last else " by its teacher"
+            raise DatasetError(f"run {run_id} is already discarded{by}")
+        self._set_status(run_id, info.status, "discarded", action="discard", who=who, reason=reason)
+        return self.run_changes(run_id)[-1]
+
+    def _last_discard(self, run_id: int) -> RunChange | None:
+        """The discard in force (the latest discard not followed by a restore), if any."""
+        last = None
+        for ch in self.run_changes(run_id):
+            if ch.field == "status" and ch.action == "discard":
+                last = ch
+            elif ch.field == "status" and ch.action == "restore":
+                last = None
+        return last
+
+    def restore(self, run_id: int, *, who: str, reason: str = "") -> RunChange:
+        """Undo a discard: the run gets back the status it had (a run its teacher discarded
+        while recording, `source_done:discard`, is restored as complete)."""
+        info = self.run(run_id)
+        who = self._who(who)
+        if info.status != "discarded":
+            raise DatasetError(f"run {run_id} is not discarded (status {info.status}): nothing to undo")
+        last = self._last_discard(run_id)
+        if last is not None and last.old_value in RUN_STATUSES:
+            old = last.old_value
+        elif info.end_reason == EndReason.SOURCE_DONE.value and info.end_detail == "discard":
+            old = "complete"
+        else:
+            raise DatasetError(f"run {run_id} was discarded when it was recorded; there is no "
+                               "earlier status to go back to")
+        self._set_status(run_id, "discarded", old, action="restore", who=who, reason=reason)
+        return self.run_changes(run_id)[-1]
+
+    def relabel(self, run_id: int, *, who: str, reason: str = "", kind: RunKind | None = None,
+                teacher: Teacher | None = None, kept: bool | None = None) -> list[RunChange]:
+        """Change a run's ``kind``, ``teacher`` or ``kept`` flag (an aborted, safety-stopped or
+        interrupted demonstration the user keeps in D), one provenance record per change;
+        all or nothing. Refuses a change that changes nothing."""
+        info = self.run(run_id)
+        who = self._who(who)
+        if info.status == "recording":
+            raise DatasetError(f"run {run_id} is still recording; relabel it once it has ended")
+        if kind is not None and kind not in _KINDS:
+            raise DatasetError(f"run kind must be one of {_KINDS}, got {kind!r}")
+        if teacher is not None and teacher not in _TEACHERS:
+            raise DatasetError(f"teacher must be one of {_TEACHERS}, got {teacher!r}")
+        if kept and info.status not in _KEEPABLE:
+            raise DatasetError(
+                f"run {run_id} is {info.status}: only an {', '.join(_KEEPABLE[:-1])} or "
+                f"{_KEEPABLE[-1]} run can be kept in D"
+                + (" (undo the discard: aopi discard --undo)" if info.status == "discarded" else ""))
+        changes = [(f, old, new) for f, old, new in (("kind", info.kind, kind),
+                                                     ("teacher", info.teacher, teacher),
+                                                     ("kept", int(info.kept), None if kept is None else int(kept)))
+                   if new is not None and new != old]
+        if not changes:
+            raise DatasetError(f"nothing to change: run {run_id} is already {info.kind}, "
+                               f"teacher {info.teacher}{', kept' if info.kept else ''}")
+        with self._write(durable=True) as con:
+            ids = []
+            for field, old, new in changes:
+                con.execute(f"UPDATE runs SET {field} = ? WHERE id = ?", (new, run_id))  # fixed names
+                action = "relabel" if field != "kept" else ("keep" if new else "unkeep")
+                ids.append(self._change(con, run_id, action, field, old, new, who, reason))
+        return [c for c in self.run_changes(run_id) if c.id in ids]
+
     # ------------------------------------------------------------------ advice
     def add_advice(
         self, run_id: int, op: Any, param: Any, start: int, end: int, segment_out: Any, advisor: str
     ) -> int:
         """Record advice and the points it synthesised, all or nothing; returns the advice id.
+
+        The same operator, parameter and segment on the same run while an earlier record of it
+        is in force raises :class:`~aopi_hw.errors.DuplicateAdviceError` naming that record.
 
         ``op``: an :class:`~aopi_hw.operators.OperatorSpec` or its number/name. ``param``: the
         operator's parameter (JSON-able; a goal as 3 numbers). ``start:end``: the half-open
@@ -583,6 +673,9 @@ class Dataset:
         info = self.run(run_id)
         if info.status == "recording":
             raise DatasetError(f"run {run_id} is still recording; advise it once it has ended")
+        if info.status == "discarded":
+            raise DatasetError(f"run {run_id} is discarded; undo the discard first "
+                               f"(aopi discard {run_id} --undo) to advise it")
         if not isinstance(advisor, str) or not advisor:
             raise DatasetError(f"advisor must be a non-empty string, got {advisor!r}")
         if not (isinstance(start, (int, np.integer)) and isinstance(end, (int, np.integer))
@@ -606,6 +699,18 @@ class Dataset:
         except (TypeError, ValueError) as exc:
             raise DatasetError(f"advice parameter must be JSON-able, got {param!r}") from exc
         with self._write(durable=True) as con:
+            # inside the write transaction: two processes cannot both pass this check
+            same = con.execute(
+                "SELECT * FROM advice WHERE run_id = ? AND op_number = ? AND parameter_json = ?"
+                " AND seg_start = ? AND seg_end = ? AND retracted_utc IS NULL",
+                (run_id, spec.number, param_json, int(start), int(end))).fetchone()
+            if same is not None:
+                rec = self._advice(same)
+                raise DuplicateAdviceError(
+                    f"the same advice is already in D: #{rec.id} (op {rec.op_number} "
+                    f"{rec.op_name} on {rec.seg_start}:{rec.seg_end} of run {run_id}, by "
+                    f"{rec.advisor} at {rec.created_utc}); nothing added (undo #{rec.id} first "
+                    "to give it again)")
             cur = con.execute(
                 "INSERT INTO advice (run_id, op_number, op_name, parameter_json, seg_start, seg_end,"
                 " advisor, created_utc) VALUES (?,?,?,?,?,?,?,?)",
@@ -672,16 +777,18 @@ class Dataset:
     def training_set(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """D as (Z (N, 3), A (N, 2), groups (N,) int64).
 
-        Points of complete demonstration runs (group = run id, > 0) then points of advice not
-        retracted (group = -advice id, < 0: each advice record is its own execution group).
+        Points of complete demonstration runs and of unfinished ones the user kept (group =
+        run id, > 0), then points of advice not retracted on runs not discarded (group =
+        -advice id, < 0: each advice record is its own execution group).
         """
         demo = self._c.execute(
             "SELECT p.z0, p.z1, p.z2, p.v_mps, p.w_radps, p.run_id FROM points p JOIN runs r ON r.id = p.run_id"
-            " WHERE r.kind = 'demonstration' AND r.status = 'complete' ORDER BY p.run_id, p.idx"
+            f" WHERE {_TRAINING_RUN} ORDER BY p.run_id, p.idx"
         ).fetchall()
         adv = self._c.execute(
             "SELECT q.z0, q.z1, q.z2, q.v_mps, q.w_radps, -q.advice_id FROM advice_points q"
-            " JOIN advice a ON a.id = q.advice_id WHERE a.retracted_utc IS NULL ORDER BY q.advice_id, q.idx"
+            " JOIN advice a ON a.id = q.advice_id JOIN runs r ON r.id = a.run_id"
+            " WHERE a.retracted_utc IS NULL AND r.status != 'discarded' ORDER BY q.advice_id, q.idx"
         ).fetchall()
         num = np.array(demo + adv, dtype=float).reshape(len(demo) + len(adv), 6)
         return num[:, 0:3].copy(), num[:, 3:5].copy(), num[:, 5].astype(np.int64)
@@ -691,7 +798,7 @@ class Dataset:
         cur = self._c.execute(f"SELECT * FROM {name}")  # name comes from a fixed list below
         return [d[0] for d in cur.description], cur.fetchall()
 
-    _EXPORT_TABLES = ("runs", "points", "advice", "advice_points")
+    _EXPORT_TABLES = ("runs", "points", "advice", "advice_points", "run_changes")
 
     def export_npz(self, path: str | os.PathLike[str]) -> Path:
         """Write every table plus D to ``path`` (.npz; loads with ``allow_pickle=False``).
@@ -716,8 +823,8 @@ class Dataset:
         return out
 
     def export_csv(self, directory: str | os.PathLike[str]) -> list[Path]:
-        """Write ``runs.csv``, ``points.csv``, ``advice.csv``, ``advice_points.csv`` and
-        ``training_set.csv`` (z0, z1, z2, v_mps, w_radps, group) into ``directory``."""
+        """Write ``runs.csv``, ``points.csv``, ``advice.csv``, ``advice_points.csv``,
+        ``run_changes.csv`` (provenance) and ``training_set.csv`` (z0, z1, z2, v_mps, w_radps, group) into ``directory``."""
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         written = []

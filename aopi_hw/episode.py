@@ -143,14 +143,23 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
     if on_loop is not None:
         on_loop(loop)
     status = "aborted"
+    ep: EpisodeResult | None = None
     try:
         result = loop.run()
         status = status_for(result.end)
+        odo = result.final_pose
+        final = session.ground_truth() if session.ground_truth is not None else odo
+        ep = EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
+                           getattr(source, "name", "?"))
     finally:
         if recorder is not None:
-            recorder.finish(status)
-    odo = result.final_pose
-    final = session.ground_truth() if session.ground_truth is not None else odo
-    log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)
-    return EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
-                         getattr(source, "name", "?"))
+            if ep is None:
+                recorder.finish(status)
+            else:
+                recorder.finish(status, end=result.end, final_pose=ep.final_pose,
+                                final_pose_source="odometry" if session.ground_truth is None
+                                else "ground_truth", position_error_m=ep.position_error_m,
+                                heading_error_rad=ep.heading_error_rad, success=ep.success,
+                                end_pose_success=ep.end_pose_success)
+    log.info("episode %s: %s, %s", ep.run_id if ep.run_id is not None else "-", status, result.reason)
+    return ep

@@ -11,6 +11,9 @@
      +-- DatasetError                         the store refused an operation
           +-- ForeignDatabaseError            the file is not an aopi_hw dataset: use another path
           +-- SchemaVersionError              the file is newer than this software: upgrade
+          +-- DamagedDatasetError             SQLite found damage: salvage it into a new file
+          +-- ReadOnlyDatasetError            opened read-only: open it for writing
+          +-- DuplicateAdviceError            the same advice is already in force
 """
 
 from __future__ import annotations
@@ -50,3 +53,16 @@ class ForeignDatabaseError(DatasetError):
 
 class SchemaVersionError(DatasetError):
     """The dataset was written by a newer schema than this software knows; left untouched."""
+
+
+class DamagedDatasetError(DatasetError):
+    """SQLite's check found the file damaged; nothing was written (the message says how to
+    save what is readable)."""
+
+
+class ReadOnlyDatasetError(DatasetError):
+    """A write was asked of a dataset opened read-only."""
+
+
+class DuplicateAdviceError(DatasetError):
+    """The same operator, parameter and segment on the same run is already in force."""

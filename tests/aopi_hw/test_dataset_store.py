@@ -75,8 +75,11 @@ def test_file_header_and_wal(tmp_path):
     con = sqlite3.connect(db)
     assert con.execute("PRAGMA application_id").fetchone()[0] == APPLICATION_ID
     assert con.execute("PRAGMA user_version").fetchone()[0] == SCHEMA_VERSION
-    assert con.execute("SELECT version FROM migrations").fetchall() == [(1,)]
+    assert con.execute("SELECT version FROM migrations").fetchall() == [(1,), (2,)]
+    # at rest (the last writer closed) the file is back in rollback-journal mode
+    assert con.execute("PRAGMA journal_mode").fetchone()[0] == "delete"
     con.close()
+    assert side_files(db) == []
 
 
 def test_training_set_and_advice_undo(tmp_path):
@@ -175,7 +178,8 @@ def test_recorder_rules(tmp_path):
             ds.begin_run("execution", "cat", (0, 0, 0), (0, 0, 0), "rmp200")
         dangling = ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200").run_id
         assert ds.mark_interrupted() == [dangling]
-        assert ds.run(dangling).status == "aborted"
+        assert ds.run(dangling).status == "interrupted"
+        assert [c.action for c in ds.run_changes(dangling)] == ["interrupted"]
         assert len(ds.runs(kind="execution")) == 3 and len(ds.runs(status="complete")) == 1
 
 
@@ -267,7 +271,8 @@ def test_exports(tmp_path):
         assert f["runs.kind"].tolist() == ["demonstration", "execution"]
         assert f["advice.advisor"].tolist() == ["carol"]
     names = sorted(p.name for p in files)
-    assert names == ["advice.csv", "advice_points.csv", "points.csv", "runs.csv", "training_set.csv"]
+    assert names == ["advice.csv", "advice_points.csv", "points.csv", "run_changes.csv", "runs.csv",
+                     "training_set.csv"]
     lines = (tmp_path / "csv" / "training_set.csv").read_text().splitlines()
     assert lines[0] == "z0,z1,z2,v_mps,w_radps,group" and len(lines) == 7
     assert len((tmp_path / "csv" / "points.csv").read_text().splitlines()) == 10
@@ -324,11 +329,18 @@ def test_crash_safety_sigkill_mid_run(tmp_path):
     con = sqlite3.connect(db)
     assert con.execute("PRAGMA integrity_check").fetchone()[0] == "ok"
     con.close()
-    with Dataset(db) as ds:
+    with Dataset(db, mode="r") as ds:  # reading changes nothing: still 'recording'
         assert ds.integrity_check() == "ok"
         info = ds.run(run_id)
-        assert info.status == "recording"
+        assert info.status == "recording" and info.writer["pid"] == proc.pid
         idx = set(ds.points(run_id).idx.tolist())
         assert set(committed) <= idx
         assert idx == set(range(len(idx)))  # no holes: ticks commit in order
-        assert ds.mark_interrupted() == [run_id]
+    with Dataset(db) as ds:  # the first write closes the dead process's run
+        ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200").finish("aborted")
+        info = ds.run(run_id)
+        assert info.status == "interrupted" and info.n_points == len(idx) and not info.in_training
+        (change,) = ds.run_changes(run_id)
+        assert (change.action, change.old_value, change.new_value) == ("interrupted", "recording", "interrupted")
+        assert str(proc.pid) in change.reason
+        assert ds.mark_interrupted() == []
