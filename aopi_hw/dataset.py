@@ -248,17 +248,41 @@ class Dataset:
         """``Dataset.open(path, mode="r")``: never writes, never creates a file."""
         return cls(path, mode="r")
 
+    @classmethod
+    def check_path(cls, path: str | os.PathLike[str], mode: OpenMode = "c") -> None:
+        """Everything :meth:`open` with ``mode`` would check, without creating or writing
+        anything: a command calls it before it opens the robot, then opens the dataset once
+        every other precondition holds (so a failed command leaves no new file behind)."""
+        p = Path(path)
+        state = inspect_file(p)
+        if state.kind == "dataset":
+            cls(p, mode="r").close()
+            if mode != "r" and not os.access(p, os.W_OK):
+                raise DatasetError(f"{p} is not writable (permissions)")
+        elif mode != "c":
+            raise DatasetError(cls._missing_text(p, state.kind))
+        else:
+            parent = p.parent if str(p.parent) else Path(".")
+            if not parent.is_dir():
+                raise DatasetError(f"cannot create {p}: {parent} is not a directory")
+            if not os.access(parent, os.W_OK | os.X_OK):
+                raise DatasetError(f"cannot create {p}: {parent} is not writable")
+
     @property
     def read_only(self) -> bool:
         """True while nothing can have been written through this object."""
         return not self._writable
 
     def _missing_message(self, kind: str) -> str:
+        return self._missing_text(self.path, kind)
+
+    @staticmethod
+    def _missing_text(path: Path, kind: str) -> str:
         if kind == "missing":
-            return (f"{self.path} does not exist (record demonstrations into a new dataset "
-                    f"with `aopi teach --dataset {self.path}`)")
-        return (f"{self.path} is an empty file, not a dataset yet (`aopi teach --dataset "
-                f"{self.path}` records into it); left unchanged")
+            return (f"{path} does not exist (record demonstrations into a new dataset "
+                    f"with `aopi teach --dataset {path}`)")
+        return (f"{path} is an empty file, not a dataset yet (`aopi teach --dataset "
+                f"{path}` records into it); left unchanged")
 
     # ------------------------------------------------------------------ opening
     def _open_for_reading(self, wal: bool, user_version: int, budget_s: float) -> None:

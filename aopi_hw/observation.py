@@ -25,7 +25,10 @@ from aopi_hw.errors import InvalidGoalError
 
 __all__ = [
     "AT_GOAL_EPS_M",
+    "HEADING_LIMIT_RAD",
     "PAPER_GOAL_BOUNDS",
+    "WORKSPACE_LIMIT_M",
+    "check_workspace",
     "Goal",
     "wrap_angle",
     "observe",
@@ -45,6 +48,29 @@ PAPER_GOAL_BOUNDS: tuple[tuple[float, float], tuple[float, float], tuple[float, 
     (-4.0, 0.17),
     (-3.1, 1.1),
 )
+
+
+#: The sane outer range of a goal the user gives (commands, goal files, advice): |x|, |y| <=
+#: 50 m (ten times the paper's goal bounds: far beyond any lab, far below where float
+#: arithmetic on poses would lose centimetres) and |theta| <= 2 pi (one turn either way).
+WORKSPACE_LIMIT_M = 50.0
+HEADING_LIMIT_RAD = TWO_PI
+
+
+def check_workspace(goal: "Goal | ArrayLike", where: str = "goal") -> "Goal":
+    """``goal`` as a :class:`Goal` if finite and within the sane range (|x_m|, |y_m| <=
+    :data:`WORKSPACE_LIMIT_M`, |theta_rad| <= :data:`HEADING_LIMIT_RAD`), else
+    :class:`~aopi_hw.errors.InvalidGoalError` naming ``where`` and the range."""
+    g = Goal.from_any(goal)
+    for name, value, limit, unit in (("x", g.x_m, WORKSPACE_LIMIT_M, "m"),
+                                     ("y", g.y_m, WORKSPACE_LIMIT_M, "m"),
+                                     ("theta", g.theta_rad, HEADING_LIMIT_RAD, "rad")):
+        if abs(value) > limit:
+            raise InvalidGoalError(
+                f"{where} {name} = {value:g} {unit} is outside the workspace (|x|, |y| <= "
+                f"{WORKSPACE_LIMIT_M:g} m, |theta| <= 2 pi rad; the paper's goals lie in "
+                f"x [-0.33, 4.5] m, y [-4.0, 0.17] m)")
+    return g
 
 
 def wrap_angle(a: ArrayLike) -> np.ndarray | float:

@@ -26,8 +26,9 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from rmp_can.cli import framework
 from rmp_can.cli.framework import positive_seconds
-from rmp_can.errors import RMPError
+from rmp_can.errors import ConfigurationError, RMPError
 from rmp_can.units import PROFILES
 from virtual_rmp.faults import FaultConfig, burst
 from virtual_rmp.node import CanPort, RealTimeRunner, VirtualRMP
@@ -38,7 +39,7 @@ log = logging.getLogger("virtual_rmp.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="virtual-rmp", description=__doc__.splitlines()[0],
+    ap = framework.Parser(prog="virtual-rmp", description=__doc__.splitlines()[0],
                                  formatter_class=argparse.RawDescriptionHelpFormatter,
                                  epilog="\n".join(__doc__.splitlines()[2:]))
     where = ap.add_argument_group("where to attach (one of)")
@@ -48,14 +49,16 @@ def build_parser() -> argparse.ArgumentParser:
                        help="serve a socketcand endpoint (loopback only; port 0 = any)")
     where.add_argument("--interface", "-i", help="python-can interface (e.g. socketcan, virtual)")
     where.add_argument("--channel", "-c", help="python-can channel (e.g. vcan0)")
-    where.add_argument("--bitrate", "-b", type=int, help="python-can bitrate (the RMP: 500000)")
+    where.add_argument("--bitrate", "-b", type=framework.int_range(1, 10_000_000), help="python-can bitrate (the RMP: 500000)")
     ap.add_argument("--socketcand-channel", default="can0", help="channel name socketcand serves")
     ap.add_argument("--model", default="rmp200", choices=sorted(PROFILES))
-    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--seed", type=framework.int_range(0, 2**63 - 1), default=0)
     ap.add_argument("--mode", default="balance",
                     choices=("disabled", "tractor", "balance", "power_down"))
     ap.add_argument("--duration", type=positive_seconds, help="stop after this many seconds")
-    ap.add_argument("--log-level", default="WARNING")
+    ap.add_argument("--log-level", default="WARNING", type=str.upper,
+                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"))
+    framework.add_debug_argument(ap)
     f = ap.add_argument_group("faults (also settable while running via JSON lines on stdin)")
     f.add_argument("--drop-fraction", type=float, default=0.0)
     f.add_argument("--duplicate-fraction", type=float, default=0.0)
@@ -88,7 +91,7 @@ def open_port(args: argparse.Namespace) -> tuple[Any, str]:
     chosen = [x for x in (args.pty_link, args.socketcand) if x] + \
         (["bus"] if args.interface or args.channel else [])
     if len(chosen) > 1:
-        raise SystemExit("virtual-rmp: choose one of --pty-link, --socketcand, --interface")
+        raise ConfigurationError("choose one of --pty-link, --socketcand, --interface")
     if args.pty_link:
         from virtual_rmp.serve import PtyPort
         port = PtyPort(os.path.abspath(args.pty_link))
@@ -141,14 +144,23 @@ def _stdin_faults(runner: RealTimeRunner, node: VirtualRMP, stop: threading.Even
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    """The ``virtual-rmp`` command: one line on stderr and a non-zero exit for every error
+    (usage errors 2, the rest 1); the traceback only with ``--debug``."""
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(framework.join_negative_values(parser, argv))
+    framework.configure_logging(args.log_level, args.debug,
+                                "%(asctime)s %(name)s %(levelname)s %(message)s")
+    return framework.guard("virtual-rmp", lambda: _serve(args), (RMPError, ValueError),
+                           debug=args.debug)
+
+
+def _serve(args: argparse.Namespace) -> int:
     try:
         faults = faults_from_args(args)
         port, where = open_port(args)
     except (ValueError, RMPError) as exc:
-        print(f"virtual-rmp: {exc}", file=sys.stderr)
+        print(f"virtual-rmp: error: {framework.one_line(exc)}", file=sys.stderr)
         return 2
     stop = threading.Event()
 

@@ -43,22 +43,25 @@ class PtyPort:
     carries_ui_heartbeat = False
 
     def __init__(self, link_path: str | None = None) -> None:
+        if link_path:
+            check_link_path(link_path)  # before the pty exists: nothing to undo on refusal
+        self._closed = False
+        self.link_path: str | None = None
         self.master_fd, self.slave_fd = os.openpty()
         tty.setraw(self.slave_fd)
         os.set_blocking(self.master_fd, False)
         self.slave_name = os.ttyname(self.slave_fd)
-        self.link_path = link_path
-        if link_path:
-            if os.path.islink(link_path):
-                os.unlink(link_path)
-            elif os.path.exists(link_path):
-                self.close()
-                raise ConfigurationError(f"{link_path} exists and is not a symlink; "
-                                         "refusing to replace it")
-            os.symlink(self.slave_name, link_path)
         self.deframer = usbframe.USBDeframer("host_to_rmp")
         self.dropped_bytes = 0
-        self._closed = False
+        if link_path:
+            try:
+                if os.path.islink(link_path):
+                    os.unlink(link_path)
+                os.symlink(self.slave_name, link_path)
+            except OSError as exc:
+                self.close()
+                raise ConfigurationError(f"cannot make the link {link_path}: {exc.strerror}") from None
+            self.link_path = link_path
 
     @property
     def path(self) -> str:
@@ -122,6 +125,21 @@ class PtyPort:
                 os.unlink(self.link_path)
             except OSError:
                 pass
+
+
+def check_link_path(link_path: str) -> None:
+    """Refuse a ``--pty-link`` that cannot be a new symlink: a directory, a file that is not
+    a symlink, a missing or unwritable parent directory."""
+    parent = os.path.dirname(os.path.abspath(link_path))
+    if os.path.isdir(link_path) and not os.path.islink(link_path):
+        raise ConfigurationError(f"--pty-link {link_path} is a directory: give the path of the "
+                                 f"link to make, e.g. {os.path.join(link_path, 'rmp')}")
+    if os.path.exists(link_path) and not os.path.islink(link_path):
+        raise ConfigurationError(f"{link_path} exists and is not a symlink; refusing to replace it")
+    if not os.path.isdir(parent):
+        raise ConfigurationError(f"--pty-link {link_path}: directory {parent} does not exist")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise ConfigurationError(f"--pty-link {link_path}: directory {parent} is not writable")
 
 
 def check_loopback(host: str) -> str:
@@ -326,4 +344,6 @@ def parse_hostport(text: str) -> tuple[str, int]:
     host, sep, port = text.rpartition(":")
     if not sep or not port.isdigit():
         raise ConfigurationError(f"expected HOST:PORT, got {text!r}")
+    if int(port) > 65535:
+        raise ConfigurationError(f"port {port} is out of range (0-65535; 0 picks a free port)")
     return check_loopback(host or "127.0.0.1"), int(port)

@@ -520,9 +520,9 @@ class AdviseApp(App[None]):
     def action_leave(self) -> None:
         if self.execution is None or self.advising is None:
             return
-        self.advising.leave_as_is(self.execution)
+        decision = self.advising.leave_as_is(self.execution)
         nxt = " n: next execution" if self.executor is not None else ""
-        self.set_status(f"run {self.execution.run_id} left as is (nothing added to D).{nxt}", "ok")
+        self.set_status(f"{decision.text}.{nxt}", "ok")
 
     def action_undo(self) -> None:
         if self.advising is None:

@@ -25,7 +25,13 @@ as everywhere else.
 
 "Leave as is" records nothing: the schema has no place for a no-advice decision (run meta is
 written only when a run begins), and an execution without advice adds nothing to D, which is
-exactly the paper's meaning. :meth:`Advising.leave_as_is` notes it in the session's history.
+exactly the paper's meaning. :meth:`Advising.leave_as_is` notes it in the session's history
+(and says so truthfully when advice on the run is already in D).
+
+Committing is idempotent: the same operator, parameter and segment on the same run, while
+an earlier record of it is in force, is refused (:class:`~aopi_hw.errors.DuplicateAdviceError`,
+an :class:`AdviceError` here) with a message naming that record: pressing ``c`` twice, or
+repeating a scripted command, adds nothing.
 """
 
 from __future__ import annotations
@@ -39,7 +45,7 @@ import numpy as np
 
 from aopi_hw.dataset import AdviceRecord, Dataset, RunInfo, RunPoints
 from aopi_hw.errors import DatasetError, InvalidGoalError, OperatorError
-from aopi_hw.observation import Goal, parse_goal
+from aopi_hw.observation import Goal, check_workspace, parse_goal
 from aopi_hw.operators import DEFAULT_LIMITS, ActionLimits, OperatorSpec, Segment, apply, get
 from aopi_hw.policy import LWLPolicy
 
@@ -136,7 +142,7 @@ def parse_param(op: OperatorSpec | int | str, text: Any) -> Any:
         if text is None or (isinstance(text, str) and text.strip().lower() in ("", "final")):
             return None
         try:
-            g = parse_goal(text) if isinstance(text, str) else Goal.from_any(text)
+            g = check_workspace(parse_goal(text) if isinstance(text, str) else Goal.from_any(text))
         except (InvalidGoalError, ValueError, TypeError) as exc:
             raise AdviceError(f"operator 0 (reset goal) needs a goal x,y,theta (m, m, rad): {exc}") from exc
         return (g.x_m, g.y_m, g.theta_rad)
@@ -375,8 +381,17 @@ class Advising:
         return rec
 
     def leave_as_is(self, execution: Execution) -> Decision:
-        """The advisor finds nothing to correct: nothing is written (see the module doc)."""
-        d = Decision("leave", execution.run_id, None, f"run {execution.run_id} left as is")
+        """The advisor finds nothing (more) to correct: nothing is written (see the module
+        doc). The decision's text says what D holds of this run."""
+        rid = execution.run_id
+        active = self.dataset.advice_list(rid, include_retracted=False)
+        if active:
+            ids = ", ".join(f"#{a.id}" for a in active)
+            text = (f"run {rid}: no further advice; its {len(active)} advice record(s) "
+                    f"({ids}) stay in D")
+        else:
+            text = f"run {rid} left as is (nothing added to D)"
+        d = Decision("leave", rid, None, text)
         self.decisions.append(d)
         return d
 

@@ -20,6 +20,10 @@ SUBCOMMANDS: dict[str, str] = {
     "advice": "aopi_hw.cli.advice",
     "practice": "aopi_hw.cli.practice",
     "experiment": "aopi_hw.cli.experiment",
+    "runs": "aopi_hw.cli.runs",
+    "discard": "aopi_hw.cli.discard",
+    "relabel": "aopi_hw.cli.relabel",
+    "salvage": "aopi_hw.cli.salvage",
 }
 
 
@@ -28,11 +32,21 @@ def build_parser() -> argparse.ArgumentParser:
         "aopi", "A-OPI on a Segway RMP: demonstrations, policy runs, advice.", SUBCOMMANDS)
 
 
+def _translate(exc: BaseException) -> str | None:
+    """One-line messages for errors of the libraries under us."""
+    import sqlite3
+
+    if isinstance(exc, sqlite3.DatabaseError):
+        return (f"the dataset file could not be read or written (SQLite: {exc}); if it is "
+                "damaged, `aopi salvage FILE --out NEW.db` copies what is still readable")
+    return None
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     from aopi_hw.errors import AopiError
     from rmp_can.errors import RMPError
 
-    return framework.run_cli(build_parser(), argv, (AopiError, RMPError))
+    return framework.run_cli(build_parser(), argv, (AopiError, RMPError), _translate)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,6 +15,7 @@ from typing import Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
+from rmp_can.cli.framework import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -23,12 +24,12 @@ def add_parser(sub: Any) -> None:
     cmds = p.add_subparsers(dest="advice_command", metavar="ACTION", required=True)
     ls = cmds.add_parser("list", help="list advice records")
     _dataset_argument(ls)
-    ls.add_argument("--run", type=int, default=None, help="only advice on this run")
+    ls.add_argument("--run", type=int_range(1), default=None, help="only advice on this run")
     ls.add_argument("--active", action="store_true", help="only advice still in the training set")
     ls.add_argument("--json", action="store_true", help="print JSON")
     ls.set_defaults(func=run_list)
     undo = cmds.add_parser("undo", help="retract one advice record")
-    undo.add_argument("advice_id", type=int, metavar="ID", help="advice id (see 'aopi advice list')")
+    undo.add_argument("advice_id", type=int_range(1), metavar="ID", help="advice id (see 'aopi advice list')")
     _dataset_argument(undo)
     undo.add_argument("--json", action="store_true", help="print JSON")
     undo.set_defaults(func=run_undo)
@@ -56,7 +57,7 @@ def run_list(args: argparse.Namespace) -> int:
     from aopi_hw.advise.core import describe_advice
     from aopi_hw.dataset import Dataset
 
-    with Dataset.open(_dataset_path(args), create=False) as ds:
+    with Dataset.open(_dataset_path(args), mode="r") as ds:
         recs = ds.advice_list(args.run, include_retracted=not args.active)
     if args.json:
         emit_json([record_dict(r) for r in recs])
@@ -72,7 +73,7 @@ def run_undo(args: argparse.Namespace) -> int:
     from aopi_hw.advise.core import Advising
     from aopi_hw.dataset import Dataset
 
-    with Dataset.open(_dataset_path(args), create=False) as ds:
+    with Dataset.open(_dataset_path(args), mode="w") as ds:
         rec = Advising(ds).undo(args.advice_id)
     if args.json:
         emit_json(record_dict(rec))

@@ -5,8 +5,10 @@
     aopi advise --dataset D.db --op 0 --param=2.0,-1.5,-0.8 --segment 0:90 --dry-run
 
 Segments are half-open START:END over the run's points (END excluded). Without --run the
-latest complete execution is advised. Operator 0 (reset goal) takes a goal X,Y,THETA (write
-``--param=-1,2,0`` when it starts with a minus); without one it uses the run's final pose.
+latest complete execution is advised. Operator 0 (reset goal) takes a goal X,Y,THETA
+(``--param -1,2,0`` works); without one it uses the run's final pose. Advice on a
+demonstration is allowed, with a warning (advice is meant for policy executions); the same
+advice twice (operator, parameter and segment on the same run) is refused as a duplicate.
 On bad input the command prints why, exits non-zero and changes nothing.
 """
 
@@ -15,10 +17,12 @@ from __future__ import annotations
 import argparse
 import getpass
 import os
+import sys
 from typing import Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
+from rmp_can.cli.framework import int_range
 
 
 def default_advisor() -> str:
@@ -33,7 +37,7 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("advise", help="advise an execution (terminal app or scripted)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file")
-    p.add_argument("--run", type=int, default=None, help="run id (default: latest complete execution)")
+    p.add_argument("--run", type=int_range(1), default=None, help="run id (default: latest complete execution)")
     p.add_argument("--op", default=None, help="scripted: operator number 0-8 or name")
     p.add_argument("--param", default=None, help="scripted: cw|ccw, less|more, ac|de, or X,Y,THETA for op 0")
     p.add_argument("--segment", default=None, help="scripted: START:END, half-open point indices")
@@ -59,10 +63,19 @@ def run_app(args: argparse.Namespace) -> int:
     from aopi_hw.advise.core import Advising
     from aopi_hw.dataset import Dataset
 
-    with Dataset.open(args.dataset, create=False) as ds:
-        Advising(ds).load(args.run)
+    with Dataset.open(args.dataset, mode="r") as ds:
+        warn_if_demonstration(Advising(ds).load(args.run).info)
     AdviseApp(args.dataset, args.run, advisor=args.advisor or default_advisor()).run()
     return 0
+
+
+def warn_if_demonstration(info: Any) -> None:
+    """Advice corrects the policy's own executions (the paper's Fig. 2); on a demonstration
+    it is allowed, with a warning."""
+    if info.kind != "execution":
+        print(f"aopi advise: warning: run {info.id} is a {info.kind} ({info.teacher} teacher); "
+              "advice is meant for policy executions (aopi run / practice): advising it anyway",
+              file=sys.stderr)
 
 
 def scripted_result(preview: Any, advice_id: int | None) -> dict[str, Any]:
@@ -80,9 +93,11 @@ def run_scripted(args: argparse.Namespace) -> int:
     from aopi_hw.dataset import Dataset
 
     sel = Selection.parse(args.segment)
-    with Dataset.open(args.dataset, create=False) as ds:
+    # read-only until the commit (a dry run never writes)
+    with Dataset.open(args.dataset, mode="r" if args.dry_run else "w") as ds:
         advising = Advising(ds, advisor=args.advisor or default_advisor())
         ex = advising.load(args.run)
+        warn_if_demonstration(ex.info)
         pv = advising.preview(ex, args.op, args.param, sel, with_policy=args.dry_run)
         advice_id = None if args.dry_run else advising.commit(ex, args.op, args.param, sel)
     out = scripted_result(pv, advice_id)

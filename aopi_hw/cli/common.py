@@ -11,13 +11,19 @@ from collections.abc import Iterator
 from typing import Any
 
 from aopi_hw.errors import AopiError, InvalidGoalError
-from aopi_hw.observation import parse_goal
+from aopi_hw.observation import check_workspace, parse_goal
+from rmp_can.cli.framework import int_range
+
+#: argparse type of ``--seed``: a whole number >= 0 (numpy's generators refuse negatives).
+seed_type = int_range(0, 2**63 - 1)
 
 
 def goal_type(text: str) -> tuple[float, float, float]:
-    """argparse type for ``X,Y,THETA`` (m, m, rad)."""
+    """argparse type for ``X,Y,THETA`` (m, m, rad): finite and within the workspace
+    (:func:`aopi_hw.observation.check_workspace`). A leading minus works in every form
+    (``--goal -1,0,0``; the CLI framework joins such values to their option)."""
     try:
-        g = parse_goal(text)
+        g = check_workspace(parse_goal(text))
     except InvalidGoalError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return (g.x_m, g.y_m, g.theta_rad)
@@ -121,3 +127,30 @@ def stop_on_signals(get_loop: Any) -> Iterator[None]:
 def emit_json(obj: Any) -> None:
     json.dump(obj, sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+def dataset_argument(p: argparse.ArgumentParser) -> None:
+    """``--dataset FILE`` (default ``$AOPI_DATASET``)."""
+    import os
+    p.add_argument("--dataset", default=os.environ.get("AOPI_DATASET"),
+                   help="dataset file (default $AOPI_DATASET)")
+
+
+def dataset_path(args: argparse.Namespace) -> str:
+    if not args.dataset:
+        raise AopiError("no dataset: pass --dataset D.db or set AOPI_DATASET")
+    return str(args.dataset)
+
+
+def who_argument(p: argparse.ArgumentParser) -> None:
+    """``--by NAME``: who makes a change (default $AOPI_ADVISOR or the login name)."""
+    p.add_argument("--by", default=None, metavar="NAME",
+                   help="who makes the change (default $AOPI_ADVISOR or the login name)")
+
+
+def who(args: argparse.Namespace) -> str:
+    from aopi_hw.cli.advise import default_advisor
+    name = args.by if args.by is not None else default_advisor()
+    if not name.strip():
+        raise AopiError("--by needs a name")
+    return name

@@ -9,12 +9,15 @@ Success is e_xy < 1.0 m and e_theta < pi/2 (section IV-C). Test goals never rece
 from __future__ import annotations
 
 import argparse
+import csv
+import os
 import sys
 from typing import Any
 
 import numpy as np
 
-from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, session_factory
+from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, seed_type, session_factory
+from rmp_can.cli.framework import int_range
 from aopi_hw.errors import AopiError
 
 
@@ -24,8 +27,8 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--dataset", required=True, help="dataset file")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--goals", help="CSV of x,y,theta goals (m, m, rad)")
-    src.add_argument("--random", type=int, metavar="N", help="N goals drawn within the paper's bounds")
-    p.add_argument("--seed", type=int, default=0, help="seed for random goals and the emulator")
+    src.add_argument("--random", type=int_range(1, 100_000), metavar="N", help="N goals drawn within the paper's bounds")
+    p.add_argument("--seed", type=seed_type, default=0, help="seed for random goals and the emulator")
     p.add_argument("--store", action="store_true", help="store the test executions in the dataset")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     add_robot_arguments(p)
@@ -37,9 +40,17 @@ def test_goals(args: argparse.Namespace) -> np.ndarray:
     from aopi_hw.evaluation import read_goals_csv
     from aopi_hw.evaluation import test_goals as seeded_test_goals
     if args.goals:
-        return read_goals_csv(args.goals)
-    if args.random < 1:
-        raise AopiError(f"--random must be >= 1, got {args.random}")
+        from aopi_hw.observation import check_workspace
+        if os.path.isdir(args.goals):
+            raise AopiError(f"--goals {args.goals} is a directory, not a CSV file of goals")
+        try:
+            goals = read_goals_csv(args.goals)
+        except (UnicodeDecodeError, csv.Error) as exc:
+            raise AopiError(f"--goals {args.goals} is not a CSV text file of x,y,theta rows "
+                            f"({type(exc).__name__})") from None
+        for i, g in enumerate(goals, 1):
+            check_workspace(g, f"{args.goals}: goal {i}:")
+        return goals
     return seeded_test_goals(args.seed, args.random)
 
 
@@ -49,7 +60,7 @@ def run(args: argparse.Namespace) -> int:
 
     goals = test_goals(args)
     apply_rt_options(args)
-    with Dataset.open(args.dataset, create=False) as ds:
+    with Dataset.open(args.dataset, mode="w" if args.store else "r") as ds:
         derived = derive_policy(ds, fallback=args.out_of_support)
         ev = evaluate_policy(derived.policy, goals, session_factory(args, test_session_seed(args.seed, 0)),
                              dataset=ds if args.store else None,

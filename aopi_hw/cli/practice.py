@@ -16,7 +16,8 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from aopi_hw.cli.common import add_robot_arguments, session_factory
+from aopi_hw.cli.common import add_robot_arguments, seed_type, session_factory
+from rmp_can.cli.framework import int_range
 from aopi_hw.errors import AopiError
 
 
@@ -24,10 +25,10 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("practice", help="practice loop: execute, advise, re-derive, repeat",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file with demonstrations")
-    p.add_argument("--runs", type=int, required=True, help="practice cycles (executions)")
-    p.add_argument("--practice-set", type=int, default=None,
+    p.add_argument("--runs", type=int_range(1, 10_000), required=True, help="practice cycles (executions)")
+    p.add_argument("--practice-set", type=int_range(1, 100_000), default=None,
                    help="goals in the practice set (>= --runs; default --runs)")
-    p.add_argument("--seed", type=int, default=0, help="seed for the practice set, its order and the emulator")
+    p.add_argument("--seed", type=seed_type, default=0, help="seed for the practice set, its order and the emulator")
     p.add_argument("--advisor", default=None, help="who advises (default $AOPI_ADVISOR or login name)")
     add_robot_arguments(p)
     p.set_defaults(func=run)
@@ -82,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.cli.advise import default_advisor
     from aopi_hw.dataset import Dataset
 
-    with Dataset.open(args.dataset, create=False) as ds:
+    with Dataset.open(args.dataset, mode="r") as ds:
         if len(ds.training_set()[0]) == 0:
             raise AopiError(f"{args.dataset} holds no demonstrations yet: record some first (aopi teach)")
     loop = build_loop(args)

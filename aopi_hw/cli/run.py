@@ -9,7 +9,7 @@ import argparse
 from typing import Any
 
 from aopi_hw.ending import EndReason
-from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
+from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, goal_type, seed_type, session_factory, stop_on_signals
 
 
 def add_parser(sub: Any) -> None:
@@ -17,7 +17,7 @@ def add_parser(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--goal", type=goal_type, required=True, help="goal X,Y,THETA (m, m, rad)")
     p.add_argument("--dataset", required=True, help="dataset file with demonstrations")
-    p.add_argument("--seed", type=int, default=0, help="emulator seed (with --sim)")
+    p.add_argument("--seed", type=seed_type, default=0, help="emulator seed (with --sim)")
     p.add_argument("--no-store", action="store_true", help="do not store the execution")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     add_robot_arguments(p)
@@ -33,7 +33,8 @@ def run(args: argparse.Namespace) -> int:
 
     current: list[Any] = [None]
     apply_rt_options(args)
-    with Dataset.open(args.dataset, create=False) as ds:
+    # read-only with --no-store; else the execution is written once the robot is open
+    with Dataset.open(args.dataset, mode="r" if args.no_store else "w") as ds:
         derived = derive_policy(ds, fallback=args.out_of_support)
         with session_factory(args, args.seed)(0) as session, stop_on_signals(lambda: current[0]):
             ep = run_episode(session, PolicySource(derived.policy), args.goal,

@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 
 from aopi_hw.ending import EndReason
-from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, session_factory, stop_on_signals
+from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, seed_type, session_factory, stop_on_signals
+from rmp_can.cli.framework import int_range
 from aopi_hw.errors import AopiError
 from aopi_hw.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
 from aopi_hw.loop import TerminationRules
@@ -30,13 +31,14 @@ TELEOP_RULES = TerminationRules(timeout_s=600.0, start_grace_s=float("inf"))
 def add_parser(sub: Any) -> None:
     p = sub.add_parser("teach", help="record demonstrations", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--dataset", required=True, help="dataset file (SQLite; created if missing)")
+    p.add_argument("--dataset", required=True, help="dataset file (SQLite; created if missing, "
+                   "once the robot and the input device are open)")
     p.add_argument("--synthetic", action="store_true",
                    help="the synthetic teacher (a smooth pose controller with human-like lag)")
     p.add_argument("--goal", type=goal_type, help="goal X,Y,THETA (m, m, rad)")
-    p.add_argument("--demos", type=int, help="record N demonstrations to goals drawn uniformly "
+    p.add_argument("--demos", type=int_range(1, 10_000), help="record N demonstrations to goals drawn uniformly "
                    "within the paper's bounds ([-0.33,4.5] m, [-4,0.17] m, [-3.1,1.1] rad)")
-    p.add_argument("--seed", type=int, default=0, help="seed for goals, teacher and emulator")
+    p.add_argument("--seed", type=seed_type, default=0, help="seed for goals, teacher and emulator")
     p.add_argument("--json", action="store_true", help="print results as JSON")
     add_robot_arguments(p)
     from aopi_hw.teleop.cli_support import add_teleop_arguments
@@ -51,8 +53,6 @@ def goals_for(args: argparse.Namespace) -> np.ndarray:
         return np.asarray([args.goal])
     if args.demos is None:
         raise AopiError("give --goal X,Y,THETA or --demos N")
-    if args.demos < 1:
-        raise AopiError(f"--demos must be >= 1, got {args.demos}")
     return demonstration_goals(args.seed, args.demos)
 
 
@@ -65,6 +65,7 @@ def make_source(args: argparse.Namespace, session: Any, i: int, pad: Any) -> Any
 
 
 def run(args: argparse.Namespace) -> int:
+    from aopi_hw.dataset import Dataset
     from aopi_hw.teleop.cli_support import teleop_requested
 
     person = teleop_requested(args)
@@ -73,30 +74,37 @@ def run(args: argparse.Namespace) -> int:
     if person and args.sim and not args.realtime:
         raise AopiError("a person drives in real time: add --realtime to --sim")
     goals = goals_for(args)
+    # Every precondition before the dataset is created or written: the file is one we may
+    # write, the input device opens, the robot connection opens.
+    Dataset.check_path(args.dataset, "c")
     sessions = session_factory(args, demo_session_seed(args.seed, 0))
     pad = None
-    if person:  # open the pad first: a missing pad must not leave a new dataset behind
+    if person:
         from aopi_hw.teleop.cli_support import open_teleop_source
         from rmp_can.clock import MonotonicClock
         pad = open_teleop_source(args, MonotonicClock())
-    apply_rt_options(args)
     try:
-        return _record(args, goals, sessions, pad, person)
+        first = sessions(0)
+        try:
+            apply_rt_options(args)
+            return _record(args, goals, sessions, first, pad, person)
+        finally:
+            first.close()
     finally:
         if pad is not None:
             pad.close()
 
 
-def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, pad: Any,
+def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, first: Any, pad: Any,
             person: bool) -> int:
     from aopi_hw.dataset import Dataset
     from aopi_hw.episode import run_episode
 
     results = []
     current: list[Any] = [None]
-    with Dataset.open(args.dataset) as ds, stop_on_signals(lambda: current[0]):
+    with Dataset.open(args.dataset, mode="c") as ds, stop_on_signals(lambda: current[0]):
         for i, goal in enumerate(goals):
-            with sessions(i) as session:
+            with (first if i == 0 else sessions(i)) as session:
                 source = make_source(args, session, i, pad)
                 teacher = "synthetic" if args.synthetic else "human"
                 status = None
@@ -123,10 +131,27 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, pad: Any
                       f"[{ep.result.reason}]")
             if ep.end.reason is EndReason.STOP_REQUESTED:
                 break
+            if ep.end.reason in (EndReason.TRANSPORT_ERROR, EndReason.SOURCE_ERROR) or \
+                    (ep.end.reason is EndReason.SOURCE_DONE and ep.end.detail == "device_lost"):
+                break  # the robot or the input device is gone: the next demonstration cannot run
     if args.json:
         emit_json([e.to_dict() for e in results])
-    stopped = any(e.end.reason is EndReason.STOP_REQUESTED for e in results)
-    return 130 if stopped else 0
+    return exit_code(results)
+
+
+def exit_code(results: list[Any]) -> int:
+    """130 after a stop request; 1 (with one line on stderr) when the robot connection or
+    the input device was lost; else 0."""
+    if any(e.end.reason is EndReason.STOP_REQUESTED for e in results):
+        return 130
+    lost = [e for e in results if e.end.reason in (EndReason.TRANSPORT_ERROR, EndReason.SOURCE_ERROR)
+            or (e.end.reason is EndReason.SOURCE_DONE and e.end.detail == "device_lost")]
+    if lost:
+        e = lost[-1]
+        print(f"aopi teach: error: run {e.run_id} ended {e.end}: recorded as {e.status}",
+              file=sys.stderr)
+        return 1
+    return 0
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -11,7 +11,7 @@ import logging
 from typing import Any
 
 from rmp_can.cli.framework import positive_seconds
-from aopi_hw.teleop.devices import InputDevice, TeleopError
+from aopi_hw.teleop.devices import DeviceError, InputDevice, TeleopError
 from aopi_hw.teleop.discovery import DEFAULT_JS_GLOB, open_device
 from aopi_hw.teleop.keyboard import KeyboardDevice
 from aopi_hw.teleop.mapping import PRESETS, PadMapping, load_mapping, load_preset
@@ -58,6 +58,33 @@ def add_teleop_arguments(parser: argparse.ArgumentParser) -> argparse._ArgumentG
                    help="also zero when no pad event at all for this long (only for pads "
                         "that stream events; off by default)")
     return g
+
+
+def _stdin_is_terminal() -> bool:
+    import os
+    import sys
+    try:
+        return os.isatty(sys.stdin.fileno())
+    except (ValueError, OSError):  # closed or replaced stdin
+        return False
+
+
+def _check_is_a_pad(device: InputDevice) -> None:
+    """Refuse a character device that answers none of the joystick ioctls (``/dev/null``,
+    a tty): it would read as a pad lost at once. Regular files (recorded events) pass."""
+    import os
+    import stat
+    path = getattr(device, "path", None)
+    if not path or getattr(device, "name", None) == "keyboard":
+        return
+    try:
+        mode = os.stat(path).st_mode
+    except OSError:
+        return
+    if stat.S_ISCHR(mode) and getattr(device, "num_axes", 0) is None \
+            and getattr(device, "num_buttons", 0) is None:
+        raise DeviceError(f"{path} is not a joystick (it answers no joystick ioctl): give a "
+                          "pad's device, e.g. /dev/input/js0 or /dev/input/event5, or --keyboard")
 
 
 def teleop_requested(args: argparse.Namespace) -> bool:
@@ -114,11 +141,15 @@ def open_teleop_source(args: argparse.Namespace, clock: Any, *, js_glob: str = D
     event_timeout_s = getattr(args, "event_timeout", None)
     device: InputDevice
     if keyboard:
+        if keyboard_fd is None and not _stdin_is_terminal():
+            raise DeviceError("--keyboard needs a terminal: stdin is not one (run aopi teach "
+                              "in a terminal, not from a pipe, a script or a service)")
         device = KeyboardDevice(clock=clock, fd=keyboard_fd, hold_s=timeout_s,
                                 first_hold_s=max(0.5, timeout_s))
     else:
         device = open_device(joystick, clock=clock, js_glob=js_glob, evdev_module=evdev_module)
     try:
+        _check_is_a_pad(device)
         mapping = mapping_for(args, device.name, keyboard=keyboard)
         return TeleopSource(device, mapping, clock=clock, input_timeout_s=timeout_s,
                             event_timeout_s=event_timeout_s)

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Any
 
 import can
@@ -51,22 +52,36 @@ def record(buses: list[can.BusABC], writer: Any, clock: Any, duration_s: float |
     return count
 
 
+def _check_output(path: str) -> None:
+    """Refuse an output path that cannot be written, before anything is opened."""
+    p = Path(path)
+    if p.is_dir():
+        raise ConfigurationError(f"-f {path} is a directory; give a file name such as run.blf")
+    parent = p.parent if str(p.parent) else Path(".")
+    if not parent.is_dir():
+        raise ConfigurationError(f"cannot write {path}: {parent} is not a directory")
+    if not p.suffix:
+        raise ConfigurationError(f"-f {path} has no suffix: the suffix picks the format "
+                                 "(.log .blf .asc .csv ...)")
+
+
 def run(args: argparse.Namespace) -> int:
-    try:
-        writer = can.Logger(args.file)
-    except (ValueError, OSError) as exc:
-        raise ConfigurationError(f"cannot write {args.file}: {exc}") from exc
+    _check_output(args.file)
     count = 0
+    buses = open_buses(args)  # the bus first: a bus that does not open leaves no file
     try:
-        buses = open_buses(args)
+        try:
+            writer = can.Logger(args.file)
+        except (ValueError, OSError, ImportError, NotImplementedError) as exc:
+            raise ConfigurationError(f"cannot write {args.file}: {exc}") from exc
         try:
             count = record(buses, writer, MonotonicClock(), args.duration)
         except can.CanError as exc:
             raise TransportError(f"receiving failed: {exc}") from exc
         finally:
-            for bus in buses:
-                bus.shutdown()
+            writer.stop()
     finally:
-        writer.stop()
+        for bus in buses:
+            bus.shutdown()
     print(f"recorded {count} frames to {args.file}", file=sys.stderr)
     return 0

@@ -16,6 +16,7 @@ from typing import Any
 
 from rmp_can import codec
 from rmp_can.bus import add_bus_arguments
+from rmp_can.cli.framework import finite_float, non_negative_seconds, positive_float
 from rmp_can.cli.status import add_model_argument
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.driver import DriverLimits, RMPDriver
@@ -30,17 +31,17 @@ def add_parser(sub: Any) -> None:
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     add_bus_arguments(p)
     add_model_argument(p)
-    p.add_argument("--velocity", type=float, default=0.0, metavar="MPS",
+    p.add_argument("--velocity", type=finite_float, default=0.0, metavar="MPS",
                    help="forward speed in m/s (default 0)")
-    p.add_argument("--yaw-rate", type=float, default=0.0, metavar="RADPS",
+    p.add_argument("--yaw-rate", type=finite_float, default=0.0, metavar="RADPS",
                    help="turn rate in rad/s, counter-clockwise (left) positive (default 0)")
-    p.add_argument("--for", dest="duration", type=float, required=True, metavar="S",
-                   help="how long to stream the command (s)")
-    p.add_argument("--rate", type=float, default=30.0, metavar="HZ",
+    p.add_argument("--for", dest="duration", type=non_negative_seconds, required=True,
+                   metavar="S", help="how long to stream the command (s, >= 0)")
+    p.add_argument("--rate", type=positive_float, default=30.0, metavar="HZ",
                    help="command rate (default 30 Hz; the RMP needs one every <300 ms)")
-    p.add_argument("--max-linear", type=float, default=DriverLimits.max_linear_mps,
+    p.add_argument("--max-linear", type=positive_float, default=DriverLimits.max_linear_mps,
                    metavar="MPS", help="host-side speed limit (default %(default)s m/s)")
-    p.add_argument("--max-yaw-rate", type=float, default=DriverLimits.max_yaw_rate_radps,
+    p.add_argument("--max-yaw-rate", type=positive_float, default=DriverLimits.max_yaw_rate_radps,
                    metavar="RADPS", help="host-side turn-rate limit (default %(default)s rad/s)")
     p.set_defaults(func=run)
 
@@ -77,11 +78,15 @@ def stop_robot(driver: RMPDriver, clock: Clock, period_s: float) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    for name in ("velocity", "yaw_rate", "duration", "rate"):
+    # the argparse types check these; a caller building the Namespace itself is checked here
+    for name, opt in (("velocity", "--velocity"), ("yaw_rate", "--yaw-rate"),
+                      ("duration", "--for"), ("rate", "--rate")):
         if not math.isfinite(getattr(args, name)):
-            raise ConfigurationError(f"--{name.replace('_', '-')} must be a finite number")
-    if args.duration < 0 or args.rate <= 0:
-        raise ConfigurationError("--for must be >= 0 and --rate > 0")
+            raise ConfigurationError(f"{opt} must be a finite number")
+    if args.duration < 0:
+        raise ConfigurationError("--for must be >= 0")
+    if args.rate <= 0:
+        raise ConfigurationError("--rate must be > 0")
     limits = DriverLimits(args.max_linear, args.max_yaw_rate)
     clock = MonotonicClock()
     with RMPDriver.open(args, profile=args.model, clock=clock, limits=limits) as driver:
