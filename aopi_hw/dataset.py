@@ -11,8 +11,9 @@ Opening (``Dataset.open(path, mode=...)``):
   by an older version, is opened ``immutable``: meant for one-shot reads). Any write raises
   :class:`~aopi_hw.errors.ReadOnlyDatasetError`. A missing or empty file is an error.
 * ``mode="w"``: an existing dataset, read-only until the first write; the first write
-  reopens it for writing (migrating an older schema, closing runs left ``recording`` by a
-  dead process as ``interrupted``). A command that ends up not writing changes nothing.
+  reopens it for writing (migrating an older schema). Runs left ``recording`` by a dead
+  process are closed as ``interrupted`` at once (at open). Otherwise a command that ends up
+  not writing (a refused change included) changes no byte.
 * ``mode="c"``: as ``"w"``, and a missing or empty file is made a new dataset at once.
   ``create=True`` / ``False`` (the older keyword) mean ``"c"`` / ``"w"``.
 
@@ -235,6 +236,8 @@ class Dataset:
             self.checked_whole = True
             return
         self._open_for_reading(state.wal, state.user_version, check_budget_s)
+        if self.mode != "r" and self._dead_recordings():
+            self._open_for_writing()  # opened for writing: close a crash's leftovers now
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], create: bool = True, *,
@@ -348,6 +351,11 @@ class Dataset:
         if old is not None:
             old.close()
         self._close_dead_recordings()
+
+    def _dead_recordings(self) -> list[int]:
+        """Runs still 'recording' whose process is gone (read only)."""
+        rows = self._c.execute("SELECT id, writer_json FROM runs WHERE status = 'recording'").fetchall()
+        return [rid for rid, w in rows if writer_alive(json.loads(w) if w else None) is False]
 
     def _close_dead_recordings(self) -> list[int]:
         """Close as 'interrupted' the runs still 'recording' whose process is gone."""
@@ -722,19 +730,10 @@ class Dataset:
             param_json = json.dumps(param, allow_nan=False)
         except (TypeError, ValueError) as exc:
             raise DatasetError(f"advice parameter must be JSON-able, got {param!r}") from exc
+        key = (run_id, spec.number, param_json, int(start), int(end))
+        self._refuse_duplicate(self._c, key)  # before writing anything: a refusal changes no byte
         with self._write(durable=True) as con:
-            # inside the write transaction: two processes cannot both pass this check
-            same = con.execute(
-                "SELECT * FROM advice WHERE run_id = ? AND op_number = ? AND parameter_json = ?"
-                " AND seg_start = ? AND seg_end = ? AND retracted_utc IS NULL",
-                (run_id, spec.number, param_json, int(start), int(end))).fetchone()
-            if same is not None:
-                rec = self._advice(same)
-                raise DuplicateAdviceError(
-                    f"the same advice is already in D: #{rec.id} (op {rec.op_number} "
-                    f"{rec.op_name} on {rec.seg_start}:{rec.seg_end} of run {run_id}, by "
-                    f"{rec.advisor} at {rec.created_utc}); nothing added (undo #{rec.id} first "
-                    "to give it again)")
+            self._refuse_duplicate(con, key)  # again inside the transaction: no race
             cur = con.execute(
                 "INSERT INTO advice (run_id, op_number, op_name, parameter_json, seg_start, seg_end,"
                 " advisor, created_utc) VALUES (?,?,?,?,?,?,?,?)",
@@ -749,6 +748,18 @@ class Dataset:
                 ],
             )
         return advice_id
+
+    def _refuse_duplicate(self, con: sqlite3.Connection, key: tuple[Any, ...]) -> None:
+        same = con.execute(
+            "SELECT * FROM advice WHERE run_id = ? AND op_number = ? AND parameter_json = ?"
+            " AND seg_start = ? AND seg_end = ? AND retracted_utc IS NULL", key).fetchone()
+        if same is not None:
+            rec = self._advice(same)
+            raise DuplicateAdviceError(
+                f"the same advice is already in D: #{rec.id} (op {rec.op_number} "
+                f"{rec.op_name} on {rec.seg_start}:{rec.seg_end} of run {rec.run_id}, by "
+                f"{rec.advisor} at {rec.created_utc}); nothing added (undo #{rec.id} first "
+                "to give it again)")
 
     def _advice(self, row: tuple[Any, ...]) -> AdviceRecord:
         return AdviceRecord(row[0], row[1], row[2], row[3], json.loads(row[4]), row[5], row[6], row[7], row[8], row[9])

@@ -64,8 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--duplicate-fraction", type=float, default=0.0)
     f.add_argument("--reorder-fraction", type=float, default=0.0)
     f.add_argument("--corrupt-fraction", type=float, default=0.0)
-    f.add_argument("--delay", type=float, default=0.0, metavar="SECONDS", dest="delay_s")
-    f.add_argument("--drop-burst", nargs=2, type=float, action="append", default=[],
+    f.add_argument("--delay", type=framework.non_negative_seconds, default=0.0, metavar="SECONDS",
+                   dest="delay_s")
+    f.add_argument("--drop-burst", nargs=2, type=framework.non_negative_seconds, action="append",
+                   default=[],
                    metavar=("START_S", "DURATION_S"))
     f.add_argument("--silent", action="store_true", help="send no status, obey commands")
     f.add_argument("--bus-off", action="store_true", help="send error frames instead of status")

@@ -46,9 +46,9 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rt", action="store_true",
                    help="real-time setup where permitted: SCHED_FIFO, mlockall, gc.freeze "
                         "(each logged as applied or refused, never fatal)")
-    g.add_argument("--rt-priority", type=int, default=50, metavar="P",
+    g.add_argument("--rt-priority", type=int_range(1, 99), default=50, metavar="P",
                    help="SCHED_FIFO priority with --rt (1-99, default 50)")
-    g.add_argument("--cpu", type=int, action="append", metavar="N",
+    g.add_argument("--cpu", type=int_range(0, 4095), action="append", metavar="N",
                    help="with --rt: pin the control process to CPU N (repeatable)")
     add_bus_arguments(p)
 

@@ -16,7 +16,8 @@ import time
 from typing import Any
 
 
-from aopi_hw.cli.common import emit_json
+from aopi_hw.cli.common import emit_json, seed_type
+from rmp_can.cli.framework import int_range
 from aopi_hw.errors import AopiError
 
 
@@ -25,9 +26,9 @@ def add_parser(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", help="keep the dataset here (must not exist yet); default: a "
                    "temporary file")
-    p.add_argument("--seed", type=int, default=1)
-    p.add_argument("--demos", type=int, default=9)
-    p.add_argument("--test-goals", type=int, default=25)
+    p.add_argument("--seed", type=seed_type, default=1)
+    p.add_argument("--demos", type=int_range(1, 10_000), default=9)
+    p.add_argument("--test-goals", type=int_range(1, 10_000), default=25)
     p.add_argument("--model", default="rmp200")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)

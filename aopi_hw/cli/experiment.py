@@ -25,6 +25,7 @@ from typing import Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
+from rmp_can.cli.framework import int_range
 
 #: --quick: one seed and short budgets, so ``make demo`` can show it in under 3 minutes.
 QUICK = {"budget": 10, "eval_every": 5, "patience": 1, "min_improvements": 5, "hybrid_demos": 5}
@@ -46,16 +47,16 @@ def add_parser(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--seeds", type=_seeds, help="comma-separated seeds, e.g. 1,2,3,4,5")
-    g.add_argument("--n-seeds", type=int, help="seeds 1..N (default 5; --quick: 1)")
-    p.add_argument("--jobs", type=int, default=1, help="parallel workers (joblib n_jobs; -1: all CPUs)")
+    g.add_argument("--n-seeds", type=int_range(1, 1000), help="seeds 1..N (default 5; --quick: 1)")
+    p.add_argument("--jobs", type=int_range(-1, 1024), default=1, help="parallel workers (joblib n_jobs; -1: all CPUs)")
     p.add_argument("--out", default="out/experiment", help="output directory (must be empty or new)")
     p.add_argument("--quick", action="store_true", help="one seed, short budgets (a few minutes)")
-    p.add_argument("--budget", type=int, help="practice runs per strategy (default 40; quick 6)")
-    p.add_argument("--eval-every", type=int, help="test-set evaluation every N improvements")
-    p.add_argument("--patience", type=int, help="evaluations without a new best before stopping")
-    p.add_argument("--hybrid-demos", type=int, help="demonstrations before the hybrid advises (14)")
-    p.add_argument("--test-goals", type=int, help="test-set size (default 25)")
-    p.add_argument("--demos", type=int, help="baseline demonstrations (default 9)")
+    p.add_argument("--budget", type=int_range(1, 10_000), help="practice runs per strategy (default 40; quick 6)")
+    p.add_argument("--eval-every", type=int_range(1, 10_000), help="test-set evaluation every N improvements")
+    p.add_argument("--patience", type=int_range(1, 1000), help="evaluations without a new best before stopping")
+    p.add_argument("--hybrid-demos", type=int_range(1, 1000), help="demonstrations before the hybrid advises (14)")
+    p.add_argument("--test-goals", type=int_range(1, 10_000), help="test-set size (default 25)")
+    p.add_argument("--demos", type=int_range(1, 10_000), help="baseline demonstrations (default 9)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)

@@ -69,6 +69,9 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.teleop.cli_support import teleop_requested
 
     person = teleop_requested(args)
+    if not person and (args.pad_config or args.pad_preset):
+        raise AopiError("--pad-config and --pad-preset are for a person driving: add "
+                        "--joystick [PATH|NAME] or --keyboard")
     if person == args.synthetic:
         raise AopiError("choose the teacher: --synthetic, or --joystick [PATH|NAME] / --keyboard")
     if person and args.sim and not args.realtime:

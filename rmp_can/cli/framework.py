@@ -36,20 +36,27 @@ def _number(text: str, what: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not {what}") from None
 
 
+#: The longest time any option takes (s): one day. NaN, inf and 1e308 s would make a wait
+#: never end; a longer session is a loop around the command.
+MAX_SECONDS = 86400.0
+
+
 def positive_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds > 0 (NaN and inf would make a wait never
-    end; they are refused with a clear message)."""
+    """argparse type: a number of seconds in (0, :data:`MAX_SECONDS`] (NaN, inf and huge
+    values would make a wait never end; they are refused with a clear message)."""
     v = _number(text, "a number of seconds")
-    if not (v > 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number of seconds > 0")
+    if not (0 < v <= MAX_SECONDS):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number of seconds > 0 and <= "
+                                         f"{MAX_SECONDS:.0f} (one day)")
     return v
 
 
 def non_negative_seconds(text: str) -> float:
-    """argparse type: a finite number of seconds >= 0."""
+    """argparse type: a number of seconds in [0, :data:`MAX_SECONDS`]."""
     v = _number(text, "a number of seconds")
-    if not (v >= 0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"{text!r} must be a finite number of seconds >= 0")
+    if not (0 <= v <= MAX_SECONDS):
+        raise argparse.ArgumentTypeError(f"{text!r} must be a number of seconds >= 0 and <= "
+                                         f"{MAX_SECONDS:.0f} (one day)")
     return v
 
 
@@ -67,6 +74,17 @@ def positive_float(text: str) -> float:
     if not (v > 0 and math.isfinite(v)):
         raise argparse.ArgumentTypeError(f"{text!r} must be a finite number > 0")
     return v
+
+
+def float_range(low: float, high: float) -> Callable[[str], float]:
+    """argparse type: a number in (low, high] (NaN refused)."""
+    def parse(text: str) -> float:
+        v = _number(text, "a number")
+        if not (low < v <= high):
+            raise argparse.ArgumentTypeError(f"{text!r} must be > {low:g} and <= {high:g}")
+        return v
+    parse.__name__ = "float_range"
+    return parse
 
 
 def int_range(low: int, high: int | None = None) -> Callable[[str], int]:

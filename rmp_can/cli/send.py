@@ -16,7 +16,7 @@ from typing import Any
 
 from rmp_can import codec
 from rmp_can.bus import add_bus_arguments
-from rmp_can.cli.framework import finite_float, non_negative_seconds, positive_float
+from rmp_can.cli.framework import finite_float, float_range, non_negative_seconds
 from rmp_can.cli.status import add_model_argument
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.driver import DriverLimits, RMPDriver
@@ -37,12 +37,14 @@ def add_parser(sub: Any) -> None:
                    help="turn rate in rad/s, counter-clockwise (left) positive (default 0)")
     p.add_argument("--for", dest="duration", type=non_negative_seconds, required=True,
                    metavar="S", help="how long to stream the command (s, >= 0)")
-    p.add_argument("--rate", type=positive_float, default=30.0, metavar="HZ",
-                   help="command rate (default 30 Hz; the RMP needs one every <300 ms)")
-    p.add_argument("--max-linear", type=positive_float, default=DriverLimits.max_linear_mps,
-                   metavar="MPS", help="host-side speed limit (default %(default)s m/s)")
-    p.add_argument("--max-yaw-rate", type=positive_float, default=DriverLimits.max_yaw_rate_radps,
-                   metavar="RADPS", help="host-side turn-rate limit (default %(default)s rad/s)")
+    p.add_argument("--rate", type=float_range(0.0, 1000.0), default=30.0, metavar="HZ",
+                   help="command rate, at most 1000 Hz (default 30 Hz; the RMP needs one every "
+                        "<300 ms)")
+    p.add_argument("--max-linear", type=float_range(0.0, 10.0), default=DriverLimits.max_linear_mps,
+                   metavar="MPS", help="host-side speed limit, at most 10 (default %(default)s m/s)")
+    p.add_argument("--max-yaw-rate", type=float_range(0.0, 10.0),
+                   default=DriverLimits.max_yaw_rate_radps, metavar="RADPS",
+                   help="host-side turn-rate limit, at most 10 (default %(default)s rad/s)")
     p.set_defaults(func=run)
 
 

@@ -1,7 +1,7 @@
 """A recording process for the SIGKILL tests (run as a script, not collected by pytest).
 
     python recorder_probe.py record DB SEED     # synthetic demonstrations on the emulator
-    python recorder_probe.py advice DB RUN N    # N pieces of advice on run RUN, in a loop
+    python recorder_probe.py advice DB RUN N    # N pieces of advice on run RUN (segments k:end)
 
 It prints one line per committed transaction on stdout, *after* the commit returned:
 ``tick RUN IDX`` or ``advice ID N_POINTS``; the parent kills it with SIGKILL at a seeded
@@ -35,8 +35,8 @@ class _ReportingRecorder:
         self.out.flush()
         return idx
 
-    def finish(self, status="complete"):
-        self.inner.finish(status)
+    def finish(self, status="complete", **end):
+        self.inner.finish(status, **end)
         self.out.write(f"finish {self.run_id} {status}\n")
         self.out.flush()
 
@@ -74,10 +74,11 @@ def advice(db: str, run_id: int, n: int) -> None:
         pts = ds.points(run_id)
         m = info.n_points
         for k in range(n):
-            out = Segment(pts.observations, pts.actions * 1.1, pts.poses, np.array(info.goal),
-                          pts.t_s)
-            aid = ds.add_advice(run_id, 7, "ac", 0, m, out, "probe")
-            sys.stdout.write(f"advice {aid} {m}\n")
+            start = k % (m - 1)  # a new segment each time: the same advice twice is refused
+            out = Segment(pts.observations[start:], pts.actions[start:] * 1.1, pts.poses[start:],
+                          np.array(info.goal), pts.t_s[start:])
+            aid = ds.add_advice(run_id, 7, "ac", start, m, out, "probe")
+            sys.stdout.write(f"advice {aid} {m - start}\n")
             sys.stdout.flush()
 
 

@@ -97,10 +97,12 @@ def test_recording_killed_at_20_random_moments_loses_nothing(tmp_path, reference
         assert not missing, f"kill {k}: committed ticks lost: {sorted(missing)[:5]}"
         # no partial or foreign rows: the stored points are the reference run's, in order
         assert stored == ref_points[:len(stored)], f"kill {k}: stored points differ"
-        # the file opens again, and the interrupted run can be closed as aborted
+        # the file opens again; the first write closes the dead recorder's run as interrupted
         with Dataset.open(db) as ds:
-            interrupted = ds.mark_interrupted()
-            assert all(ds.run(i).status == "aborted" for i in interrupted)
+            recording = [r.id for r in ds.runs(status="recording")]
+            ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200").finish("aborted")
+            assert all(ds.run(i).status == "interrupted" for i in recording)
+            assert ds.runs(status="recording") == []
             assert ds.integrity_check() == "ok"
         return at, len(committed), len(stored)
 
@@ -156,16 +158,18 @@ def test_advising_command_killed_mid_commit(tmp_path):
     random moments of its life: the advice is in the file with all its points, or absent."""
     db = tmp_path / "app.db"
     run_id = _execution_db(db, n=6000)
-    exe = [sys.executable, "-m", "aopi_hw.cli", "advise", "--dataset", str(db), "--run",
-           str(run_id), "--op", "7", "--param", "ac", "--segment", "0:6000", "--advisor", "k"]
+    def exe(start: int) -> list[str]:  # a new segment each time: repeated advice is refused
+        return [sys.executable, "-m", "aopi_hw.cli", "advise", "--dataset", str(db), "--run",
+                str(run_id), "--op", "7", "--param", "ac", "--segment", f"{start}:6000",
+                "--advisor", "k"]
     t0 = time.perf_counter()
-    subprocess.run(exe, check=True, capture_output=True, cwd=str(ROOT))
+    subprocess.run(exe(0), check=True, capture_output=True, cwd=str(ROOT))
     full_s = time.perf_counter() - t0
     rng = np.random.default_rng(11)
     outcomes = set()
     for k in range(5):
         before = _check_advice_all_or_nothing(db, set())
-        p = subprocess.Popen(exe, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+        p = subprocess.Popen(exe(k + 1), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                              cwd=str(ROOT))
         time.sleep(float(rng.uniform(0.5, 1.0)) * full_s)
         p.send_signal(signal.SIGKILL)
