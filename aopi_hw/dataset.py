@@ -52,7 +52,6 @@ import logging
 import math
 import os
 import sqlite3
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Iterable, Literal, Sequence
 
@@ -62,10 +61,10 @@ from numpy.typing import ArrayLike
 from aopi_hw import __version__
 from aopi_hw.dataset_files import (CHECK_BUDGET_S, damaged_message, inspect_file, quick_check,
                                    read_only_uri, wal_path, writer_alive, writer_identity)
-from aopi_hw.dataset_schema import (APPLICATION_ID, MIGRATIONS, RUN_STATUSES, SCHEMA_VERSION,
-                                    legacy_views, now_utc)
+from aopi_hw.dataset_schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, legacy_views, now_utc
+from aopi_hw.dataset_edits import RunEdits
 from aopi_hw.dataset_records import AdviceRecord, RunChange, RunInfo, RunPoints, _opt_bool, _opt_error, _vec
-from aopi_hw.ending import EndReason, RunEnd
+from aopi_hw.ending import RunEnd
 from aopi_hw.errors import (DamagedDatasetError, DatasetError, DuplicateAdviceError,
                             ReadOnlyDatasetError, SchemaVersionError)
 
@@ -91,8 +90,6 @@ _KINDS = ("demonstration", "execution")
 _TEACHERS = ("synthetic", "human", "policy")
 #: How a recorder may end a run ('interrupted' is only set on reopening after a crash).
 _END_STATUSES = ("complete", "discarded", "aborted", "safety_stop")
-#: Unfinished statuses whose demonstration points the user may keep in D.
-_KEEPABLE = ("aborted", "safety_stop", "interrupted")
 _TRAINING_RUN = ("r.kind = 'demonstration' AND (r.status = 'complete' OR (r.kept = 1 AND "
                  "r.status IN ('aborted', 'safety_stop', 'interrupted')))")
 #: Who closes a dead process's run (the provenance record's ``who``).
@@ -211,7 +208,7 @@ class RunRecorder:
             self.finish("aborted" if exc_type is not None else "complete")
 
 
-class Dataset:
+class Dataset(RunEdits):
     """An aopi_hw dataset file (see the module doc). Use as a context manager.
 
     ``mode``: "r" read-only, "w" an existing dataset (written from the first write on), "c"
@@ -578,112 +575,6 @@ class Dataset:
         if pts.idx.size == 0:
             raise DatasetError(f"run {run_id} has no points")
         return Segment(pts.observations, pts.actions, pts.poses, np.array(info.goal), pts.t_s)
-
-    # ------------------------------------------------------------------ run edits (provenance)
-    def run_changes(self, run_id: int | None = None) -> list[RunChange]:
-        """The provenance records (of one run), oldest first."""
-        sql, args = "SELECT * FROM run_changes", []
-        if run_id is not None:
-            sql, args = sql + " WHERE run_id = ?", [run_id]
-        return [RunChange(*r) for r in self._c.execute(sql + " ORDER BY id", args)]
-
-    def _change(self, con: sqlite3.Connection, run_id: int, action: str, field: str,
-                old: Any, new: Any, who: str, reason: str) -> int:
-        cur = con.execute(
-            "INSERT INTO run_changes (run_id, action, field, old_value, new_value, who, reason,"
-            " created_utc) VALUES (?,?,?,?,?,?,?,?)",
-            (run_id, action, field, None if old is None else str(old),
-             None if new is None else str(new), who, reason, _now()))
-        return int(cur.lastrowid or 0)
-
-    def _set_status(self, run_id: int, old: str, new: str, *, action: str, who: str,
-                    reason: str) -> None:
-        with self._write(durable=True) as con:
-            cur = con.execute("UPDATE runs SET status = ?, ended_utc = coalesce(ended_utc, ?)"
-                              " WHERE id = ? AND status = ?", (new, _now(), run_id, old))
-            if cur.rowcount != 1:
-                raise DatasetError(f"run {run_id} changed while it was being edited; try again")
-            self._change(con, run_id, action, "status", old, new, who, reason)
-
-    @staticmethod
-    def _who(who: str) -> str:
-        if not isinstance(who, str) or not who.strip():
-            raise DatasetError(f"who must be a non-empty name, got {who!r}")
-        return who.strip()
-
-    def discard(self, run_id: int, *, who: str, reason: str = "") -> RunChange:
-        """Take a run out of D (it stays listed, with its points); :meth:`restore` undoes it."""
-        info = self.run(run_id)
-        who = self._who(who)
-        if info.status == "recording":
-            raise DatasetError(f"run {run_id} is still recording; discard it once it has ended")
-        if info.status == "discarded":
-            last = self._last_discard(run_id)
-            by = f" by {last.who} at {last.created_utc}" if last else " by its teacher"
-            raise DatasetError(f"run {run_id} is already discarded{by}")
-        self._set_status(run_id, info.status, "discarded", action="discard", who=who, reason=reason)
-        return self.run_changes(run_id)[-1]
-
-    def _last_discard(self, run_id: int) -> RunChange | None:
-        """The discard in force (the latest discard not followed by a restore), if any."""
-        last = None
-        for ch in self.run_changes(run_id):
-            if ch.field == "status" and ch.action == "discard":
-                last = ch
-            elif ch.field == "status" and ch.action == "restore":
-                last = None
-        return last
-
-    def restore(self, run_id: int, *, who: str, reason: str = "") -> RunChange:
-        """Undo a discard: the run gets back the status it had (a run its teacher discarded
-        while recording, `source_done:discard`, is restored as complete)."""
-        info = self.run(run_id)
-        who = self._who(who)
-        if info.status != "discarded":
-            raise DatasetError(f"run {run_id} is not discarded (status {info.status}): nothing to undo")
-        last = self._last_discard(run_id)
-        if last is not None and last.old_value in RUN_STATUSES:
-            old = last.old_value
-        elif info.end_reason == EndReason.SOURCE_DONE.value and info.end_detail == "discard":
-            old = "complete"
-        else:
-            raise DatasetError(f"run {run_id} was discarded when it was recorded; there is no "
-                               "earlier status to go back to")
-        self._set_status(run_id, "discarded", old, action="restore", who=who, reason=reason)
-        return self.run_changes(run_id)[-1]
-
-    def relabel(self, run_id: int, *, who: str, reason: str = "", kind: RunKind | None = None,
-                teacher: Teacher | None = None, kept: bool | None = None) -> list[RunChange]:
-        """Change a run's ``kind``, ``teacher`` or ``kept`` flag (an aborted, safety-stopped or
-        interrupted demonstration the user keeps in D), one provenance record per change;
-        all or nothing. Refuses a change that changes nothing."""
-        info = self.run(run_id)
-        who = self._who(who)
-        if info.status == "recording":
-            raise DatasetError(f"run {run_id} is still recording; relabel it once it has ended")
-        if kind is not None and kind not in _KINDS:
-            raise DatasetError(f"run kind must be one of {_KINDS}, got {kind!r}")
-        if teacher is not None and teacher not in _TEACHERS:
-            raise DatasetError(f"teacher must be one of {_TEACHERS}, got {teacher!r}")
-        if kept and info.status not in _KEEPABLE:
-            raise DatasetError(
-                f"run {run_id} is {info.status}: only an {', '.join(_KEEPABLE[:-1])} or "
-                f"{_KEEPABLE[-1]} run can be kept in D"
-                + (" (undo the discard: aopi discard --undo)" if info.status == "discarded" else ""))
-        changes = [(f, old, new) for f, old, new in (("kind", info.kind, kind),
-                                                     ("teacher", info.teacher, teacher),
-                                                     ("kept", int(info.kept), None if kept is None else int(kept)))
-                   if new is not None and new != old]
-        if not changes:
-            raise DatasetError(f"nothing to change: run {run_id} is already {info.kind}, "
-                               f"teacher {info.teacher}{', kept' if info.kept else ''}")
-        with self._write(durable=True) as con:
-            ids = []
-            for field, old, new in changes:
-                con.execute(f"UPDATE runs SET {field} = ? WHERE id = ?", (new, run_id))  # fixed names
-                action = "relabel" if field != "kept" else ("keep" if new else "unkeep")
-                ids.append(self._change(con, run_id, action, field, old, new, who, reason))
-        return [c for c in self.run_changes(run_id) if c.id in ids]
 
     # ------------------------------------------------------------------ advice
     def add_advice(

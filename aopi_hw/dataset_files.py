@@ -28,10 +28,10 @@ log = logging.getLogger(__name__)
 
 _SQLITE_MAGIC = b"SQLite format 3\x00"
 
-#: Time budget of the open-time check (s). Measured (tools/bench_dataset_check.py): about
-#: 560 MB/s from the page cache, so a 224 MB dataset (60 runs of 10 min, ~10 h at 30 Hz)
-#: is checked whole in 0.4 s; only files above ~1 GB, or a cold disk, are checked in part
-#: (with a warning).
+#: Time budget of the open-time check (s). Measured (tools/bench_dataset_check.py, a shared
+#: 2-core box): 240-460 MB/s from the page cache, so a 269 MB dataset (60 runs of 10 min,
+#: 10 h at 30 Hz) is checked whole in 0.6 s; only files above ~0.9 GB, or a cold disk, are
+#: checked in part (with a warning).
 CHECK_BUDGET_S = 2.0
 
 

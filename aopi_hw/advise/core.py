@@ -387,8 +387,8 @@ class Advising:
         active = self.dataset.advice_list(rid, include_retracted=False)
         if active:
             ids = ", ".join(f"#{a.id}" for a in active)
-            text = (f"run {rid}: no further advice; its {len(active)} advice record(s) "
-                    f"({ids}) stay in D")
+            text = (f"run {rid} left as is: no further advice; its {len(active)} advice "
+                    f"record(s) ({ids}) stay in D")
         else:
             text = f"run {rid} left as is (nothing added to D)"
         d = Decision("leave", rid, None, text)

@@ -259,13 +259,26 @@ def guard(where: str, fn: Callable[[], int | None], errors: tuple[type[BaseExcep
         restore()
 
 
+def _pop_debug(argv: list[str]) -> tuple[list[str], bool]:
+    """``--debug`` anywhere on the line (``aopi run ... --debug`` as well as ``aopi --debug
+    run ...``): taken out before parsing."""
+    if "--" in argv:
+        cut = argv.index("--")
+        head, tail = argv[:cut], argv[cut:]
+    else:
+        head, tail = argv, []
+    found = "--debug" in head
+    return [a for a in head if a != "--debug"] + tail, found
+
+
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
             errors: tuple[type[BaseException], ...], translate: Translator | None = None) -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``) and run the chosen subcommand under
     :func:`guard`."""
     argv = sys.argv[1:] if argv is None else list(argv)
+    argv, late_debug = _pop_debug(argv)
     args = parser.parse_args(join_negative_values(parser, argv))
-    debug = bool(getattr(args, "debug", False) or args.verbose > 0)
+    debug = bool(getattr(args, "debug", False) or late_debug or args.verbose > 0)
     configure_logging((logging.WARNING, logging.INFO, logging.DEBUG)[min(args.verbose, 2)], debug)
     where = f"{parser.prog} {args.command}"
     if getattr(args, "_unavailable", None):

@@ -369,3 +369,44 @@ def test_losing_the_emulator_during_a_run_prints_one_line(demos, tmp_path):
     assert errors[-1].startswith("aopi run: error:") and len(errors) <= 2, err
     with Dataset.open(db, mode="r") as ds:
         assert ds.runs(kind="execution")[-1].status == "aborted"
+
+
+def test_the_advising_terminal_pressing_c_twice_adds_one_record(tmp_path):
+    """The Textual app (headless, Pilot): c, c, then l: one record, the second c refused
+    naming it, and l not claiming that nothing was added."""
+    import asyncio
+
+    import numpy as np
+
+    from aopi_hw.advise.app import AdviseApp
+    from aopi_hw.observation import observe_batch
+
+    path = tmp_path / "D.db"
+    goal = (2.0, -1.0, -0.5)
+    with Dataset.open(path) as ds:
+        for kind, teacher in (("demonstration", "synthetic"), ("execution", "policy")):
+            s = np.linspace(0.0, 1.0, 30)
+            poses = np.column_stack([2.0 * s, -1.0 * s, -0.5 * s])
+            z = observe_batch(poses, goal)
+            rec = ds.begin_run(kind, teacher, goal, poses[0], "rmp200")
+            rec.append_many([(k / 30, z[k], (0.4 - 0.3 * s[k], -0.1), poses[k]) for k in range(30)])
+            rec.finish("complete")
+
+    async def go():
+        app = AdviseApp(path, advisor="tester", sigma_inv=(1.0, 2.0, 2.0))
+        async with app.run_test(size=(120, 36)) as pilot:
+            await pilot.pause()
+            await pilot.press("8")
+            await pilot.pause()
+            await pilot.press("c")
+            await pilot.pause()
+            assert "committed" in app.message
+            await pilot.press("c")
+            await pilot.pause()
+            assert "not committed" in app.message and "already in D: #1" in app.message
+            await pilot.press("l")
+            await pilot.pause()
+            assert "nothing added" not in app.message and "#1" in app.message
+    asyncio.run(go())
+    with Dataset.open(path, mode="r") as ds:
+        assert len(ds.advice_list()) == 1

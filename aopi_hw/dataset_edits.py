@@ -1,0 +1,140 @@
+"""Editing runs after the fact, never silently: discard, restore, relabel, keep.
+
+A mixin of :class:`aopi_hw.dataset.Dataset` (kept apart so each module stays readable).
+Every change updates the run's row and adds a :class:`~aopi_hw.dataset_records.RunChange`
+to ``run_changes`` (who, when, why, old and new value) in the same durable transaction;
+nothing is ever deleted. A refused change (already discarded, nothing to change, still
+recording) is refused before anything is written.
+"""
+
+from __future__ import annotations
+
+import sqlite3
+from typing import TYPE_CHECKING, Any
+
+from aopi_hw.dataset_records import RunChange
+from aopi_hw.dataset_schema import RUN_STATUSES, now_utc
+from aopi_hw.ending import EndReason
+from aopi_hw.errors import DatasetError
+
+if TYPE_CHECKING:
+    from aopi_hw.dataset import RunKind, Teacher
+
+_KINDS = ("demonstration", "execution")
+_TEACHERS = ("synthetic", "human", "policy")
+#: Unfinished statuses whose demonstration points the user may keep in D.
+KEEPABLE = ("aborted", "safety_stop", "interrupted")
+
+
+class RunEdits:
+    """The run-editing methods of :class:`~aopi_hw.dataset.Dataset`."""
+
+    # provided by Dataset
+    _c: sqlite3.Connection
+    run: Any
+    _write: Any
+
+    def run_changes(self, run_id: int | None = None) -> list[RunChange]:
+        """The provenance records (of one run), oldest first."""
+        sql, args = "SELECT * FROM run_changes", []
+        if run_id is not None:
+            sql, args = sql + " WHERE run_id = ?", [run_id]
+        return [RunChange(*r) for r in self._c.execute(sql + " ORDER BY id", args)]
+
+    def _change(self, con: sqlite3.Connection, run_id: int, action: str, field: str,
+                old: Any, new: Any, who: str, reason: str) -> int:
+        cur = con.execute(
+            "INSERT INTO run_changes (run_id, action, field, old_value, new_value, who, reason,"
+            " created_utc) VALUES (?,?,?,?,?,?,?,?)",
+            (run_id, action, field, None if old is None else str(old),
+             None if new is None else str(new), who, reason, now_utc()))
+        return int(cur.lastrowid or 0)
+
+    def _set_status(self, run_id: int, old: str, new: str, *, action: str, who: str,
+                    reason: str) -> None:
+        with self._write(durable=True) as con:
+            cur = con.execute("UPDATE runs SET status = ?, ended_utc = coalesce(ended_utc, ?)"
+                              " WHERE id = ? AND status = ?", (new, now_utc(), run_id, old))
+            if cur.rowcount != 1:
+                raise DatasetError(f"run {run_id} changed while it was being edited; try again")
+            self._change(con, run_id, action, "status", old, new, who, reason)
+
+    @staticmethod
+    def _who(who: str) -> str:
+        if not isinstance(who, str) or not who.strip():
+            raise DatasetError(f"who must be a non-empty name, got {who!r}")
+        return who.strip()
+
+    def discard(self, run_id: int, *, who: str, reason: str = "") -> RunChange:
+        """Take a run out of D (it stays listed, with its points); :meth:`restore` undoes it."""
+        info = self.run(run_id)
+        who = self._who(who)
+        if info.status == "recording":
+            raise DatasetError(f"run {run_id} is still recording; discard it once it has ended")
+        if info.status == "discarded":
+            last = self._last_discard(run_id)
+            by = f" by {last.who} at {last.created_utc}" if last else " by its teacher"
+            raise DatasetError(f"run {run_id} is already discarded{by}")
+        self._set_status(run_id, info.status, "discarded", action="discard", who=who, reason=reason)
+        return self.run_changes(run_id)[-1]
+
+    def _last_discard(self, run_id: int) -> RunChange | None:
+        """The discard in force (the latest discard not followed by a restore), if any."""
+        last = None
+        for ch in self.run_changes(run_id):
+            if ch.field == "status" and ch.action == "discard":
+                last = ch
+            elif ch.field == "status" and ch.action == "restore":
+                last = None
+        return last
+
+    def restore(self, run_id: int, *, who: str, reason: str = "") -> RunChange:
+        """Undo a discard: the run gets back the status it had (a run its teacher discarded
+        while recording, `source_done:discard`, is restored as complete)."""
+        info = self.run(run_id)
+        who = self._who(who)
+        if info.status != "discarded":
+            raise DatasetError(f"run {run_id} is not discarded (status {info.status}): nothing to undo")
+        last = self._last_discard(run_id)
+        if last is not None and last.old_value in RUN_STATUSES:
+            old = last.old_value
+        elif info.end_reason == EndReason.SOURCE_DONE.value and info.end_detail == "discard":
+            old = "complete"
+        else:
+            raise DatasetError(f"run {run_id} was discarded when it was recorded; there is no "
+                               "earlier status to go back to")
+        self._set_status(run_id, "discarded", old, action="restore", who=who, reason=reason)
+        return self.run_changes(run_id)[-1]
+
+    def relabel(self, run_id: int, *, who: str, reason: str = "", kind: RunKind | None = None,
+                teacher: Teacher | None = None, kept: bool | None = None) -> list[RunChange]:
+        """Change a run's ``kind``, ``teacher`` or ``kept`` flag (an aborted, safety-stopped or
+        interrupted demonstration the user keeps in D), one provenance record per change;
+        all or nothing. Refuses a change that changes nothing."""
+        info = self.run(run_id)
+        who = self._who(who)
+        if info.status == "recording":
+            raise DatasetError(f"run {run_id} is still recording; relabel it once it has ended")
+        if kind is not None and kind not in _KINDS:
+            raise DatasetError(f"run kind must be one of {_KINDS}, got {kind!r}")
+        if teacher is not None and teacher not in _TEACHERS:
+            raise DatasetError(f"teacher must be one of {_TEACHERS}, got {teacher!r}")
+        if kept and info.status not in KEEPABLE:
+            raise DatasetError(
+                f"run {run_id} is {info.status}: only an {', '.join(KEEPABLE[:-1])} or "
+                f"{KEEPABLE[-1]} run can be kept in D"
+                + (" (undo the discard: aopi discard --undo)" if info.status == "discarded" else ""))
+        changes = [(f, old, new) for f, old, new in (("kind", info.kind, kind),
+                                                     ("teacher", info.teacher, teacher),
+                                                     ("kept", int(info.kept), None if kept is None else int(kept)))
+                   if new is not None and new != old]
+        if not changes:
+            raise DatasetError(f"nothing to change: run {run_id} is already {info.kind}, "
+                               f"teacher {info.teacher}{', kept' if info.kept else ''}")
+        with self._write(durable=True) as con:
+            ids = []
+            for field, old, new in changes:
+                con.execute(f"UPDATE runs SET {field} = ? WHERE id = ?", (new, run_id))  # fixed names
+                action = "relabel" if field != "kept" else ("keep" if new else "unkeep")
+                ids.append(self._change(con, run_id, action, field, old, new, who, reason))
+        return [c for c in self.run_changes(run_id) if c.id in ids]
