@@ -96,7 +96,7 @@ def run(args: argparse.Namespace) -> int:
         print("no runs" + (" matching" if args.kind or args.status else ""))
         return 0
     print("\n".join(table(infos)))
-    print("*: in D (the training set); ok: strict success (at rest, e_xy < 1 m, e_th < pi/2)")
+    print("*: in D (training set); ok: strict success (at rest, e_xy < 1 m, e_th < pi/2)")
     for r in infos:
         if r.status == "recording" and writer_alive(r.writer) is False:
             print(f"run {r.id}: still 'recording', but the process recording it is gone: the "

@@ -372,8 +372,8 @@ def test_losing_the_emulator_during_a_run_prints_one_line(demos, tmp_path):
 
 
 def test_the_advising_terminal_pressing_c_twice_adds_one_record(tmp_path):
-    """The Textual app (headless, Pilot): c, c, then l: one record, the second c refused
-    naming it, and l not claiming that nothing was added."""
+    """The Textual app (headless, Pilot): nothing written until c; c, c, then l: one
+    record, the second c refused naming it, and l not claiming that nothing was added."""
     import asyncio
 
     import numpy as np
@@ -392,12 +392,16 @@ def test_the_advising_terminal_pressing_c_twice_adds_one_record(tmp_path):
             rec.append_many([(k / 30, z[k], (0.4 - 0.3 * s[k], -0.1), poses[k]) for k in range(30)])
             rec.finish("complete")
 
+    before = tree(tmp_path)
+
     async def go():
         app = AdviseApp(path, advisor="tester", sigma_inv=(1.0, 2.0, 2.0))
         async with app.run_test(size=(120, 36)) as pilot:
             await pilot.pause()
             await pilot.press("8")
             await pilot.pause()
+            assert app.preview is not None
+            assert tree(tmp_path) == before  # until the commit the app has written nothing
             await pilot.press("c")
             await pilot.pause()
             assert "committed" in app.message
