@@ -27,6 +27,14 @@ SUBCOMMANDS: dict[str, str] = {
 }
 
 
+#: Optional dependencies -> the extra that installs them (pip install 'aopi-hw[EXTRA]').
+EXTRAS: dict[str, str] = {
+    "textual": "advise", "rich": "advise",
+    "matplotlib": "experiment", "joblib": "experiment", "tqdm": "experiment",
+    "evdev": "evdev",
+}
+
+
 def build_parser() -> argparse.ArgumentParser:
     return framework.build_parser(
         "aopi", "A-OPI on a Segway RMP: demonstrations, policy runs, advice.", SUBCOMMANDS)
@@ -46,7 +54,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     from aopi_hw.errors import AopiError
     from rmp_can.errors import RMPError
 
-    return framework.run_cli(build_parser(), argv, (AopiError, RMPError), _translate)
+    return framework.run_cli(build_parser(), argv, (AopiError, RMPError), _translate,
+                             extras=EXTRAS)
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -130,9 +130,20 @@ def build_parser(prog: str, description: str, subcommands: Mapping[str, str]
         try:
             importlib.import_module(module).add_parser(sub)
         except ImportError as exc:  # a subcommand whose optional dependency is missing
-            p = sub.add_parser(name, help=f"(unavailable: {exc})")
+            p = sub.add_parser(name, help=f"(unavailable: {exc}; see the extras in the README)")
             p.set_defaults(_unavailable=str(exc))
     return parser
+
+
+def missing_extra(exc: ImportError, extras: Mapping[str, str], dist: str) -> str | None:
+    """The one-line advice for an optional dependency that is not installed: which extra of
+    ``dist`` brings it (``extras``: top-level module -> extra name), or None."""
+    name = (getattr(exc, "name", None) or "").split(".")[0]
+    extra = extras.get(name)
+    if extra is None:
+        return None
+    return (f"needs the optional '{extra}' dependencies (module {name} is not installed): "
+            f"pip install '{dist}[{extra}]'")
 
 
 # ----------------------------------------------------------------------------- argv
@@ -222,13 +233,23 @@ def _install_thread_hook(where: str, debug: bool) -> Callable[[], None]:
 
 
 def guard(where: str, fn: Callable[[], int | None], errors: tuple[type[BaseException], ...],
-          *, debug: bool = False, translate: Translator | None = None) -> int:
+          *, debug: bool = False, translate: Translator | None = None,
+          extras: Mapping[str, str] | None = None, dist: str = "aopi-hw") -> int:
     """Run ``fn`` as a CLI's body: its return value is the exit code; ``errors`` (ours)
     become ``where: error: MESSAGE`` (exit 1), anything else the same with the exception's
-    type (exit 1); ``debug`` adds the traceback. Ctrl-C exits 130."""
+    type (exit 1); a missing optional dependency listed in ``extras`` says which extra of
+    ``dist`` to install (exit 2); ``debug`` adds the traceback. Ctrl-C exits 130."""
     restore = _install_thread_hook(where, debug)
     try:
         return int(fn() or 0)
+    except ImportError as exc:
+        advice = missing_extra(exc, extras or {}, dist)
+        if advice is None:
+            return _report(where, exc, errors, debug, translate)
+        if debug:
+            traceback.print_exc()
+        print(f"{where}: {advice}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"{where}: interrupted", file=sys.stderr)
         return 130
@@ -241,22 +262,28 @@ def guard(where: str, fn: Callable[[], int | None], errors: tuple[type[BaseExcep
     except SystemExit:
         raise
     except Exception as exc:
-        known = isinstance(exc, errors)
-        msg = None if known or translate is None else translate(exc)
-        if msg is None and not known and isinstance(exc, OSError) and exc.strerror:
-            msg = f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
-        if msg is None and not known and type(exc).__module__.split(".")[0] == "can":
-            msg = f"python-can: {exc}"  # can.CanError and its kin: the message is for users
-        if msg is None:
-            msg = str(exc) if known else f"{type(exc).__name__}: {exc}"
-            if not known and not debug:
-                msg += " (an unexpected error; --debug shows where)"
-        if debug:
-            traceback.print_exc()
-        print(f"{where}: error: {one_line(msg) or type(exc).__name__}", file=sys.stderr)
-        return 1
+        return _report(where, exc, errors, debug, translate)
     finally:
         restore()
+
+
+def _report(where: str, exc: Exception, errors: tuple[type[BaseException], ...], debug: bool,
+            translate: Translator | None) -> int:
+    """Print ``exc`` as one line (with the traceback first when ``debug``); exit code 1."""
+    known = isinstance(exc, errors)
+    msg = None if known or translate is None else translate(exc)
+    if msg is None and not known and isinstance(exc, OSError) and exc.strerror:
+        msg = f"{exc.filename}: {exc.strerror}" if exc.filename else exc.strerror
+    if msg is None and not known and type(exc).__module__.split(".")[0] == "can":
+        msg = f"python-can: {exc}"  # can.CanError and its kin: the message is for users
+    if msg is None:
+        msg = str(exc) if known else f"{type(exc).__name__}: {exc}"
+        if not known and not debug:
+            msg += " (an unexpected error; --debug shows where)"
+    if debug:
+        traceback.print_exception(exc)
+    print(f"{where}: error: {one_line(msg) or type(exc).__name__}", file=sys.stderr)
+    return 1
 
 
 def _pop_debug(argv: list[str]) -> tuple[list[str], bool]:
@@ -272,7 +299,8 @@ def _pop_debug(argv: list[str]) -> tuple[list[str], bool]:
 
 
 def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
-            errors: tuple[type[BaseException], ...], translate: Translator | None = None) -> int:
+            errors: tuple[type[BaseException], ...], translate: Translator | None = None, *,
+            extras: Mapping[str, str] | None = None, dist: str = "aopi-hw") -> int:
     """Parse ``argv`` (default ``sys.argv[1:]``) and run the chosen subcommand under
     :func:`guard`."""
     argv = sys.argv[1:] if argv is None else list(argv)
@@ -284,4 +312,5 @@ def run_cli(parser: argparse.ArgumentParser, argv: Sequence[str] | None,
     if getattr(args, "_unavailable", None):
         print(f"{where}: unavailable: {args._unavailable}", file=sys.stderr)
         return 2
-    return guard(where, lambda: args.func(args), errors, debug=debug, translate=translate)
+    return guard(where, lambda: args.func(args), errors, debug=debug, translate=translate,
+                 extras=extras, dist=dist)

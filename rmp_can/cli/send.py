@@ -40,10 +40,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--rate", type=float_range(0.0, 1000.0), default=30.0, metavar="HZ",
                    help="command rate, at most 1000 Hz (default 30 Hz; the RMP needs one every "
                         "<300 ms)")
-    p.add_argument("--max-linear", type=float_range(0.0, 10.0), default=DriverLimits.max_linear_mps,
+    p.add_argument("--max-linear", type=float_range(0.0, 10.0), default=DriverLimits().max_linear_mps,
                    metavar="MPS", help="host-side speed limit, at most 10 (default %(default)s m/s)")
     p.add_argument("--max-yaw-rate", type=float_range(0.0, 10.0),
-                   default=DriverLimits.max_yaw_rate_radps, metavar="RADPS",
+                   default=DriverLimits().max_yaw_rate_radps, metavar="RADPS",
                    help="host-side turn-rate limit, at most 10 (default %(default)s rad/s)")
     p.set_defaults(func=run)
 

@@ -1,7 +1,6 @@
 """The SQLite store: round trips, D, advice and undo, refusal of foreign files, crash safety."""
 
 import hashlib
-import json
 import os
 import signal
 import sqlite3

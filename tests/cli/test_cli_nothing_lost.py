@@ -133,7 +133,8 @@ def test_an_empty_file_stays_empty_and_a_missing_one_missing(argv, tmp_path, cap
 def test_teach_creates_nothing_until_robot_and_pad_are_open(tmp_path, capsys):
     db = tmp_path / "new.db"
     for argv, words in (
-            (["--synthetic", "-i", "rmp_usb", "-c", "/dev/nonexistent"], "nonexistent"),
+            (["--synthetic", "-i", "rmp_usb", "-c", "/dev/nonexistent", "--arm", "now"], "nonexistent"),
+            (["--synthetic", "-i", "rmp_usb", "-c", "/dev/nonexistent"], "arms it"),  # no tty
             (["--sim", "--realtime", "--joystick", "/dev/null"], "not a joystick"),
             (["--sim", "--realtime", "--keyboard"], "needs a terminal"),  # stdin: not a tty
             (["--sim", "--realtime", "--joystick", str(tmp_path / "js7")], "no input device"),
@@ -339,8 +340,8 @@ def test_an_unexpected_error_is_one_line_and_debug_shows_the_traceback(work, cap
 
 def test_losing_the_emulator_during_a_run_prints_one_line(demos, tmp_path):
     """``aopi run`` over a pty to ``virtual-rmp``; the emulator is SIGKILLed mid-run: the
-    run ends with one error line (and the loop's one-line note that the final stop could not
-    be sent), no traceback, exit 1, the execution stored as aborted."""
+    run ends with one error line (after the loop's one-line notes), no traceback, exit 1,
+    the execution stored as aborted."""
     db = tmp_path / "d.db"
     db.write_bytes(demos.read_bytes())
     link = tmp_path / "rmp"
@@ -349,7 +350,7 @@ def test_losing_the_emulator_during_a_run_prints_one_line(demos, tmp_path):
     try:
         assert emu.stdout.readline().startswith("ready")
         run = subprocess.Popen([str(BIN / "aopi"), "run", "-i", "rmp_usb", "-c", str(link),
-                                "--goal", "3,-2,0", "--dataset", str(db)],
+                                "--arm", "now", "--goal", "3,-2,0", "--dataset", str(db)],
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         with Dataset.open(db, mode="r") as ds:  # wait until the execution is recording
             for _ in range(200):
@@ -366,9 +367,13 @@ def test_losing_the_emulator_during_a_run_prints_one_line(demos, tmp_path):
     assert run.returncode == 1, (out, err)
     assert "Traceback" not in err and "During handling" not in err
     errors = [ln for ln in err.splitlines() if "error" in ln.lower()]
-    assert errors[-1].startswith("aopi run: error:") and len(errors) <= 2, err
+    # the CLI's one line, after the loop's logged notes (the link failed; the final stop
+    # could not be sent): one line each, no traceback
+    assert errors[-1].startswith("aopi run: error: the link to the robot failed"), err
+    assert len(errors) <= 3, err
     with Dataset.open(db, mode="r") as ds:
-        assert ds.runs(kind="execution")[-1].status == "aborted"
+        last = ds.runs(kind="execution")[-1]
+        assert last.id > 3 and last.status == "aborted"
 
 
 def test_the_advising_terminal_pressing_c_twice_adds_one_record(tmp_path):

@@ -7,7 +7,6 @@ the advising command (``aopi advise`` scripted) is killed mid-commit."""
 
 from __future__ import annotations
 
-import os
 import signal
 import sqlite3
 import subprocess
