@@ -59,8 +59,9 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw import __version__
-from aopi_hw.dataset_files import (CHECK_BUDGET_S, damaged_message, inspect_file, quick_check,
-                                   read_only_uri, wal_path, writer_alive, writer_identity)
+from aopi_hw.dataset_files import (CHECK_BUDGET_S, FileState, close_later, file_key, hold, inspect_file,
+                                   let_go, open_error, quick_check, read_only_uri, wal_path,
+                                   writer_alive, writer_identity)
 from aopi_hw.dataset_schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, legacy_views, now_utc
 from aopi_hw.dataset_edits import RunEdits
 from aopi_hw.dataset_records import AdviceRecord, RunChange, RunInfo, RunPoints, _opt_bool, _opt_error, _vec
@@ -224,15 +225,18 @@ class Dataset(RunEdits):
             raise ValueError(f"mode must be 'r', 'w' or 'c', got {mode!r}")
         self._con: sqlite3.Connection | None = None
         self._writable = False
+        self._immutable = False  # the connection was opened immutable (see close())
+        self._key: tuple[int, int] | None = None
         self.checked_whole = False
         state = inspect_file(self.path)
+        if state.kind == "dataset" and not self._open_for_reading(state.wal, check_budget_s):
+            state = FileState("empty")  # no schema after all (read under SQLite's lock)
         if state.kind != "dataset":
             if self.mode != "c":
                 raise DatasetError(self._missing_message(state.kind))
             self._open_for_writing(fresh=True)
             self.checked_whole = True
             return
-        self._open_for_reading(state.wal, state.user_version, check_budget_s)
         if self.mode != "r" and self._dead_recordings():
             self._open_for_writing()  # opened for writing: close a crash's leftovers now
 
@@ -285,7 +289,9 @@ class Dataset(RunEdits):
                 f"{path}` records into it); left unchanged")
 
     # ------------------------------------------------------------------ opening
-    def _open_for_reading(self, wal: bool, user_version: int, budget_s: float) -> None:
+    def _open_for_reading(self, wal: bool, budget_s: float) -> bool:
+        """Open the read connection and check the file; False (and nothing open) when it
+        holds no schema yet."""
         no_wal = not wal_path(self.path).exists()
         if wal and no_wal and self.mode != "r":
             # A file at rest in WAL mode (written by an older version): a read-only
@@ -293,21 +299,46 @@ class Dataset(RunEdits):
             # other writers; a read-write connection that writes nothing removes them on close.
             con = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
         else:
-            con = sqlite3.connect(read_only_uri(self.path, immutable=wal and no_wal), uri=True,
+            self._immutable = wal and no_wal
+            con = sqlite3.connect(read_only_uri(self.path, immutable=self._immutable), uri=True,
                                   isolation_level=None, timeout=10.0)
+        self._key = file_key(self.path)
+        hold(self._key)
         try:
             self.checked_whole = quick_check(con, self.path, budget_s)
             version = int(con.execute("PRAGMA user_version").fetchone()[0])
             if version > SCHEMA_VERSION:  # only reachable if the header was stale
                 raise SchemaVersionError(f"{self.path} has schema {version}, newer than ours")
+            if version == 0:
+                if con.execute("SELECT count(*) FROM sqlite_schema").fetchone()[0] == 0:
+                    self._drop(con)
+                    return False
+                raise DamagedDatasetError(f"{self.path} is marked as an aopi_hw dataset but "
+                                          "holds no schema version (its creation was cut "
+                                          "short?); left unchanged")
             legacy_views(con, version)
         except sqlite3.DatabaseError as exc:
-            con.close()
-            raise DamagedDatasetError(damaged_message(self.path, str(exc))) from exc
+            self._drop(con)
+            raise open_error(self.path, exc) from exc
         except BaseException:
-            con.close()
+            self._drop(con)
             raise
         self._con = con
+        return True
+
+    def _drop(self, con: sqlite3.Connection) -> None:
+        """Close ``con`` and let go of the file (an immutable connection's descriptor is
+        closed only when no other connection of this process has the file open)."""
+        key, self._key = self._key, None
+        if key is None:
+            con.close()
+            return
+        if self._immutable:
+            let_go(key)
+            close_later(key, con.close)
+        else:
+            con.close()
+            let_go(key)
 
     def _open_for_writing(self, fresh: bool = False) -> None:
         """(Re)open with a read-write connection: migrate, WAL, close dead recordings."""
@@ -316,15 +347,23 @@ class Dataset(RunEdits):
             if state.kind != "dataset":
                 raise DatasetError(self._missing_message(state.kind))
         con = sqlite3.connect(str(self.path), isolation_level=None, timeout=10.0)
+        if self._key is None:  # a new file: counted from now on
+            self._key = file_key(self.path)
+            hold(self._key)
         try:
             if fresh:
                 con.execute(f"PRAGMA application_id = {APPLICATION_ID}")
-            current = con.execute("PRAGMA user_version").fetchone()[0]
-            if current > SCHEMA_VERSION:
-                raise SchemaVersionError(f"{self.path} has schema {current}, newer than ours")
-            for v in range(current, SCHEMA_VERSION):
+            while True:
+                # the version is read under the write lock: a process creating or migrating
+                # the same file at the same moment is waited for, never repeated
                 con.execute("BEGIN IMMEDIATE")
                 try:
+                    v = int(con.execute("PRAGMA user_version").fetchone()[0])
+                    if v > SCHEMA_VERSION:
+                        raise SchemaVersionError(f"{self.path} has schema {v}, newer than ours")
+                    if v == SCHEMA_VERSION:
+                        con.execute("COMMIT")
+                        break
                     MIGRATIONS[v](con)
                     con.execute("INSERT INTO migrations VALUES (?, ?, ?)", (v + 1, _now(), __version__))
                     con.execute(f"PRAGMA user_version = {v + 1}")
@@ -340,14 +379,27 @@ class Dataset(RunEdits):
             con.execute("PRAGMA foreign_keys = ON")
         except sqlite3.DatabaseError as exc:
             con.close()
-            raise DamagedDatasetError(damaged_message(self.path, str(exc))) from exc
+            if self._con is None:
+                self._drop_key()
+            raise open_error(self.path, exc) from exc
         except BaseException:
             con.close()
+            if self._con is None:
+                self._drop_key()
             raise
         old, self._con, self._writable = self._con, con, True
         if old is not None:
-            old.close()
+            if self._immutable and self._key is not None:
+                close_later(self._key, old.close)  # this Dataset still holds the file
+            else:
+                old.close()
+        self._immutable = False
         self._close_dead_recordings()
+
+    def _drop_key(self) -> None:
+        key, self._key = self._key, None
+        if key is not None:
+            let_go(key)
 
     def _dead_recordings(self) -> list[int]:
         """Runs still 'recording' whose process is gone (read only)."""
@@ -434,7 +486,7 @@ class Dataset(RunEdits):
                 except sqlite3.OperationalError:
                     pass
         finally:
-            con.close()
+            self._drop(con)
 
     def __enter__(self) -> "Dataset":
         return self

@@ -16,7 +16,9 @@ import os
 import socket
 import sqlite3
 import struct
+import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
@@ -33,6 +35,56 @@ _SQLITE_MAGIC = b"SQLite format 3\x00"
 #: 10 h at 30 Hz) is checked whole in 0.6 s; only files above ~0.9 GB, or a cold disk, are
 #: checked in part (with a warning).
 CHECK_BUDGET_S = 2.0
+
+
+# ----------------------------------------------------------------------------- one process
+# POSIX record locks belong to a process, and closing *any* descriptor of a file drops all
+# of the process's locks on it. SQLite knows this about its own descriptors (it defers their
+# close); ours (the header read below, an immutable connection, which SQLite opens without
+# that bookkeeping) must not be closed while a dataset connection of this process has the
+# file open, or another process could write at the same time (found by a 4-process test:
+# two processes committed the same run id). So they are closed when the last one closes.
+FileKey = tuple[int, int]
+_guard = threading.Lock()
+_open_count: dict[FileKey, int] = {}
+_deferred: dict[FileKey, list[Callable[[], None]]] = {}
+
+
+def file_key(path: Path) -> FileKey:
+    st = os.stat(path)
+    return (st.st_dev, st.st_ino)
+
+
+def hold(key: FileKey) -> None:
+    """A dataset connection of this process has the file open."""
+    with _guard:
+        _open_count[key] = _open_count.get(key, 0) + 1
+
+
+def close_later(key: FileKey, closer: Callable[[], None]) -> None:
+    """Run ``closer`` (close a descriptor of the file) now if no connection of this process
+    holds the file, else when the last one lets go."""
+    with _guard:
+        if _open_count.get(key, 0) > 0:
+            _deferred.setdefault(key, []).append(closer)
+            return
+    closer()
+
+
+def let_go(key: FileKey) -> None:
+    """A connection that :func:`hold` counted has closed; the last one runs the deferred."""
+    with _guard:
+        n = _open_count.get(key, 0) - 1
+        if n > 0:
+            _open_count[key] = n
+            return
+        _open_count.pop(key, None)
+        todo = _deferred.pop(key, [])
+    for closer in todo:
+        try:
+            closer()
+        except OSError:  # already gone
+            pass
 
 
 @dataclass(frozen=True)
@@ -62,10 +114,17 @@ def inspect_file(path: Path) -> FileState:
     if not path.is_file():
         raise DatasetError(f"{path} is not a regular file (a device, a pipe, a socket?)")
     try:
-        with open(path, "rb") as fh:
-            header = fh.read(100)
+        fd = os.open(path, os.O_RDONLY)
     except OSError as exc:
         raise DatasetError(f"cannot read {path}: {exc.strerror}") from None
+    try:
+        page1 = os.pread(fd, 108, 0)  # the header and page 1's b-tree header
+        key = (os.fstat(fd).st_dev, os.fstat(fd).st_ino)
+    except OSError as exc:
+        os.close(fd)
+        raise DatasetError(f"cannot read {path}: {exc.strerror}") from None
+    close_later(key, lambda: os.close(fd))
+    header = page1[:100]
     if len(header) == 0:
         return FileState("empty")
     if len(header) < 100 or not header.startswith(_SQLITE_MAGIC):
@@ -83,7 +142,8 @@ def inspect_file(path: Path) -> FileState:
     wal = header[18] == 2 and header[19] == 2
     app_id, = struct.unpack(">i", header[68:72])
     user_version, = struct.unpack(">i", header[60:64])
-    if user_version == 0 and app_id in (0, APPLICATION_ID) and _has_no_tables(path):
+    pages = n_pages if header[24:28] == header[92:96] else size // max(page_size, 512)
+    if user_version == 0 and app_id in (0, APPLICATION_ID) and _has_no_tables(path, page1, pages):
         return FileState("empty", wal)
     if app_id != APPLICATION_ID:
         raise ForeignDatabaseError(
@@ -91,9 +151,8 @@ def inspect_file(path: Path) -> FileState:
             f"0x{app_id & 0xFFFFFFFF:08x}, ours is 0x{APPLICATION_ID:08x}); left unchanged")
     if user_version > SCHEMA_VERSION:
         raise SchemaVersionError(newer_message(path, user_version))
-    if user_version == 0:
-        raise DamagedDatasetError(f"{path} is marked as an aopi_hw dataset but holds no schema "
-                                  "(its creation was cut short?); left unchanged")
+    # user_version 0 with tables: being created by another process this very moment (this
+    # header read takes no lock), or cut short; SQLite decides under its lock
     return FileState("dataset", wal, user_version)
 
 
@@ -104,18 +163,13 @@ def newer_message(path: Path, version: int) -> str:
             "The file was not changed.")
 
 
-def _has_no_tables(path: Path) -> bool:
+def _has_no_tables(path: Path, page1: bytes, n_pages: int) -> bool:
+    """Whether the file is an SQLite database without a single table, from its bytes alone:
+    one page, whose b-tree (the schema table) is a leaf with no cells."""
     if wal_path(path).exists() and wal_path(path).stat().st_size > 0:
         return False  # content may live in the WAL only: not provably empty
-    try:
-        con = sqlite3.connect(read_only_uri(path, immutable=True), uri=True)
-        try:
-            n = con.execute("SELECT count(*) FROM sqlite_schema").fetchone()[0]
-        finally:
-            con.close()
-    except sqlite3.DatabaseError:
-        return False
-    return n == 0
+    return (n_pages <= 1 and len(page1) == 108 and page1[100] == 0x0D
+            and int.from_bytes(page1[103:105], "big") == 0)
 
 
 def read_only_uri(path: Path, *, immutable: bool) -> str:
@@ -139,6 +193,26 @@ def damaged_message(path: Path, problem: str, *, wrote: bool = False) -> str:
             + recovery_hint(path))
 
 
+#: SQLite result codes that mean the file's content is damaged (not busy, not a bad query).
+_DAMAGE_CODES = ("SQLITE_CORRUPT", "SQLITE_NOTADB")
+_BUSY_CODES = ("SQLITE_BUSY", "SQLITE_LOCKED")
+
+
+def open_error(path: Path, exc: sqlite3.Error, *, wrote: bool = False) -> DatasetError:
+    """The error to raise for an SQLite error while opening ``path``: damaged (with how to
+    salvage it) only when SQLite says the content is damaged; busy when another process
+    holds a lock; otherwise the SQLite message."""
+    name = getattr(exc, "sqlite_errorname", "") or ""
+    text = str(exc)
+    if name.startswith(_DAMAGE_CODES) or (not name and ("malformed" in text or
+                                                       "not a database" in text)):
+        return DamagedDatasetError(damaged_message(path, text, wrote=wrote))
+    if name.startswith(_BUSY_CODES) or (not name and "locked" in text):
+        return DatasetError(f"{path} is locked by another process (SQLite: {text}); nothing "
+                            "was written: try again when it has finished")
+    return DatasetError(f"cannot open {path} (SQLite: {text}); nothing was written")
+
+
 def quick_check(con: sqlite3.Connection, path: Path, budget_s: float = CHECK_BUDGET_S) -> bool:
     """Run ``PRAGMA quick_check`` for at most ``budget_s`` s. Returns True when the whole file
     was checked and is sound, False when the budget ran out first (logged as a warning);
@@ -155,15 +229,13 @@ def quick_check(con: sqlite3.Connection, path: Path, budget_s: float = CHECK_BUD
     con.set_progress_handler(over_budget, 10_000)
     try:
         rows = con.execute("PRAGMA quick_check(5)").fetchall()
-    except sqlite3.OperationalError as exc:
+    except sqlite3.DatabaseError as exc:
         if interrupted[0]:
             log.warning("%s: the integrity check stopped after its %.1f s budget (%.0f MB); "
                         "the rest of the file is checked as it is read", path, budget_s,
                         path.stat().st_size / 1e6)
             return False
-        raise DamagedDatasetError(damaged_message(path, str(exc))) from exc
-    except sqlite3.DatabaseError as exc:
-        raise DamagedDatasetError(damaged_message(path, str(exc))) from exc
+        raise open_error(path, exc) from exc
     finally:
         con.set_progress_handler(None, 0)
     problems = [str(r[0]) for r in rows]

@@ -17,7 +17,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from aopi_hw.dataset_files import read_only_uri, wal_path
+from aopi_hw.dataset_files import close_later, file_key, hold, let_go, read_only_uri, wal_path
 from aopi_hw.dataset_schema import legacy_views, now_utc
 from aopi_hw.errors import DatasetError
 
@@ -132,7 +132,10 @@ def salvage(source: str | Path, destination: str | Path) -> SalvageReport:
         raise DatasetError(f"{dst} exists; salvage writes a new file (choose another --out)")
     if dst.resolve() == src.resolve():
         raise DatasetError("the salvaged copy must go to another file than the damaged one")
-    con = sqlite3.connect(read_only_uri(src, immutable=not wal_path(src).exists()), uri=True)
+    immutable = not wal_path(src).exists()
+    con = sqlite3.connect(read_only_uri(src, immutable=immutable), uri=True)
+    key = file_key(src)
+    hold(key)
     report = SalvageReport(str(src), str(dst))
     try:
         try:
@@ -159,7 +162,11 @@ def salvage(source: str | Path, destination: str | Path) -> SalvageReport:
                 gaps += 1
             tables[name] = (cols, rows, gaps)
     finally:
-        con.close()
+        let_go(key)
+        if immutable:  # its descriptor outlives any other connection of ours to the file
+            close_later(key, con.close)
+        else:
+            con.close()
     try:
         _write_copy(Dataset(dst, mode="c"), tables, report, src)
     except BaseException:

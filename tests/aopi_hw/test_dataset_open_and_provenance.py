@@ -380,3 +380,60 @@ def test_run_changes_are_exported(db, tmp_path):
         assert f["run_changes.action"].tolist() == ["discard"]
         assert f["runs.end_reason"].shape == (2,)
     json.dumps(str(npz))
+
+
+def test_a_locked_file_is_busy_not_damaged(db):
+    from aopi_hw.dataset_files import open_error
+
+    holder = sqlite3.connect(db, isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        con = sqlite3.connect(db, timeout=0)
+        with pytest.raises(sqlite3.OperationalError) as info:
+            con.execute("SELECT count(*) FROM runs").fetchall()
+        con.close()
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+    err = open_error(db, info.value)
+    assert type(err) is DatasetError and "locked by another process" in str(err)
+    assert "damaged" not in str(err)
+    corrupt = sqlite3.DatabaseError("database disk image is malformed")
+    assert isinstance(open_error(db, corrupt), DamagedDatasetError)
+
+
+CREATOR = textwrap.dedent("""
+    import sys
+    from aopi_hw.dataset import Dataset
+    sys.stdin.readline()                     # start together
+    with Dataset.open(sys.argv[1]) as ds:
+        rec = ds.begin_run("demonstration", "human", (1, 1, 0), (0, 0, 0), "rmp200")
+        rec.append(0.0, [1, 0, 0], [0.1, 0], [0, 0, 0])
+        rec.finish("complete")
+    print("ok", rec.run_id, flush=True)
+""")
+
+
+@pytest.mark.parametrize("trial", range(6))
+def test_processes_writing_one_dataset_at_once_all_commit(trial, tmp_path):
+    """Four processes open the same dataset (new, or existing) and each records a run at
+    the same moment: four runs, four ids. (Before the in-process descriptor bookkeeping in
+    aopi_hw.dataset_files, closing the header-read descriptor dropped SQLite's locks: two
+    processes committed the same run id in about one trial of four.)"""
+    path = tmp_path / "d.db"
+    if trial % 2:
+        Dataset.open(path).close()
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    procs = [subprocess.Popen([sys.executable, "-c", CREATOR, str(path)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+             for _ in range(4)]
+    for p in procs:
+        p.stdin.write("go\n")
+        p.stdin.flush()
+    results = [p.communicate(timeout=60) for p in procs]
+    assert all(out.startswith("ok") for out, _ in results), results
+    ids = sorted(int(out.split()[1]) for out, _ in results)
+    with Dataset.open(path, mode="r") as ds:
+        assert ids == [1, 2, 3, 4] and [r.id for r in ds.runs()] == ids
+        assert [r[0] for r in ds._c.execute("SELECT version FROM migrations")] == [1, 2]
+        assert ds.integrity_check() == "ok"
