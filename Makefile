@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 # what make installs: the robot stack plus every extra the demo, the tests and lint use
-EXTRAS := advise,experiment,test,lint
+EXTRAS := advise,experiment,export,test,lint
 
 .PHONY: demo test lint bench fuzz clean venv
 
@@ -19,6 +19,7 @@ demo: $(STAMP)
 	$(VENV)/bin/aopi demo
 	@echo
 	@echo "== the paper's comparison, reduced (aopi experiment --quick; the full run is in docs/experiment/) =="
+	rm -rf out/experiment-quick   # the outputs of an earlier make demo: a rerun replaces them
 	$(VENV)/bin/aopi experiment --quick --out out/experiment-quick
 
 test: $(STAMP)

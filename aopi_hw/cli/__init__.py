@@ -24,6 +24,8 @@ SUBCOMMANDS: dict[str, str] = {
     "discard": "aopi_hw.cli.discard",
     "relabel": "aopi_hw.cli.relabel",
     "salvage": "aopi_hw.cli.salvage",
+    "show": "aopi_hw.cli.show",
+    "export": "aopi_hw.cli.export",
 }
 
 
@@ -32,6 +34,7 @@ EXTRAS: dict[str, str] = {
     "textual": "advise", "rich": "advise",
     "matplotlib": "experiment", "joblib": "experiment", "tqdm": "experiment",
     "evdev": "evdev",
+    "rosbags": "export",
 }
 
 

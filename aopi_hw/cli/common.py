@@ -245,6 +245,19 @@ def stop_on_signals(get_loop: Any) -> Iterator[None]:
             signal.signal(s, h)
 
 
+def open_dataset_read_only(path: str) -> Any:
+    """Open an existing dataset for reading only (``aopi show``, ``aopi export``).
+
+    Uses the dataset's read-only mode where it has one (``Dataset.open_readonly``); never
+    creates a file."""
+    from aopi_hw.dataset import Dataset
+
+    open_readonly = getattr(Dataset, "open_readonly", None)
+    if open_readonly is not None:
+        return open_readonly(path)
+    return Dataset.open(path, create=False)
+
+
 def emit_json(obj: Any) -> None:
     json.dump(obj, sys.stdout, indent=2)
     sys.stdout.write("\n")
