@@ -166,7 +166,7 @@ def test_csv_export_of_one_run_reads_back_exactly(runs):
     assert main(["export", "--dataset", str(runs["db"]), "--run", str(runs["run"]),
                  "--format", "csv", "--out", str(out)]) == 0
     assert sorted(p.name for p in out.iterdir()) == ["advice.csv", "advice_points.csv",
-                                                     "points.csv", "runs.csv"]
+                                                     "points.csv", "run_changes.csv", "runs.csv"]
     info, pts = _points(runs["db"], runs["run"])
     with open(out / "runs.csv", newline="") as fh:
         (row,) = list(csv.DictReader(fh))
