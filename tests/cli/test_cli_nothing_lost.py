@@ -373,7 +373,7 @@ def test_losing_the_emulator_during_a_run_prints_one_line(demos, tmp_path):
     assert len(errors) <= 3, err
     with Dataset.open(db, mode="r") as ds:
         last = ds.runs(kind="execution")[-1]
-        assert last.id > 3 and last.status == "aborted"
+        assert last.id > 3 and last.status == "aborted" and last.end_reason == "transport_error"
 
 
 def test_the_advising_terminal_pressing_c_twice_adds_one_record(tmp_path):
