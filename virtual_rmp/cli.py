@@ -26,8 +26,9 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from rmp_can.cli import framework
 from rmp_can.cli.framework import plain_help, positive_seconds
-from rmp_can.errors import RMPError
+from rmp_can.errors import ConfigurationError, RMPError
 from rmp_can.units import PROFILES
 from virtual_rmp.faults import FaultConfig, burst
 from virtual_rmp.node import CanPort, RealTimeRunner, VirtualRMP
@@ -38,9 +39,9 @@ log = logging.getLogger("virtual_rmp.cli")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    ap = argparse.ArgumentParser(prog="virtual-rmp", description=__doc__.splitlines()[0],
-                                 formatter_class=argparse.RawDescriptionHelpFormatter,
-                                 epilog="\n".join(__doc__.splitlines()[2:]))
+    ap = framework.Parser(prog="virtual-rmp", description=__doc__.splitlines()[0],
+                          formatter_class=argparse.RawDescriptionHelpFormatter,
+                          epilog="\n".join(__doc__.splitlines()[2:]))
     where = ap.add_argument_group("where to attach (one of)")
     where.add_argument("--pty-link", metavar="PATH",
                        help="serve the RMP USB protocol on a pty; PATH becomes a symlink to it")
@@ -48,11 +49,11 @@ def build_parser() -> argparse.ArgumentParser:
                        help="serve a socketcand endpoint (loopback only; port 0 = any)")
     where.add_argument("--interface", "-i", help="python-can interface (e.g. socketcan, virtual)")
     where.add_argument("--channel", "-c", help="python-can channel (e.g. vcan0)")
-    where.add_argument("--bitrate", "-b", type=int, help="python-can bitrate (the RMP: 500000)")
+    where.add_argument("--bitrate", "-b", type=framework.int_range(1, 10_000_000), help="python-can bitrate (the RMP: 500000)")
     ap.add_argument("--socketcand-channel", default="can0", help="channel name socketcand serves")
     ap.add_argument("--model", default="rmp200", choices=sorted(PROFILES),
                     help="RMP model profile: its scale factors, track and limits (default rmp200)")
-    ap.add_argument("--seed", type=int, default=0,
+    ap.add_argument("--seed", type=framework.int_range(0, 2**63 - 1), default=0,
                     help="seed of the emulator's noise and of random faults; the same seed "
                          "replays the same run (default 0)")
     ap.add_argument("--mode", default="balance",
@@ -60,8 +61,10 @@ def build_parser() -> argparse.ArgumentParser:
                     help="operational mode at power-up, as 0x406 reports it (default balance; "
                          "changeable with rmp-can config mode)")
     ap.add_argument("--duration", type=positive_seconds, help="stop after this many seconds")
-    ap.add_argument("--log-level", default="WARNING",
+    ap.add_argument("--log-level", default="WARNING", type=str.upper,
+                    choices=("DEBUG", "INFO", "WARNING", "ERROR", "CRITICAL"),
                     help="Python logging level: DEBUG, INFO, WARNING (default), ERROR")
+    framework.add_debug_argument(ap)
     f = ap.add_argument_group("faults (also settable while running via JSON lines on stdin)")
     f.add_argument("--drop-fraction", type=float, default=0.0, metavar="F",
                    help="drop this fraction (0-1) of the frames it sends")
@@ -72,10 +75,10 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--corrupt-fraction", type=float, default=0.0, metavar="F",
                    help="damage this fraction (0-1) of its frames (USB: a wrong checksum byte; "
                         "CAN: a truncated payload)")
-    f.add_argument("--delay", type=float, default=0.0, metavar="SECONDS", dest="delay_s",
-                   help="hold every frame this long before sending it (default 0)")
-    f.add_argument("--drop-burst", nargs=2, type=float, action="append", default=[],
-                   metavar=("START_S", "DURATION_S"),
+    f.add_argument("--delay", type=framework.non_negative_seconds, default=0.0, metavar="SECONDS",
+                   dest="delay_s", help="hold every frame this long before sending it (default 0)")
+    f.add_argument("--drop-burst", nargs=2, type=framework.non_negative_seconds, action="append",
+                   default=[], metavar=("START_S", "DURATION_S"),
                    help="send nothing from START_S for DURATION_S seconds (repeatable)")
     f.add_argument("--silent", action="store_true", help="send no status, obey commands")
     f.add_argument("--bus-off", action="store_true", help="send error frames instead of status")
@@ -105,7 +108,7 @@ def open_port(args: argparse.Namespace) -> tuple[Any, str]:
     chosen = [x for x in (args.pty_link, args.socketcand) if x] + \
         (["bus"] if args.interface or args.channel else [])
     if len(chosen) > 1:
-        raise SystemExit("virtual-rmp: choose one of --pty-link, --socketcand, --interface")
+        raise ConfigurationError("choose one of --pty-link, --socketcand, --interface")
     if args.pty_link:
         from virtual_rmp.serve import PtyPort
         port = PtyPort(os.path.abspath(args.pty_link))
@@ -158,14 +161,23 @@ def _stdin_faults(runner: RealTimeRunner, node: VirtualRMP, stop: threading.Even
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
-    logging.basicConfig(level=args.log_level.upper(),
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s")
+    """The ``virtual-rmp`` command: one line on stderr and a non-zero exit for every error
+    (usage errors 2, the rest 1); the traceback only with ``--debug``."""
+    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    args = parser.parse_args(framework.join_negative_values(parser, argv))
+    framework.configure_logging(args.log_level, args.debug,
+                                "%(asctime)s %(name)s %(levelname)s %(message)s")
+    return framework.guard("virtual-rmp", lambda: _serve(args), (RMPError, ValueError),
+                           debug=args.debug)
+
+
+def _serve(args: argparse.Namespace) -> int:
     try:
         faults = faults_from_args(args)
         port, where = open_port(args)
     except (ValueError, RMPError) as exc:
-        print(f"virtual-rmp: {exc}", file=sys.stderr)
+        print(f"virtual-rmp: error: {framework.one_line(exc)}", file=sys.stderr)
         return 2
     stop = threading.Event()
 

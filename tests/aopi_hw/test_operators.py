@@ -1,6 +1,5 @@
 """Each advice-operator's mathematics on hand-computed segments; registry; errors."""
 
-import math
 
 import numpy as np
 import pytest

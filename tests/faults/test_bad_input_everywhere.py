@@ -11,7 +11,6 @@ import shutil
 import sqlite3
 from pathlib import Path
 
-import numpy as np
 import pytest
 
 from aopi_hw.cli import build_parser as aopi_parser
