@@ -195,8 +195,11 @@ def assess(result: Result, *, expect: Outcome, final_error_m: float | None,
         if result.nonzero_after_stop:
             f.append(f"{result.nonzero_after_stop} non-zero command(s) reached the robot "
                      "after the stop")
-        if result.stored_status and result.stored_status[-1] == "complete":
-            f.append("the run ended by safety is stored as a normal complete execution")
+        if result.stored_status and result.stored_status[-1] != "safety_stop":
+            f.append(f"the run ended by safety is stored as {result.stored_status[-1]!r}")
+        if result.stored_end and not (result.stored_end[-1] or "").startswith(
+                f"safety_stop:{stop_fault or ''}"):
+            f.append(f"the run's stored end is {result.stored_end[-1]!r}")
         if result.last_point_safety != stop_fault and stop_fault is not None:
             f.append(f"the run's last point says safety={result.last_point_safety!r}")
         if needs_rest and robot_alive and result.stopped_s is None:

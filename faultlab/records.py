@@ -110,6 +110,7 @@ class Result:
     recovery_note: str = ""
     run_status: list[str] = field(default_factory=list)    # the EpisodeResult's status
     stored_status: list[str] = field(default_factory=list)  # the dataset's status
+    stored_end: list[str | None] = field(default_factory=list)  # its end reason: detail
     run_reason: list[str] = field(default_factory=list)
     last_point_safety: str | None = None  # the last stored point's extra["safety"]
     stale_ticks: int = 0

@@ -14,7 +14,11 @@ def record_run(res: Result, ds: Any, ep: Any) -> None:
     res.run_reason.append(ep.result.reason)
     if ep.run_id is None:
         return
-    res.stored_status.append(ds.run(ep.run_id).status)
+    info = ds.run(ep.run_id)
+    res.stored_status.append(info.status)
+    end = getattr(info, "end_reason", None)         # schema 2: how the run ended
+    res.stored_end.append(end if not getattr(info, "end_detail", None)
+                          else f"{end}:{info.end_detail}")
     pts = ds.points(ep.run_id)
     extras = [e or {} for e in pts.extra]
     res.stale_points += sum(1 for e in extras if e.get("stale"))

@@ -44,7 +44,7 @@ def _common(r: faultlab.Result, expect: Outcome) -> None:
     if expect is Outcome.SAFETY_STOP:
         assert r.nonzero_after_stop == 0
         assert r.run_status[-1] == "safety_stop"
-        assert r.stored_status[-1] in ("safety_stop", "aborted")   # never "complete"
+        assert r.stored_status[-1] == "safety_stop"             # never "complete"
         assert r.last_point_safety == r.safety_fault
     if expect is Outcome.GOAL:
         assert r.run_status == ["complete"] and r.safety_fault is None
@@ -210,7 +210,7 @@ def test_pty_scenario(name):
     if name == "pty_unplugged":
         # the port fails (EIO), or the silence is seen first (a latched stale stop); either
         # way the robot is commanded nothing more, and a new run re-arms
-        assert r.stored_status[0] in ("aborted", "safety_stop")
+        assert r.stored_status[0] in ("aborted", "safety_stop")   # EIO / silence first
         assert r.stored_status[1] == "complete"
         assert r.run_reason[0].startswith(("transport_error", "safety_stop:stale_state"))
         assert 0.4 < r.stopped_s < 2.5           # the robot's watchdog, nobody else can

@@ -15,8 +15,8 @@ Judged on those recorded timestamps, for every fault class: the first zero comma
 after it for the rest of the run and after it (an E-stop released 1 s later included: the
 robot stays stopped), one ``*** SAFETY STOP: <fault>: <detail>`` line on stderr and exit
 status 3, and the run's record: the EpisodeResult says ``safety_stop`` with the latched
-fault, the dataset holds the run as ended by safety (``aborted`` until the dataset's status
-migration lands; never ``complete``) and its last point's ``extra.safety`` names the fault.
+fault, the dataset holds the run as ``safety_stop`` (never ``complete``) with the end reason
+and detail in its columns, and its last point's ``extra.safety`` names the fault.
 
 The host runs as a script runs it on a robot: ``aopi run --arm now --rt`` (on a real bus
 nothing moves until armed; ``--rt`` asks for SCHED_FIFO, mlockall and a frozen GC, each
@@ -378,6 +378,8 @@ def test_the_host_stops_and_stays_stopped(fc, demos, tmp_path):
     assert out["success"] is False
     with Dataset.open(a.dataset, create=False) as ds:
         run = ds.run(out["run_id"])
-        assert run.status in ("safety_stop", "aborted")         # never a normal execution
+        assert run.status == "safety_stop"                      # never a normal execution
+        assert run.end_reason == "safety_stop" and run.end_detail.startswith(fc.safety_fault)
+        assert fc.detail in run.end_detail
         extra = ds.points(out["run_id"]).extra
         assert extra[-1]["safety"] == fc.safety_fault
