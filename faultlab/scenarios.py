@@ -165,7 +165,12 @@ def pty_specs() -> list[PtySpec]:
                  (on + 2.0, "faults", {"corrupt_fraction": 0.0}))),
         PtySpec("pty_garbage", "garbage bytes on the serial line for 2 s",
                 tuple((on + 0.1 * k, "garbage", 64) for k in range(20))),
-        PtySpec("pty_stall_200ms", "control process paused 200 ms (real sleep)", stall_s=0.2),
+        # 110 ms: what queues meanwhile (11 cycles, 3.6 KB with the B copies) fits the tty's
+        # 4 KB buffer, so the next poll reads it whatever the kernel's load; a longer pause
+        # needs the kernel to refill that buffer while the host reads (rmp_usb waits for it,
+        # briefly): on a heavily loaded machine it may not, and the host then stops on data
+        # it judges stale (safe; docs/reliability.md). The lockstep rig pauses 200 ms and 1 s.
+        PtySpec("pty_stall_110ms", "control process paused 110 ms (real sleep)", stall_s=0.11),
         _pty_stop("pty_silent_300ms", "300 ms with no status", "stale_state",
                   "no complete status cycle",
                   ((on, "faults", {"silent": True}), (on + 0.3, "faults", {"silent": False})),

@@ -26,7 +26,7 @@ PTY = {s.name: s for s in faultlab.pty_specs()}
 #: Over the pty, the suite runs the emulator-driven faults and the stall (the tightest
 #: window); the other sensor faults run over the pty against a hand-written robot in
 #: test_safety_over_pty.py, and all of them with `tools/fault_campaign.py --transport pty`.
-PTY_IN_SUITE = ["pty_corrupt_checksum", "pty_garbage", "pty_stall_200ms", "pty_silent_300ms",
+PTY_IN_SUITE = ["pty_corrupt_checksum", "pty_garbage", "pty_stall_110ms", "pty_silent_300ms",
                 "pty_emulator_killed", "pty_estop", "pty_frozen_encoders", "pty_unplugged"]
 STALE_FAULTS = ["silent_300ms", "status_lost", "bus_off", "partial_ids", "cu_status_lost",
                 "drop_50pct"]
@@ -190,9 +190,9 @@ def test_pty_scenario(name):
         assert r.safety_fault == spec.stop_fault
         if name != "pty_emulator_killed":
             assert r.zero_received_s <= spec.zero_within_s
-    if name == "pty_stall_200ms":
+    if name == "pty_stall_110ms":
         # the first command after the pause is zero (it cannot come before the pause ends)
-        assert r.commanded_zero_s is not None and r.commanded_zero_s >= 0.19
+        assert r.commanded_zero_s is not None and r.commanded_zero_s >= 0.1
         assert any("went stale before sending" in m for m in r.messages)
     if name == "pty_corrupt_checksum":
         assert r.counters["usb.checksum_errors"] > 50
