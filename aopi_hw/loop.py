@@ -426,14 +426,17 @@ class ControlLoop:
         except KeyboardInterrupt:
             end = RunEnd(EndReason.STOP_REQUESTED, "SIGINT")
         except TransportError as exc:
-            log.error("the link to the robot failed: %s", exc)
+            # the run's end carries it; the caller reports it (once)
+            log.info("the link to the robot failed: %s", exc)
             end = RunEnd(EndReason.TRANSPORT_ERROR, str(exc))
         finally:
             try:
                 self.driver.stop()
             except Exception as exc:  # the bus may be what failed; the RMP watchdog is the backstop
-                log.error("could not send the final stop command (the RMP's 0.4 s watchdog "
-                          "stops the robot): %s", exc)
+                lost = end is not None and end.reason is EndReason.TRANSPORT_ERROR
+                (log.info if lost else log.error)(
+                    "could not send the final stop command (the RMP's 0.4 s watchdog stops "
+                    "the robot): %s", exc)
         assert end is not None
         log.info("run ended: %s after %d ticks", end, self.health.ticks)
         return RunResult(end, self.health.ticks, clock.now() - t0, self._pose, self.goal,

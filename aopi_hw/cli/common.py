@@ -46,6 +46,9 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rt", action="store_true",
                    help="real-time setup where permitted: SCHED_FIFO, mlockall, gc.freeze "
                         "(each logged as applied or refused, never fatal)")
+    g.add_argument("--stale-after", type=_stale_window, default=None, metavar="S",
+                   help="on a robot: a required status message older than this stops it "
+                        "(default 0.1 s = 10 status cycles; at most 1 s)")
     g.add_argument("--rt-priority", type=int_range(1, 99), default=50, metavar="P",
                    help="SCHED_FIFO priority with --rt (1-99, default 50)")
     g.add_argument("--cpu", type=int_range(0, 4095), action="append", metavar="N",
@@ -57,6 +60,15 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
                         "--sim is armed (now) by default")
     add_bus_arguments(p)
     add_limit_arguments(p)
+
+
+def _stale_window(text: str) -> float:
+    from rmp_can.cli.framework import positive_seconds
+    v = positive_seconds(text)
+    if v > 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a staleness window over 1 s is not safe "
+                                         "(the RMP's own watchdog is 0.4 s)")
+    return v
 
 
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
@@ -152,7 +164,8 @@ def session_factory(args: argparse.Namespace, base_seed: int) -> Any:
     keys = open_console(mode)
 
     def make_robot(i: int) -> Any:
-        s = open_robot(args, model=args.model, can_log=_log_name(args, i), limits=limits)
+        s = open_robot(args, model=args.model, can_log=_log_name(args, i), limits=limits,
+                       stale_after_s=getattr(args, "stale_after", None) or 0.1)
         try:
             s.keys = keys
             if i > 0 and mode != "key":

@@ -154,8 +154,10 @@ def test_robot_run_arms_on_enter_and_stops_on_space(demo_db, tmp_path, tmux_sess
             time.sleep(0.1)
         db = tmp_path / "d.db"
         shutil.copy(demo_db, db)
+        # this test is about arming, not staleness: a wide window keeps a loaded machine's
+        # scheduling out of it (staleness has its own tests, at the far side of the wire)
         start([*AOPI, "run", "--goal", "3.0,-2.0,-1.0", "--dataset", str(db), "-i", "rmp_usb",
-               "-c", str(link)])
+               "-c", str(link), "--stale-after", "0.5"])
         lines = _wait_for(capture, lambda ls: any("NOT ARMED" in ln for ln in ls))
         assert all(len(ln) <= 80 for ln in lines)
         time.sleep(1.0)
