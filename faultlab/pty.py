@@ -341,7 +341,9 @@ def _attempt(spec: PtySpec, workdir: str | None) -> tuple[Result, str | None]:
             time.sleep(0.3)                   # anything still on its way arrives
             watched_until = time.monotonic()
         seen = cable.snapshot()
-        res.messages = list(dict.fromkeys(cap.messages))
+        # the run's typed end is the stack's report of a lost link (its caller prints it)
+        ends = [f"run ended: {r}" for r in res.run_reason if r.startswith("transport_error")]
+        res.messages = list(dict.fromkeys(cap.messages + ends))
         if res.counters:
             res.messages.append("driver counters: " + ", ".join(f"{k} {v}" for k, v in
                                                                  res.counters.items()))
