@@ -158,9 +158,9 @@ class TickFacts:
 class TerminationRules:
     """When a run ends (:meth:`verdict`, in order of precedence):
 
-    - ``stop_requested``: Ctrl-C, SIGTERM, the stop key;
     - ``safety_stop``: the safety layer latched a stop (E-stop, motors off, stale, stalled
       or implausible data, a non-finite action): the tick commanded zero and the run ends;
+    - ``stop_requested``: Ctrl-C, SIGTERM, the stop key;
     - ``overrun``: the leaky overrun counter reached ``overrun_limit``;
     - ``source_error`` / ``source_done``: the source raised, or said so (saved, aborted);
     - ``stopped``: after ``start_grace_s``, both the command and the measured speeds stayed
@@ -190,10 +190,10 @@ class TerminationRules:
     def verdict(self, f: TickFacts, still_ticks: int) -> RunEnd | None:
         """The run's end after this tick, or None to go on. ``still_ticks``: consecutive
         still ticks up to and including this one (see :meth:`is_still`)."""
+        if f.latched is not None:  # first: a run the safety layer stopped is never "requested"
+            return RunEnd(EndReason.SAFETY_STOP, str(f.latched))
         if f.stop_requested is not None:
             return RunEnd(EndReason.STOP_REQUESTED, f.stop_requested)
-        if f.latched is not None:
-            return RunEnd(EndReason.SAFETY_STOP, str(f.latched))
         if f.overrun_level >= self.overrun_limit:
             return RunEnd(EndReason.OVERRUN)
         if f.source_error is not None:

@@ -138,3 +138,16 @@ def test_a_sensor_fault_in_the_state_latches(driver, clock, fault):
                       termination=TerminationRules(timeout_s=10)).run()
     assert res.end.reason is EndReason.SAFETY_STOP and fault in res.end.detail
     assert [(v, w) for _, v, w in driver.sent[15:]] == [(0.0, 0.0)]
+
+
+def test_a_latch_and_a_stop_request_on_one_tick_end_as_a_safety_stop(driver, clock):
+    loop = ControlLoop(driver, Drive(), (5.0, 0.0, 0.0), clock=clock,
+                       termination=TerminationRules(timeout_s=10))
+
+    def both(i):
+        if i == 12:
+            driver.estop = True
+            loop.request_stop("SIGTERM")
+    driver.on_poll = both
+    res = loop.run()
+    assert res.end.reason is EndReason.SAFETY_STOP and res.end.detail.startswith("estop")
