@@ -3,13 +3,14 @@
 No source — policy, joystick, synthetic teacher — reaches the bus except through
 :meth:`SafetyLayer.filter`. The rules, in order of precedence:
 
-1. a stop request (Ctrl-C, SIGTERM, overrun stop, the stop key; or the source's own stop,
-   e.g. the joystick deadman released, the pad lost) -> zero command;
-2. **a latched stop** -> zero, every tick, until :meth:`SafetyLayer.rearm`;
-3. a robot fault, which latches (:class:`SafetyFault`, in this order): stale state (a
+1. **a latched stop** -> zero, every tick, until :meth:`SafetyLayer.rearm`;
+2. a robot fault, which latches (:class:`SafetyFault`, in this order): stale state (a
    required status message older than the driver's limit), E-stop open (``estop_open``,
    the CU status word-2 bits), a sensor fault (undecodable, implausible or stalled data:
-   :mod:`rmp_can.status`), motors disabled; and a non-finite action (NaN, inf);
+   :mod:`rmp_can.status`), motors disabled;
+3. a stop request (Ctrl-C, SIGTERM, overrun stop, the stop key; or the source's own stop,
+   e.g. the joystick deadman released, the pad lost) -> zero command, not latched;
+   a non-finite action (NaN, inf) -> zero, latched;
 4. otherwise the action is clamped to the velocity limits and then rate-limited to the
    acceleration limits, relative to the previous command.
 
@@ -169,16 +170,15 @@ class SafetyLayer:
         """The command to send this tick. ``dt_s`` is the time since the previous command
         (default one period; after skipped ticks pass the real gap); ``now_s`` stamps a
         latch."""
-        if stop_requested:
-            self.last = SafetyDecision(0.0, 0.0, stopped=True,
-                                       reason=f"stop_requested:{stop_requested}",
-                                       latched=self.latched)
-            return self.last
         if self.latched is not None:
             return self._latch(self.latched.fault, self.latched.detail, now_s)
         fault = condition.fault
-        if fault is not None:
+        if fault is not None:  # latched even when a stop is also asked for: it is the cause
             return self._latch(fault[0], fault[1], now_s)
+        if stop_requested:
+            self.last = SafetyDecision(0.0, 0.0, stopped=True,
+                                       reason=f"stop_requested:{stop_requested}")
+            return self.last
         if not (math.isfinite(linear_mps) and math.isfinite(yaw_rate_radps)):
             return self._latch(SafetyFault.NON_FINITE_ACTION,
                                f"the source asked for ({linear_mps!r}, {yaw_rate_radps!r})",

@@ -45,9 +45,11 @@ def test_bad_robot_condition_stops_at_once_bypassing_the_ramp(cond, reason):
     assert d.stopped and d.linear_mps == 0.0 and d.yaw_rate_radps == 0.0 and d.reason == reason
 
 
-def test_stop_request_wins_over_everything():
+def test_stop_request_stops_and_a_fault_beside_it_still_latches():
+    d = SafetyLayer().filter(0.3, 0.0, RobotCondition(stale=False), stop_requested="SIGTERM")
+    assert d.stopped and d.reason == "stop_requested:SIGTERM" and d.latched is None
     d = SafetyLayer().filter(0.3, 0.0, RobotCondition(stale=True), stop_requested="SIGTERM")
-    assert d.stopped and d.reason == "stop_requested:SIGTERM"
+    assert d.stopped and d.reason == "stale_state" and d.latched is not None
 
 
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
