@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: demo test bench fuzz clean venv
+.PHONY: demo test test-vcan bench fuzz clean venv
 
 venv: $(STAMP)
 
@@ -21,6 +21,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# The socketcan-marked tests for real, in a QEMU guest with vcan0/vcan1 (no AF_CAN here);
+# the kernel, busybox and initramfs are cached in build/vcan-guest/. VCAN_ARGS: e.g. -- -x
+test-vcan: $(STAMP)
+	$(PY) tools/vcan_guest.py $(VCAN_ARGS)
 
 # BENCH_LOOP_S: real-time loop run length (the figures in the README are from 600 s)
 BENCH_LOOP_S ?= 60
