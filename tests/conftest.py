@@ -20,8 +20,13 @@ settings.register_profile("ci", deadline=None, max_examples=200, derandomize=Tru
 settings.load_profile("ci" if os.environ.get("CI") else "default")
 
 
-def _vcan0_unavailable() -> str | None:
-    """Why SocketCAN tests cannot run here (None when AF_CAN works and vcan0 is up)."""
+#: Set (to 1) where vcan0 and vcan1 must exist, as inside the test guest of
+#: tools/vcan_guest.py: a socketcan test that would skip there fails instead.
+REQUIRE_VCAN_ENV = "AOPI_REQUIRE_VCAN"
+
+
+def vcan_unavailable(channel: str) -> str | None:
+    """Why SocketCAN tests cannot use ``channel`` here (None when AF_CAN works and it is up)."""
     import socket
     if not hasattr(socket, "AF_CAN"):
         return "socket.AF_CAN is not available on this platform"
@@ -30,22 +35,34 @@ def _vcan0_unavailable() -> str | None:
     except OSError as exc:
         return f"cannot open a CAN_RAW socket ({exc}); no SocketCAN in this kernel"
     try:
-        s.bind(("vcan0",))
+        s.bind((channel,))
     except OSError as exc:
-        return f"vcan0 is not up ({exc}); run tools/setup_vcan.sh"
+        return f"{channel} is not up ({exc}); run tools/setup_vcan.sh {channel}"
     finally:
         s.close()
     return None
 
 
-@pytest.fixture
+def require_vcan(channel: str) -> str:
+    """``channel`` when it is usable; else skip with the reason (fail where it must exist)."""
+    reason = vcan_unavailable(channel)
+    if reason:
+        if os.environ.get(REQUIRE_VCAN_ENV):
+            pytest.fail(f"{REQUIRE_VCAN_ENV} is set but {reason}", pytrace=False)
+        pytest.skip(reason)
+    return channel
+
+
+@pytest.fixture(scope="session")
 def vcan0() -> str:
     """The SocketCAN channel for socketcan-marked tests; skips with the reason elsewhere."""
-    reason = _vcan0_unavailable()
-    if reason:
-        pytest.skip(reason)
-    return "vcan0"
+    return require_vcan("vcan0")
 
+
+@pytest.fixture(scope="session")
+def vcan1() -> str:
+    """A second SocketCAN channel (the RMP's redundant bus B in the two-bus tests)."""
+    return require_vcan("vcan1")
 
 
 @dataclass

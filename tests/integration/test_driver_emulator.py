@@ -3,10 +3,29 @@ transport:
 
 - ``link``: an ``rmp_can.link`` pair in-process, lockstep on a fake clock;
 - ``virtual``: python-can's ``virtual`` interface (unique channel per test), lockstep;
+- ``socketcan``: two python-can ``socketcan`` buses on the kernel's ``vcan0``, driver and
+  emulator in this process, lockstep: each side waits until the kernel has delivered every
+  frame the other sent, so the run is the same tick for tick as over the link;
 - ``pty``: ``virtual-rmp --pty-link`` as a separate process, the driver on ``rmp_usb``;
-  real time with generous timeouts;
-- ``socketcan``: ``virtual-rmp -i socketcan -c vcan0`` as a separate process (skipped with
-  the reason when AF_CAN or vcan0 is missing).
+  real time;
+- ``socketcan-process``: ``virtual-rmp -i socketcan -c vcan0`` as a separate process, real
+  time. (Both socketcan rigs skip with the reason where AF_CAN or vcan0 is missing.)
+
+Every motion check is judged on the emulator's own clock: its servo-frame counter, one
+frame per 10 ms status cycle, carried in each state. A window starts when the emulator's
+0x407 first echoes the command (the emulator's record of having applied it). So a real-time
+rig on a slow machine (the QEMU guest of tools/vcan_guest.py runs 10-40x slower than this
+host) is judged on the same simulated seconds as a lockstep one; only the commands' cadence
+is wall time there, as on a robot.
+
+The checks on speeds (the commanded 0.5 m/s reached; the watchdog not tripping within
+0.2 s) also need the emulator to have read each command in time: a real-time emulator that
+is starved of CPU reads its bus late, in one long step, and its 0.4 s watchdog then trips on
+commands that were waiting for it. So real-time rigs measure, from the frames' receive
+timestamps, how far the emulator fell behind real time during the window (and how long the
+test itself went without sending); within 0.25 s, every check applies. Beyond that only the
+checks that hold for a late emulator apply (it moves the right way; it stops and stays
+stopped), and the test says so with a warning. Lockstep rigs always meet every check.
 """
 
 from __future__ import annotations
@@ -17,16 +36,100 @@ import select
 import subprocess
 import sys
 import time
+import warnings
+from collections.abc import Callable
 
 import can
 import pytest
 
+from rmp_can import codec, ids
 from rmp_can.clock import FakeClock, MonotonicClock
-from rmp_can.driver import RMPDriver
+from rmp_can.driver import RMPDriver, RMPState
 from rmp_can.link import make_link_pair
+from rmp_can.tap import TapBus
 from virtual_rmp.node import VirtualRMP
 
 _channels = itertools.count()
+CYCLE_S = 0.01           # one emulator status cycle = one servo frame
+#: Real-time rigs drain at most about one cycle (9-10 frames) per poll, so the states a test
+#: sees step cycle by cycle even when the driver runs behind the emulator.
+REALTIME_FRAMES_PER_POLL = 10
+#: Liveness guard for real-time rigs (wall clock): no new cycle for this long is a hang.
+STALL_S = 60.0
+#: A real-time emulator that stays within this of real time, fed at least this often, reads
+#: every command well inside its 0.4 s watchdog.
+KEPT_TIME_S = 0.25
+
+
+class CountedBus(can.BusABC):
+    """A bus that receives, without blocking, only after the kernel has delivered every
+    frame its peer sent (the peer's send count), waiting up to ``timeout_s`` for each:
+    lockstep over a real transport whose delivery is asynchronous."""
+
+    def __init__(self, bus: can.BusABC, timeout_s: float = 10.0) -> None:
+        self.inner = bus
+        self.peer: CountedBus | None = None
+        self.sent = 0
+        self.received = 0
+        self.timeout_s = timeout_s
+        self.channel_info = f"counted({bus.channel_info})"
+        super().__init__(channel=bus.channel)
+
+    def _recv_internal(self, timeout: float | None) -> tuple[can.Message | None, bool]:
+        owed = self.peer is not None and self.received < self.peer.sent
+        msg = self.inner.recv(self.timeout_s if owed else 0.0)
+        if msg is None and owed:
+            raise can.CanOperationError(f"{self.peer.sent - self.received} frames sent on "
+                                        f"{self.inner.channel_info} were never delivered")
+        if msg is not None:
+            self.received += 1
+        return msg, False
+
+    def send(self, msg: can.Message, timeout: float | None = None) -> None:
+        self.inner.send(msg, timeout)
+        self.sent += 1
+
+    def shutdown(self) -> None:
+        if not self._is_shutdown:
+            super().shutdown()
+            self.inner.shutdown()
+
+
+def counted_pair(make: Callable[[], can.BusABC]) -> tuple[CountedBus, CountedBus]:
+    a, b = CountedBus(make()), CountedBus(make())
+    a.peer, b.peer = b, a
+    return a, b
+
+
+class Pacing:
+    """A tap listener: the receive time and servo-frame counter of every 0x402, and the
+    times the test sent, to tell how far a real-time emulator ran behind real time."""
+
+    def __init__(self) -> None:
+        self.frames: list[tuple[float, int]] = []     # (receive time s, servo frame)
+        self.sends: list[float] = []
+
+    def __call__(self, msg: can.Message) -> None:
+        if msg.is_rx and msg.arbitration_id == ids.WHEEL_SPEEDS and not msg.is_error_frame:
+            # (a fresh emulator per test: the 16-bit counter does not wrap in 10 minutes)
+            self.frames.append((msg.timestamp,
+                                codec.decode(ids.WHEEL_SPEEDS, bytes(msg.data)).servo_frames))
+        elif not msg.is_rx:
+            self.sends.append(msg.timestamp)
+
+    def lag_s(self, start: RMPState, end: RMPState) -> float:
+        """The longest the emulator or the test's sending ran behind real time from half a
+        second before ``start`` to ``end``: the spread of (receive time - emulator time)
+        over the 0x402 frames, and the longest gap between sends."""
+        lo, hi = start.servo_frames - 50, end.servo_frames
+        window = [(t, n) for t, n in self.frames if lo <= n <= hi]
+        if len(window) < 2:
+            return float("inf")
+        d = [t - n * CYCLE_S for t, n in window]
+        t0, t1 = window[0][0], window[-1][0]
+        sends = [t for t in self.sends if t0 <= t <= t1]
+        gaps = [b - a for a, b in zip(sends, sends[1:])] or [0.0]
+        return max(max(d) - min(d), max(gaps))
 
 
 class LockstepRig:
@@ -60,10 +163,12 @@ class ProcessRig:
         self.proc = subprocess.Popen([sys.executable, "-m", "virtual_rmp.cli", *args],
                                      stdin=subprocess.PIPE, stdout=subprocess.PIPE,
                                      stderr=subprocess.PIPE, text=True)
-        line = self._ready_line(timeout_s=30.0)
+        line = self._ready_line(timeout_s=120.0)
         self.ready = line
-        self.bus = make_bus(line)
-        self.driver = RMPDriver(self.bus, clock=MonotonicClock(), owns_bus=True)
+        self.pacing = Pacing()
+        self.bus = TapBus(make_bus(line), [self.pacing], owns_bus=True)
+        self.driver = RMPDriver(self.bus, clock=MonotonicClock(), owns_bus=True,
+                                max_frames_per_poll=REALTIME_FRAMES_PER_POLL)
 
     def _ready_line(self, timeout_s: float) -> str:
         deadline = time.monotonic() + timeout_s
@@ -91,7 +196,7 @@ class ProcessRig:
             if self.proc.poll() is None:
                 self.proc.terminate()       # SIGTERM: the emulator stops cleanly
                 try:
-                    assert self.proc.wait(10) == 0
+                    assert self.proc.wait(30) == 0
                 finally:
                     if self.proc.poll() is None:
                         self.proc.kill()
@@ -100,7 +205,8 @@ class ProcessRig:
 
 
 @pytest.fixture(params=["link", "virtual", "pty",
-                        pytest.param("socketcan", marks=pytest.mark.socketcan)])
+                        pytest.param("socketcan", marks=pytest.mark.socketcan),
+                        pytest.param("socketcan-process", marks=pytest.mark.socketcan)])
 def rig(request, tmp_path):
     kind = request.param
     if kind == "link":
@@ -114,29 +220,94 @@ def rig(request, tmp_path):
         link = str(tmp_path / "rmp")
         r = ProcessRig(["--pty-link", link],
                        lambda line: can.Bus(interface="rmp_usb", channel=link))
+    elif kind == "socketcan":
+        chan = request.getfixturevalue("vcan0")  # skips with the reason where it is missing
+        r = LockstepRig(*counted_pair(lambda: can.Bus(interface="socketcan", channel=chan)))
     else:
-        request.getfixturevalue("vcan0")  # skips with the reason where SocketCAN is missing
-        r = ProcessRig(["--interface", "socketcan", "--channel", "vcan0"],
-                       lambda line: can.Bus(interface="socketcan", channel="vcan0"))
+        chan = request.getfixturevalue("vcan0")
+        r = ProcessRig(["--interface", "socketcan", "--channel", chan],
+                       lambda line: can.Bus(interface="socketcan", channel=chan))
     yield r
     r.close()
 
 
-def drive(rig, seconds: float, send=None, period_s: float = 0.05):
-    """Run ``seconds`` of (simulated or real) time, calling ``send()`` every ``period_s``
-    and polling every 10 ms; returns the last state."""
-    steps = int(round(seconds / 0.01))
-    every = max(1, int(round(period_s / 0.01)))
+def frames_since(state: RMPState, start: RMPState) -> int:
+    """Emulator cycles (10 ms each) from ``start`` to ``state`` (16-bit counter)."""
+    return (state.servo_frames - start.servo_frames) & 0xFFFF
+
+
+def run_until(rig, done: Callable[[RMPState], bool], send=None,
+              period_s: float = 0.05) -> RMPState:
+    """Poll until ``done(state)`` holds for a new cycle's state, calling ``send()`` every
+    ``period_s`` of the rig's time (simulated in lockstep; wall time in real-time rigs:
+    what feeds the emulator's watchdog on a robot too). Returns that state."""
+    every = max(1, int(round(period_s / CYCLE_S)))
     state = rig.driver.poll()
-    for i in range(steps):
-        if send is not None and i % every == 0:
+    if not rig.realtime:
+        i = 0
+        while state.servo_frames is None or not done(state):
+            if send is not None and i % every == 0:
+                send()
+            rig.advance(CYCLE_S)
+            state = rig.driver.poll()
+            i += 1
+        return state
+    last_send = -float("inf")
+    last_cycle, progress = state.cycles, time.monotonic()
+    while True:
+        now = time.monotonic()
+        if send is not None and now - last_send >= period_s:
             send()
-        rig.advance(0.01)
+            last_send = now
+        if state.cycles != last_cycle:
+            last_cycle, progress = state.cycles, now
+            if state.servo_frames is not None and done(state):
+                return state
+        else:
+            assert now - progress < STALL_S, "no new status cycle: the emulator stopped?"
+            rig.advance(0.005)
         state = rig.driver.poll()
-    return state
 
 
-def wait_for_cycles(rig, n: int, timeout_s: float = 20.0):
+def drive(rig, seconds: float, send=None, since: RMPState | None = None) -> RMPState:
+    """Run ``seconds`` of the emulator's time past ``since`` (default: the latest state),
+    sending as :func:`run_until`; returns the first state at or past the end."""
+    start = since if since is not None else wait_for_cycles(rig, 1)
+    n = int(round(seconds / CYCLE_S))
+    return run_until(rig, lambda s: frames_since(s, start) >= n, send)
+
+
+def command(rig, linear_mps: float, yaw_rate_radps: float, *, repeat: bool = True
+            ) -> tuple[Callable[[], object], RMPState]:
+    """Send a velocity command (every 50 ms while waiting, or once with ``repeat=False``);
+    returns ``(send, echoed)``: the sender and the first state whose 0x407 echoes it (the
+    emulator has applied the command by that cycle)."""
+    cmd = rig.driver.make_velocity_command(linear_mps, yaw_rate_radps)
+
+    def send() -> None:
+        rig.driver.send_command(cmd)
+
+    if not repeat:
+        send()
+    echoed = run_until(rig, lambda s: (s.echo_velocity_counts, s.echo_turn_counts)
+                       == (cmd.velocity_counts, cmd.turn_counts), send if repeat else None)
+    return send, echoed
+
+
+def kept_time(rig, start: RMPState, end: RMPState) -> bool:
+    """Whether every check applies to the window (see the module docstring); warns if not."""
+    if not rig.realtime:
+        return True
+    lag_s = rig.pacing.lag_s(start, end)
+    if lag_s <= KEPT_TIME_S:
+        return True
+    warnings.warn(f"the emulator or this test ran {lag_s:.2f} s behind real time (machine "
+                  "overloaded): the speed checks were not judged, the direction and stop "
+                  "checks were", stacklevel=2)
+    return False
+
+
+def wait_for_cycles(rig, n: int, timeout_s: float = 120.0):
     deadline = time.monotonic() + timeout_s
     state = rig.driver.poll()
     while state.cycles < n:
@@ -144,11 +315,6 @@ def wait_for_cycles(rig, n: int, timeout_s: float = 20.0):
         rig.advance(0.01)
         state = rig.driver.poll()
     return state
-
-
-def settle_s(rig, sim_s: float) -> float:
-    """Real-time rigs get extra time (start-up, scheduling)."""
-    return sim_s * (1.5 if rig.realtime else 1.0)
 
 
 def test_full_status_cycle_arrives(rig):
@@ -164,31 +330,51 @@ def test_full_status_cycle_arrives(rig):
 
 def test_velocity_command_moves_robot_and_stop_stops_it(rig):
     wait_for_cycles(rig, 2)
-    state = drive(rig, settle_s(rig, 4.0), lambda: rig.driver.send_velocity(0.5, 0.0))
-    assert state.linear_mps == pytest.approx(0.5, abs=0.05)
-    assert state.x_m > 0.8
-    assert abs(state.y_m) < 0.05
-    state = drive(rig, settle_s(rig, 3.0), rig.driver.stop)
+    send, echoed = command(rig, 0.5, 0.0)
+    state = drive(rig, 4.0, send, since=echoed)
+    later = drive(rig, 1.0, send, since=state)
+    assert later.x_m - echoed.x_m > 0.05 and abs(later.y_m) < 0.05
+    if kept_time(rig, echoed, later):
+        assert state.linear_mps == pytest.approx(0.5, abs=0.05)
+        assert state.x_m - echoed.x_m > 0.8
+        assert abs(state.y_m) < 0.05
+        # the odometry moved at the speed the wheels report, on the emulator's clock
+        elapsed_s = frames_since(later, state) * CYCLE_S
+        assert (later.x_m - state.x_m) / elapsed_s == pytest.approx(0.5, abs=0.05)
+    send, echoed = command(rig, 0.0, 0.0)
+    state = drive(rig, 3.0, send, since=echoed)
     assert abs(state.linear_mps) < 0.02
-    x = state.x_m
-    state = drive(rig, 1.0, rig.driver.stop)
-    assert state.x_m == pytest.approx(x, abs=0.02)
+    later = drive(rig, 1.0, send, since=state)
+    assert later.x_m == pytest.approx(state.x_m, abs=0.02)
 
 
 def test_yaw_rate_command_turns_left(rig):
     wait_for_cycles(rig, 2)
-    state = drive(rig, settle_s(rig, 3.0), lambda: rig.driver.send_velocity(0.0, 0.5))
-    assert state.yaw_rate_radps == pytest.approx(0.5, abs=0.05)
-    assert state.theta_rad > 0.8
+    send, echoed = command(rig, 0.0, 0.5)
+    state = drive(rig, 3.0, send, since=echoed)
+    assert state.theta_rad - echoed.theta_rad > 0.05
+    assert abs(state.x_m) < 0.05 and abs(state.y_m) < 0.05
+    if kept_time(rig, echoed, state):
+        assert state.yaw_rate_radps == pytest.approx(0.5, abs=0.05)
+        assert state.theta_rad - echoed.theta_rad > 0.8
 
 
 def test_watchdog_stops_robot_when_commands_cease(rig):
     wait_for_cycles(rig, 2)
-    state = drive(rig, settle_s(rig, 4.0), lambda: rig.driver.send_velocity(0.5, 0.0))
-    assert state.linear_mps == pytest.approx(0.5, abs=0.05)
-    # no commands: the emulator's 0.4 s watchdog ramps to zero
-    state = drive(rig, 0.2)
-    assert state.linear_mps > 0.3
-    state = drive(rig, settle_s(rig, 3.0))
+    send, echoed = command(rig, 0.5, 0.0)
+    state = drive(rig, 4.0, send, since=echoed)
+    strict = kept_time(rig, echoed, state)
+    if strict:
+        assert state.linear_mps == pytest.approx(0.5, abs=0.05)
+    # one last, distinguishable command (165 counts, not 166), sent once: its echo marks when
+    # the emulator took it, and the emulator's 0.4 s watchdog counts from then
+    _, last = command(rig, 0.497, 0.0, repeat=False)
+    assert last.echo_velocity_counts == 165
+    soon = drive(rig, 0.2, since=last)
+    if strict and kept_time(rig, last, soon):
+        assert soon.linear_mps > 0.3
+    state = drive(rig, 3.0, since=last)
     assert abs(state.linear_mps) < 0.02
-    assert state.echo_velocity_counts == 166      # 0x407 still echoes the last command
+    assert state.echo_velocity_counts == 165      # 0x407 still echoes the last command
+    later = drive(rig, 1.0, since=state)
+    assert later.x_m == pytest.approx(state.x_m, abs=0.02)
