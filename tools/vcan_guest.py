@@ -459,7 +459,14 @@ def _terminate(signum: int, frame: object) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    signal.signal(signal.SIGTERM, _terminate)
+    old = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        return _main(args)
+    finally:
+        signal.signal(signal.SIGTERM, old)
+
+
+def _main(args: argparse.Namespace) -> int:
     if not (args.timeout > 0 and args.cpus >= 1 and args.memory_mb >= 512):
         print("vcan_guest.py: --timeout must be > 0, --cpus >= 1, --memory-mb >= 512",
               file=sys.stderr)

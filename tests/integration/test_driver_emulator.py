@@ -110,11 +110,15 @@ class Pacing:
         self.sends: list[float] = []
 
     def __call__(self, msg: can.Message) -> None:
-        if msg.is_rx and msg.arbitration_id == ids.WHEEL_SPEEDS and not msg.is_error_frame:
+        # by id, not is_rx: SocketCAN marks every frame made on this host (all of vcan's)
+        # as not received; the emulator sends 0x402, the driver here only 0x413
+        if msg.is_error_frame:
+            return
+        if msg.arbitration_id == ids.WHEEL_SPEEDS:
             # (a fresh emulator per test: the 16-bit counter does not wrap in 10 minutes)
             self.frames.append((msg.timestamp,
                                 codec.decode(ids.WHEEL_SPEEDS, bytes(msg.data)).servo_frames))
-        elif not msg.is_rx:
+        elif msg.arbitration_id == ids.COMMAND:
             self.sends.append(msg.timestamp)
 
     def lag_s(self, start: RMPState, end: RMPState) -> float:

@@ -133,7 +133,7 @@ def test_aopi_run_over_vcan0_end_to_end(vcan0, robot, run_cli, demos, tmp_path):
     # the far side of the wire: what the loop recorded as commanded is what went out, and
     # the last command left the robot at rest
     sent = [codec.decode(ids.COMMAND, bytes(m.data)) for m in can.LogReader(str(wire))
-            if m.arbitration_id == ids.COMMAND and not m.is_rx]
+            if m.arbitration_id == ids.COMMAND]
     motion = [c for c in sent if c.config_id == 0]
     assert len(motion) >= run.n_points
     assert (motion[-1].velocity_counts, motion[-1].turn_counts) == (0, 0)
