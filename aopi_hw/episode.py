@@ -11,18 +11,29 @@ The learning target is, as in the paper:
 - for a policy execution: the action the policy chose, a_t = pi(z_t) (Fig. 2, line 06),
   which advice-operators later correct.
 
-A run ends as ``complete`` unless the source discarded it (``discarded``) or it was
-aborted (teacher abort, stop request, overrun, source error: ``aborted``).
+A run ends as ``complete`` unless the source discarded it (``discarded``), a latched safety
+stop ended it (``safety_stop``: E-stop, motors off, stale, stalled or implausible data), or
+it was aborted (teacher abort, stop request, overrun, source error, lost pad or bus:
+``aborted``).
+
+Success (the paper, section IV-C: "the learner executes until achieving goal state", and
+then e_xy < 1 m, e_theta < pi/2) is judged strictly: :attr:`EpisodeResult.success` needs
+the run to have *ended at rest by its source* (``stopped`` or ``goal_reached``) inside the
+bounds; a run still moving at the time limit fails wherever it happens to be.
+:attr:`EpisodeResult.end_pose_success` is the lenient end-pose-only rule, reported beside it.
 """
 
 from __future__ import annotations
 
 import logging
 import math
+import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from aopi_hw.ending import EndReason, RunEnd
 from aopi_hw.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
 from aopi_hw.observation import pose_errors
 from aopi_hw.safety import SafetyLimits
@@ -42,6 +53,7 @@ class EpisodeResult:
     final_pose: tuple[float, float, float]      # ground truth in simulation, else odometry
     odometry_pose: tuple[float, float, float]
     source: str
+    points_stored: int | None = None            # points the dataset holds for the run
 
     @property
     def position_error_m(self) -> float:
@@ -52,29 +64,53 @@ class EpisodeResult:
         return pose_errors(self.result.goal, self.final_pose)[1]
 
     @property
-    def success(self) -> bool:
+    def end(self) -> RunEnd:
+        return self.result.end
+
+    @property
+    def end_pose_success(self) -> bool:
+        """The lenient rule: the final pose is inside the bounds, however the run ended."""
         return (self.position_error_m < SUCCESS_POSITION_M
                 and self.heading_error_rad < SUCCESS_HEADING_RAD)
+
+    @property
+    def success(self) -> bool:
+        """The strict rule: ended at rest by its source, and the final pose inside the bounds."""
+        return self.result.end.at_rest and self.end_pose_success
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "run_id": self.run_id, "status": self.status, "source": self.source,
-            "reason": self.result.reason, "ticks": self.result.ticks,
+            "reason": self.result.reason, "end_reason": self.result.end.reason.value,
+            "end_detail": self.result.end.detail, "ticks": self.result.ticks,
             "duration_s": round(self.result.duration_s, 4),
             "goal": list(self.result.goal), "final_pose": list(self.final_pose),
             "odometry_pose": list(self.odometry_pose),
             "position_error_m": self.position_error_m, "heading_error_rad": self.heading_error_rad,
-            "success": self.success, "loop": self.result.health,
+            "success": self.success, "end_pose_success": self.end_pose_success,
+            "points_stored": self.points_stored,
+            "loop": self.result.health,
         }
 
 
-def _status_for(reason: str) -> str:
-    if reason == "source_done:discard":
-        return "discarded"
-    if reason.startswith(("stop_requested", "overrun", "source_done:abort",
-                          "source_done:source_error", "source_done:device_lost")):
-        return "aborted"
-    return "complete"
+#: Source-done details that abort a run (anything else the source ends is complete).
+_ABORTING_DETAILS = frozenset({"abort", "device_lost"})
+_ABORTING_REASONS = frozenset({EndReason.STOP_REQUESTED, EndReason.OVERRUN,
+                               EndReason.SOURCE_ERROR, EndReason.TRANSPORT_ERROR})
+
+
+_STORED_AS = {"safety_stop": "aborted"}
+
+
+def status_for(end: RunEnd) -> str:
+    """The dataset status of a run that ended so."""
+    if end.reason is EndReason.SAFETY_STOP:
+        return "safety_stop"
+    if end.reason is EndReason.SOURCE_DONE:
+        if end.detail == "discard":
+            return "discarded"
+        return "aborted" if end.detail in _ABORTING_DETAILS else "complete"
+    return "aborted" if end.reason in _ABORTING_REASONS else "complete"
 
 
 def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
@@ -83,23 +119,40 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
-                record_if: Callable[[TickRecord], bool] | None = None) -> EpisodeResult:
+                on_recorder: Callable[[Any], None] | None = None,
+                record_if: Callable[[TickRecord], bool] | None = None,
+                on_tick: Callable[[TickRecord], None] | None = None) -> EpisodeResult:
     """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given.
-    ``record_if``: store only the ticks it accepts (teleop: from the pad's start button)."""
+    ``record_if``: store only the ticks it accepts (teleop: from the pad's start button).
+    ``on_tick``: called with every tick after it was recorded (a live path, a plot)."""
     kind = getattr(source, "kind", "execution")
     state = session.driver.poll()
     start = (float(state.x_m), float(state.y_m), float(state.theta_rad))
     recorder = None
     if dataset is not None:
+        meta = dict(meta or {})
+        # where the raw frames of this run are, and the clock time its t_s = 0 is at, so an
+        # export can put the raw CAN log on the run's time line
+        meta.setdefault("clock_start_s", float(session.clock.now()))
+        meta.setdefault("wall_start_s", time.time())
+        if getattr(session, "can_log", None):
+            meta.setdefault("can_log", os.path.abspath(session.can_log))
+            # lockstep logs carry the emulator's time line; every other log the wall clock
+            meta.setdefault("can_log_timebase", "clock" if getattr(session, "lockstep", False)
+                            else "wall")
         recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
-                                     start, session.model, meta=meta or {})
+                                     start, session.model, meta=meta)
     demo = kind == "demonstration"
+    if recorder is not None and on_recorder is not None:
+        on_recorder(recorder)
 
-    def on_tick(rec: TickRecord) -> None:
+    def record(rec: TickRecord) -> None:
+        if on_tick is not None:
+            on_tick(rec)
         if recorder is None or (record_if is not None and not record_if(rec)):
             return
         action = rec.measured if demo else rec.source_action
-        extra = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
+        extra: dict[str, Any] = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
                  "safety": rec.safety_reason, "stale": rec.stale}
         if rec.extra:
             extra.update(rec.extra)
@@ -109,19 +162,27 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                         rec.measured, extra)
 
     loop = ControlLoop(session.driver, source, goal, clock=session.clock, period_s=period_s,
-                       limits=limits, termination=rules, on_tick=on_tick, on_status=on_status,
+                       limits=limits if limits is not None else getattr(session, "limits", None),
+                       termination=rules, on_tick=record, on_status=on_status,
                        track_m=session.track_m)
+    keys = getattr(session, "keys", None)
+    if keys is not None:  # the operator's stop key, read each tick
+        from aopi_hw.arming import KeyStop
+        loop.source = KeyStop(loop.source, keys, loop.request_stop)
     if on_loop is not None:
         on_loop(loop)
     status = "aborted"
     try:
         result = loop.run()
-        status = _status_for(result.reason)
+        status = status_for(result.end)
     finally:
         if recorder is not None:
-            recorder.finish(status)
+            # until the dataset schema has the safety_stop status (its next migration), a
+            # run ended by safety is stored as aborted: never as a normal complete execution
+            recorder.finish(_STORED_AS.get(status, status))
     odo = result.final_pose
     final = session.ground_truth() if session.ground_truth is not None else odo
     log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)
     return EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
-                         getattr(source, "name", "?"))
+                         getattr(source, "name", "?"),
+                         getattr(recorder, "n_points", None))
