@@ -385,11 +385,10 @@ def boot(cmd: Sequence[str], results: Path, timeout_s: float, echo) -> Outcome:
     """Run QEMU until it powers off or ``timeout_s`` passes (then kill it); stream the job's
     output to ``echo`` as it grows."""
     t0 = time.monotonic()
-    console = open(results.parent / CONSOLE_LOG, "wb")
     timed_out = False
     pos = 0
     job_log = results / JOB_LOG
-    with console, subprocess.Popen(list(cmd), stdin=subprocess.DEVNULL, stdout=console,
+    with open(results.parent / CONSOLE_LOG, "wb") as console, subprocess.Popen(list(cmd), stdin=subprocess.DEVNULL, stdout=console,
                                    stderr=subprocess.STDOUT) as proc:
         def stream(final: bool = False) -> None:
             nonlocal pos

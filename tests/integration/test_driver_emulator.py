@@ -132,7 +132,7 @@ class Pacing:
         d = [t - n * CYCLE_S for t, n in window]
         t0, t1 = window[0][0], window[-1][0]
         sends = [t for t in self.sends if t0 <= t <= t1]
-        gaps = [b - a for a, b in zip(sends, sends[1:])] or [0.0]
+        gaps = [b - a for a, b in itertools.pairwise(sends)] or [0.0]
         return max(max(d) - min(d), max(gaps))
 
 
@@ -245,7 +245,7 @@ def run_until(rig, done: Callable[[RMPState], bool], send=None,
     """Poll until ``done(state)`` holds for a new cycle's state, calling ``send()`` every
     ``period_s`` of the rig's time (simulated in lockstep; wall time in real-time rigs:
     what feeds the emulator's watchdog on a robot too). Returns that state."""
-    every = max(1, int(round(period_s / CYCLE_S)))
+    every = max(1, round(period_s / CYCLE_S))
     state = rig.driver.poll()
     if not rig.realtime:
         i = 0
@@ -277,7 +277,7 @@ def drive(rig, seconds: float, send=None, since: RMPState | None = None) -> RMPS
     """Run ``seconds`` of the emulator's time past ``since`` (default: the latest state),
     sending as :func:`run_until`; returns the first state at or past the end."""
     start = since if since is not None else wait_for_cycles(rig, 1)
-    n = int(round(seconds / CYCLE_S))
+    n = round(seconds / CYCLE_S)
     return run_until(rig, lambda s: frames_since(s, start) >= n, send)
 
 

@@ -88,7 +88,7 @@ def robot(vcan0) -> Iterator[Emulator]:
 
 def _run_cli(name: str, *args: str, timeout_s: float = CLI_TIMEOUT_S
              ) -> subprocess.CompletedProcess:
-    return subprocess.run([str(BIN / name), *args], capture_output=True, text=True,
+    return subprocess.run([str(BIN / name), *args], capture_output=True, text=True, check=False,
                           timeout=timeout_s, stdin=subprocess.DEVNULL,
                           env={**os.environ, "PYTHONUNBUFFERED": "1"})
 

@@ -8,7 +8,7 @@ from __future__ import annotations
 import json
 import re
 import threading
-import time
+from itertools import pairwise
 
 import can
 import pytest
@@ -53,10 +53,10 @@ def test_monitor_prints_one_line_per_cycle(vcan0, robot, run_cli):
     # every line is a newer cycle; a slow reader may print fewer than all of them, never one
     # twice, and the servo counter moves with the cycle count (one frame per cycle; a line's
     # fields are the newest of each frame, so the counter may be one into the next cycle)
-    assert all(b > a for a, b in zip(cycles, cycles[1:])), lines
+    assert all(b > a for a, b in pairwise(cycles)), lines
     assert all(abs((b - a) - (cb - ca)) <= 1
                for a, b, ca, cb in zip(frames, frames[1:], cycles, cycles[1:])), lines
-    assert all(b >= a for a, b in zip(times, times[1:])), lines
+    assert all(b >= a for a, b in pairwise(times)), lines
 
 
 def _send_commands(channel: str, stop: threading.Event, sent: list[bytes]) -> None:
@@ -92,7 +92,7 @@ def test_record_writes_a_log_python_can_reads_back(vcan0, robot, run_cli, tmp_pa
     # receive times rise per sender (two senders' frames may pass each other in the kernel)
     for sender in (STATUS_FROM_EMULATOR, {ids.COMMAND}):
         t = [m.timestamp for m in msgs if m.arbitration_id in sender]
-        assert all(b >= a for a, b in zip(t, t[1:]))
+        assert all(b >= a for a, b in pairwise(t))
     for m in msgs:  # every frame is one the protocol defines, with a valid payload
         codec.decode(m.arbitration_id, bytes(m.data))
     # the commands in the log are the ones sent, in order, none lost or duplicated
@@ -103,7 +103,7 @@ def test_record_writes_a_log_python_can_reads_back(vcan0, robot, run_cli, tmp_pa
     servo = [codec.decode(ids.WHEEL_SPEEDS, bytes(m.data)).servo_frames
              for m in msgs if m.arbitration_id == ids.WHEEL_SPEEDS]
     assert len(servo) > 50
-    assert all((b - a) & 0xFFFF == 1 for a, b in zip(servo, servo[1:]))
+    assert all((b - a) & 0xFFFF == 1 for a, b in pairwise(servo))
 
 
 @pytest.fixture(scope="module")
@@ -119,17 +119,18 @@ def demos(tmp_path_factory):
 def test_aopi_run_over_vcan0_end_to_end(vcan0, robot, run_cli, demos, tmp_path):
     wire = tmp_path / "run.log"
     goal = (1.0, -0.5, -0.3)
-    r = run_cli("aopi", "run", "-i", "socketcan", "-c", vcan0, "--goal",
+    r = run_cli("aopi", "run", "-i", "socketcan", "-c", vcan0, "--arm", "now", "--goal",
                 ",".join(map(str, goal)), "--dataset", str(demos), "--json",
                 "--can-log", str(wire))
-    assert r.returncode == 0, r.stderr
     out = json.loads(r.stdout)
+    assert r.returncode == (3 if out["end_reason"] == "safety_stop" else 0), r.stderr
     with Dataset.open(demos, create=False) as ds:
         run = ds.run(out["run_id"])
         points = ds.points(out["run_id"])
     assert run.kind == "execution" and run.teacher == "policy"
     assert run.n_points == out["ticks"] == out["loop"]["ticks"] > 0
-    assert run.status == out["status"]
+    # (a safety stop is stored as aborted until the dataset schema has its own status)
+    assert run.status == ("aborted" if out["status"] == "safety_stop" else out["status"])
     # the far side of the wire: what the loop recorded as commanded is what went out, and
     # the last command left the robot at rest
     sent = [codec.decode(ids.COMMAND, bytes(m.data)) for m in can.LogReader(str(wire))
@@ -145,13 +146,13 @@ def test_aopi_run_over_vcan0_end_to_end(vcan0, robot, run_cli, demos, tmp_path):
     if health["overruns"] == 0 and health["stale_ticks"] == 0:
         # the loop kept its 30 Hz deadlines (a host, a GitHub runner): the policy's run
         # reaches the goal and ends at rest, the strict rule
-        assert out["reason"] in ("stopped", "goal_reached") and out["status"] == "complete"
+        assert out["end_reason"] in ("stopped", "goal_reached") and out["status"] == "complete"
         assert out["success"] is True
         assert out["position_error_m"] < 1.0
     else:
         # it did not (the emulated guest of tools/vcan_guest.py needs ~1 ms per CAN frame, a
         # robot sends 1000 a second): a safety rule (overruns, or stale state) stopped the
         # robot, the run is stored as ended by it and counts as a failure
-        assert out["reason"].startswith(("overrun", "safety_stop")), out["reason"]
+        assert out["end_reason"] in ("overrun", "safety_stop"), out["reason"]
         assert out["status"] in ("aborted", "safety_stop")
         assert out["success"] is False

@@ -80,7 +80,7 @@ def run(world, mode, monkeypatch, *extra):
 
 def test_a_passing_job_prints_pytest_summary_and_exits_0(world, monkeypatch, capsys):
     assert run(world, "pass", monkeypatch) == 0
-    out, err = capsys.readouterr()
+    out, _ = capsys.readouterr()
     assert out.splitlines()[-1] == "2 passed in 3.1s"
     assert "tests/x.py::test_a PASSED" in out               # the job's output, streamed
     project, cache = world
