@@ -99,8 +99,6 @@ _ABORTING_REASONS = frozenset({EndReason.STOP_REQUESTED, EndReason.OVERRUN,
                                EndReason.SOURCE_ERROR, EndReason.TRANSPORT_ERROR})
 
 
-_STORED_AS = {"safety_stop": "aborted"}
-
 
 def status_for(end: RunEnd) -> str:
     """The dataset status of a run that ended so."""
@@ -172,17 +170,23 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
     if on_loop is not None:
         on_loop(loop)
     status = "aborted"
+    ep: EpisodeResult | None = None
     try:
         result = loop.run()
         status = status_for(result.end)
+        odo = result.final_pose
+        final = session.ground_truth() if session.ground_truth is not None else odo
+        ep = EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
+                           getattr(source, "name", "?"), getattr(recorder, "n_points", None))
     finally:
         if recorder is not None:
-            # until the dataset schema has the safety_stop status (its next migration), a
-            # run ended by safety is stored as aborted: never as a normal complete execution
-            recorder.finish(_STORED_AS.get(status, status))
-    odo = result.final_pose
-    final = session.ground_truth() if session.ground_truth is not None else odo
-    log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)
-    return EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
-                         getattr(source, "name", "?"),
-                         getattr(recorder, "n_points", None))
+            if ep is None:
+                recorder.finish(status)
+            else:
+                recorder.finish(status, end=result.end, final_pose=ep.final_pose,
+                                final_pose_source="odometry" if session.ground_truth is None
+                                else "ground_truth", position_error_m=ep.position_error_m,
+                                heading_error_rad=ep.heading_error_rad, success=ep.success,
+                                end_pose_success=ep.end_pose_success)
+    log.info("episode %s: %s, %s", ep.run_id if ep.run_id is not None else "-", status, result.reason)
+    return ep

@@ -11,13 +11,19 @@ from collections.abc import Iterator
 from typing import Any
 
 from aopi_hw.errors import AopiError, InvalidGoalError
-from aopi_hw.observation import parse_goal
+from aopi_hw.observation import check_workspace, parse_goal
+from rmp_can.cli.framework import int_range
+
+#: argparse type of ``--seed``: a whole number >= 0 (numpy's generators refuse negatives).
+seed_type = int_range(0, 2**63 - 1)
 
 
 def goal_type(text: str) -> tuple[float, float, float]:
-    """argparse type for ``X,Y,THETA`` (m, m, rad)."""
+    """argparse type for ``X,Y,THETA`` (m, m, rad): finite and within the workspace
+    (:func:`aopi_hw.observation.check_workspace`). A leading minus works in every form
+    (``--goal -1,0,0``; the CLI framework joins such values to their option)."""
     try:
-        g = parse_goal(text)
+        g = check_workspace(parse_goal(text))
     except InvalidGoalError as exc:
         raise argparse.ArgumentTypeError(str(exc)) from None
     return (g.x_m, g.y_m, g.theta_rad)
@@ -40,9 +46,12 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--rt", action="store_true",
                    help="real-time setup where permitted: SCHED_FIFO, mlockall, gc.freeze "
                         "(each logged as applied or refused, never fatal)")
-    g.add_argument("--rt-priority", type=int, default=50, metavar="P",
+    g.add_argument("--stale-after", type=_stale_window, default=None, metavar="S",
+                   help="on a robot: a required status message older than this stops it "
+                        "(default 0.1 s = 10 status cycles; at most 1 s)")
+    g.add_argument("--rt-priority", type=int_range(1, 99), default=50, metavar="P",
                    help="SCHED_FIFO priority with --rt (1-99, default 50)")
-    g.add_argument("--cpu", type=int, action="append", metavar="N",
+    g.add_argument("--cpu", type=int_range(0, 4095), action="append", metavar="N",
                    help="with --rt: pin the control process to CPU N (repeatable)")
     g.add_argument("--arm", choices=("key", "deadman", "now"), default=None,
                    help="on a robot nothing moves until armed: key = press Enter in this "
@@ -51,6 +60,15 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
                         "--sim is armed (now) by default")
     add_bus_arguments(p)
     add_limit_arguments(p)
+
+
+def _stale_window(text: str) -> float:
+    from rmp_can.cli.framework import positive_seconds
+    v = positive_seconds(text)
+    if v > 1.0:
+        raise argparse.ArgumentTypeError(f"{text!r}: a staleness window over 1 s is not safe "
+                                         "(the RMP's own watchdog is 0.4 s)")
+    return v
 
 
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
@@ -146,7 +164,8 @@ def session_factory(args: argparse.Namespace, base_seed: int) -> Any:
     keys = open_console(mode)
 
     def make_robot(i: int) -> Any:
-        s = open_robot(args, model=args.model, can_log=_log_name(args, i), limits=limits)
+        s = open_robot(args, model=args.model, can_log=_log_name(args, i), limits=limits,
+                       stale_after_s=getattr(args, "stale_after", None) or 0.1)
         try:
             s.keys = keys
             if i > 0 and mode != "key":
@@ -255,3 +274,30 @@ def open_dataset_read_only(path: str) -> Any:
 def emit_json(obj: Any) -> None:
     json.dump(obj, sys.stdout, indent=2)
     sys.stdout.write("\n")
+
+
+def dataset_argument(p: argparse.ArgumentParser) -> None:
+    """``--dataset FILE`` (default ``$AOPI_DATASET``)."""
+    import os
+    p.add_argument("--dataset", default=os.environ.get("AOPI_DATASET"),
+                   help="dataset file (default $AOPI_DATASET)")
+
+
+def dataset_path(args: argparse.Namespace) -> str:
+    if not args.dataset:
+        raise AopiError("no dataset: pass --dataset D.db or set AOPI_DATASET")
+    return str(args.dataset)
+
+
+def who_argument(p: argparse.ArgumentParser) -> None:
+    """``--by NAME``: who makes a change (default $AOPI_ADVISOR or the login name)."""
+    p.add_argument("--by", default=None, metavar="NAME",
+                   help="who makes the change (default $AOPI_ADVISOR or the login name)")
+
+
+def who(args: argparse.Namespace) -> str:
+    from aopi_hw.cli.advise import default_advisor
+    name = args.by if args.by is not None else default_advisor()
+    if not name.strip():
+        raise AopiError("--by needs a name")
+    return name

@@ -23,7 +23,7 @@ from typing import Any
 
 from aopi_hw.cli.common import (
     RUN_KEYS_HELP, OperatorQuit, add_policy_arguments, add_robot_arguments, apply_rt_options,
-    arm_session, emit_json, goal_type, session_factory, stop_on_signals,
+    arm_session, emit_json, goal_type, seed_type, session_factory, stop_on_signals,
 )
 from aopi_hw.ending import EndReason
 from aopi_hw.errors import AopiError
@@ -36,7 +36,7 @@ def add_parser(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--goal", type=goal_type, required=True, help="goal X,Y,THETA (m, m, rad)")
     p.add_argument("--dataset", required=True, help="dataset file with demonstrations")
-    p.add_argument("--seed", type=int, default=0, help="emulator seed (with --sim)")
+    p.add_argument("--seed", type=seed_type, default=0, help="emulator seed (with --sim)")
     p.add_argument("--no-store", action="store_true", help="do not store the execution")
     p.add_argument("--json", action="store_true", help="print the result as JSON")
     p.add_argument("--quiet", action="store_true", help="no live status line")
@@ -70,6 +70,11 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.sources import PolicySource
     from aopi_hw.teleop.status_line import StatusLine
 
+    from aopi_hw.teleop.cli_support import teleop_requested
+    if getattr(args, "arm", None) != "deadman" and (
+            teleop_requested(args) or args.pad_config or args.pad_preset):
+        raise AopiError("--joystick, --keyboard, --pad-config and --pad-preset arm the run by "
+                        "the pad's deadman: add --arm deadman")
     current: list[Any] = [None]
     sessions = session_factory(args, args.seed)     # checks the robot options first
     pad = None
@@ -80,7 +85,8 @@ def run(args: argparse.Namespace) -> int:
     apply_rt_options(args)
     episodes = []
     try:
-        with Dataset.open(args.dataset, create=False) as ds:
+        # read-only with --no-store; else the execution is written once the robot is open
+        with Dataset.open(args.dataset, mode="r" if args.no_store else "w") as ds:
             derived = derive_policy(ds, fallback=args.out_of_support)
             try:
                 session = sessions(0)
