@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 # what make installs: the robot stack plus every extra the demo, the tests and lint use
 EXTRAS := advise,experiment,export,test,lint
 
-.PHONY: demo test lint bench fuzz clean venv
+.PHONY: demo test test-vcan lint bench fuzz clean venv
 
 venv: $(STAMP)
 
@@ -24,6 +24,11 @@ demo: $(STAMP)
 
 test: $(STAMP)
 	$(PY) -m pytest -q
+
+# The socketcan-marked tests for real, in a QEMU guest with vcan0/vcan1 (no AF_CAN here);
+# the kernel, busybox and initramfs are cached in build/vcan-guest/. VCAN_ARGS: e.g. -- -x
+test-vcan: $(STAMP)
+	$(PY) tools/vcan_guest.py $(VCAN_ARGS)
 
 # layering contracts (import-linter), style (ruff) and types (mypy: strict for rmp_can)
 lint: $(STAMP)

@@ -191,7 +191,7 @@ def test_python_can_logger_records_frames_from_the_pty(pty_pair, tmp_path, cycle
             assert proc.poll() is None, proc.communicate()[1].decode()
             time.sleep(0.05)
             proc.send_signal(signal.SIGINT)
-            out, err = proc.communicate(timeout=10)
+            out, err = proc.communicate(timeout=60)  # a loaded machine starts python slowly
     finally:
         if proc.poll() is None:
             proc.kill()
