@@ -8,125 +8,239 @@ Strict by design: a payload that is not 8 bytes raises :class:`FrameLengthError`
 protocol does not define raises :class:`UnknownMessageError`, a command field outside its
 range raises :class:`CommandRangeError`, and an SI value that does not fit its wire field
 raises :class:`CodecError`. The hot path is one precompiled ``struct`` call per frame.
+
+Every decoder, packer and encoder here is generated from the layout table
+(:data:`rmp_can.messages.LAYOUTS`) when the module loads, as :mod:`dataclasses` generates
+``__init__``: straight-line code with one ``struct`` call, no per-field dispatch at run time
+(:func:`generated_source` shows it). :func:`cycle_packer` builds a whole status cycle in one
+``struct`` call, for emulators.
 """
 
 from __future__ import annotations
 
 import math
 import struct
+from collections.abc import Sequence
 from typing import Any, Callable
 
 from rmp_can import ids
 from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, UnknownMessageError
 from rmp_can.messages import (
-    CONFIG_COMMANDS, CONFIG_IDS, GAIN_SCHEDULES, GAIN_VALUES, MODE_VALUES, MODES, Attitude,
-    BodyDisplacement, Command, CommandEcho, CUStatus, Header, Message, MotorTorque, Power,
-    Shutdown, UIHeartbeat, WheelDisplacement, WheelSpeeds,
+    CONFIG_COMMANDS, CONFIG_IDS, LAYOUT_BY_CLASS, LAYOUT_BY_ID, LAYOUTS, Command, CommandEcho,
+    CUStatus, Field, Layout, Message, UIHeartbeat, WheelDisplacement,
 )
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile
 
 FRAME_LEN = 8
 
-_U4 = struct.Struct(">HHHH")
-_S4 = struct.Struct(">hhhh")
-_SSSU = struct.Struct(">hhhH")
-_I32X2 = struct.Struct(">HhHh")   # low word (unsigned), high word (signed), twice
-_SSUU = struct.Struct(">hhHH")
+# Fast packers: SI fields in message-field order -> payload, without building a message.
+# Each tries one unchecked struct call (struct itself refuses out-of-field integers; round()
+# refuses NaN/inf; an unknown enum name is a KeyError) and only on failure runs the checked
+# path, which raises the precise CodecError. So the accepted set and the bytes are exactly
+# those of the checked path.
+_PACK_ERRORS = (struct.error, ValueError, OverflowError, TypeError, KeyError)
 
 
-# --- decoders ------------------------------------------------------------------------------
+# --- the checked path (slow, precise errors) -------------------------------------------------
 
-def _d_header(data: bytes, p: ModelProfile, strict: bool) -> Header:
-    b, w1, w2, w3 = _U4.unpack(data)
-    return Header(b, (w1, w2, w3))
-
-
-def _d_attitude(data: bytes, p: ModelProfile, strict: bool) -> Attitude:
-    a, ar, r, rr = _S4.unpack(data)
-    k = p.angle_counts_per_rad
-    return Attitude(a / k, ar / k, r / k, rr / k)
-
-
-def _d_wheel_speeds(data: bytes, p: ModelProfile, strict: bool) -> WheelSpeeds:
-    lw, rw, yaw_cw, frames = _SSSU.unpack(data)
-    k = p.wheel_speed_counts_per_mps
-    return WheelSpeeds(lw / k, rw / k, -yaw_cw / p.angle_counts_per_rad, frames)
+def _q(value: float, scale: float, lo: int, hi: int, what: str) -> int:
+    """Quantise an SI value to counts, refusing non-finite or out-of-field values."""
+    if not math.isfinite(value):
+        raise CodecError(f"{what}: {value!r} is not a finite number")
+    counts = round(value * scale)
+    if not lo <= counts <= hi:
+        raise CodecError(f"{what}: {value!r} is {counts} counts, outside [{lo}, {hi}]")
+    return counts
 
 
-def _d_wheel_disp(data: bytes, p: ModelProfile, strict: bool) -> WheelDisplacement:
-    ll, lh, rl, rh = _I32X2.unpack(data)
-    k = p.displacement_counts_per_m
-    return WheelDisplacement(((lh << 16) | ll) / k, ((rh << 16) | rl) / k)
+def _int(v: Any, lo: int, hi: int, what: str) -> int:
+    if not isinstance(v, int) or not lo <= v <= hi:
+        kind = "unsigned 16-bit" if lo == 0 else "signed 16-bit"
+        raise CodecError(f"{what}: {v!r} is not an {kind} integer")
+    return v
 
 
-def _d_body_disp(data: bytes, p: ModelProfile, strict: bool) -> BodyDisplacement:
-    fl, fh, yl, yh = _I32X2.unpack(data)
-    return BodyDisplacement(((fh << 16) | fl) / p.displacement_counts_per_m,
-                            ((yh << 16) | yl) / p.yaw_counts_per_rad)
+def _u16(v: int, what: str) -> int:
+    return _int(v, 0, 0xFFFF, what)
 
 
-def _d_torque(data: bytes, p: ModelProfile, strict: bool) -> MotorTorque:
-    lt, rt, w2, w3 = _SSUU.unpack(data)
-    k = p.torque_counts_per_nm
-    return MotorTorque(lt / k, rt / k, (w2, w3))
+def _words(ws: tuple[int, ...], n: int, what: str) -> tuple[int, ...]:
+    if not isinstance(ws, (tuple, list)) or len(ws) != n:
+        raise CodecError(f"{what}: expected {n} words, got {ws!r}")
+    return tuple(_u16(w, what) for w in ws)
 
 
-def _d_power(data: bytes, p: ModelProfile, strict: bool) -> Power:
-    mode, gain, ui, base = _U4.unpack(data)
-    try:
-        mode_name = MODES[mode]
-    except KeyError:
-        raise CodecError(f"0x406: unknown operational mode {mode}") from None
-    try:
-        gain_name = GAIN_SCHEDULES[gain]
-    except KeyError:
-        raise CodecError(f"0x406: unknown gain schedule {gain}") from None
-    return Power(mode_name, gain_name, p.ui_battery_offset_v + p.ui_battery_v_per_count * ui,
-                 base * p.base_battery_v_per_count)
+def _checked_slots(f: Field, v: Any, p: ModelProfile, what: str) -> tuple[int, ...]:
+    """The wire slots of one field's value, or the CodecError that says why not."""
+    if f.kind == "words":
+        return _words(v, f.n, what)
+    if f.kind == "enum":
+        assert f.values is not None
+        for code, name in f.values.items():
+            if name == v:
+                return (code,)
+        raise CodecError(f"{what}: unknown {f.what} {v!r}; known: {', '.join(f.values.values())}")
+    if f.kind == "i32":
+        c = _q(v, getattr(p, f.scale), -(1 << 31), (1 << 31) - 1, what)   # type: ignore[arg-type]
+        u = c & 0xFFFFFFFF
+        return (u & 0xFFFF, u >> 16)
+    lo, hi = (-0x8000, 0x7FFF) if f.kind == "s16" else (0, 0xFFFF)
+    if f.scale is not None:
+        return (_q(v if f.sign == 1 else -v, getattr(p, f.scale), lo, hi, what),)
+    if f.per_count is not None:
+        off = getattr(p, f.offset) if f.offset else 0.0
+        return (_q(v - off if f.offset else v, 1.0 / getattr(p, f.per_count), lo, hi, what),)
+    return (_int(v, lo, hi, what),)
 
 
-def _d_echo(data: bytes, p: ModelProfile, strict: bool) -> CommandEcho:
-    v, t, w2, w3 = _SSUU.unpack(data)
-    return CommandEcho(v, t, (w2, w3))
+def _checked_pack(lay: Layout, p: ModelProfile, values: Sequence[Any]) -> bytes:
+    slots: list[int] = []
+    for f, v in zip(lay.fields, values):
+        slots += _checked_slots(f, v, p, f"{lay.name}.{f.name}" if f.kind == "words"
+                                else f.name)
+    return struct.pack(lay.struct_format, *slots)
 
 
-def _d_cu(data: bytes, p: ModelProfile, strict: bool) -> CUStatus:
-    return CUStatus(*_U4.unpack(data))
+# --- code generation from the layout table ---------------------------------------------------
+
+def _decode_exprs(lay: Layout) -> tuple[list[str], list[str], list[str]]:
+    """(slot variable names, checks to run, one expression per field) of a decoder."""
+    slots: list[str] = []
+    checks: list[str] = []
+    exprs: list[str] = []
+    for j, f in enumerate(lay.fields):
+        base = len(slots)
+        names = [f"s{base + i}" for i in range(f.slots)]
+        slots += names
+        s0 = names[0]
+        if f.kind == "words":
+            exprs.append("(" + ", ".join(names) + ",)")
+        elif f.kind == "enum":
+            checks.append(
+                f"try:\n        v{j} = _V{j}[{s0}]\n    except KeyError:\n"
+                f"        raise CodecError(f\"0x{lay.can_id:03X}: unknown {f.what} {{{s0}}}\") "
+                f"from None")
+            exprs.append(f"v{j}")
+        elif f.kind == "i32":
+            exprs.append(f"(({names[1]} << 16) | {s0}) / p.{f.scale}")
+        elif f.scale is not None:
+            exprs.append(f"{'-' if f.sign < 0 else ''}{s0} / p.{f.scale}")
+        elif f.per_count is not None:
+            exprs.append(f"p.{f.offset} + p.{f.per_count} * {s0}" if f.offset
+                         else f"{s0} * p.{f.per_count}")
+        else:
+            exprs.append(s0)
+    return slots, checks, exprs
 
 
-def _d_ui(data: bytes, p: ModelProfile, strict: bool) -> UIHeartbeat:
-    return UIHeartbeat(_U4.unpack(data))
+def _encode_exprs(lay: Layout, args: Sequence[str | list[str]],
+                  kp: Callable[[str, bool], str]) -> tuple[list[str], list[str]]:
+    """(statements, slot expressions) packing ``args`` (one per field) for ``lay``. A words
+    field's argument is a tuple variable, or a list of one variable per word;
+    ``kp(attr, inverse)`` is how a profile constant (or its inverse) is written."""
+    stmts: list[str] = []
+    out: list[str] = []
+    for j, (f, a) in enumerate(zip(lay.fields, args)):
+        if f.kind == "words":
+            if isinstance(a, list):
+                out += a
+            else:
+                ws = [f"{a}_{i}" for i in range(f.n)]
+                stmts.append(", ".join(ws) + f", = {a}")
+                out += ws
+            continue
+        assert isinstance(a, str)
+        if f.kind == "enum":
+            out.append(f"_E{lay.can_id}_{j}[{a}]")
+        elif f.kind == "i32":
+            c = f"{a}_c"
+            stmts.append(f"{c} = round({a} * {kp(f.scale, False)})")   # type: ignore[arg-type]
+            # the signed high word's struct range check is exactly the int32 range check
+            out += [f"{c} & 0xFFFF", f"{c} >> 16"]
+        elif f.scale is not None:
+            out.append(f"round({'-' if f.sign < 0 else ''}{a} * {kp(f.scale, False)})")
+        elif f.per_count is not None:
+            inv = kp(f.per_count, True)
+            out.append(f"round(({a} - {kp(f.offset, False)}) * {inv})" if f.offset
+                       else f"round({a} * {inv})")
+        else:
+            out.append(a)
+    return stmts, out
 
 
-def _d_shutdown(data: bytes, p: ModelProfile, strict: bool) -> Shutdown:
-    return Shutdown(_U4.unpack(data))
+def _layout_source(lay: Layout) -> str:
+    """Decoder ``_d<id>(data, p, strict)``, packer ``_p<id>(p, *fields)`` and encoder
+    ``_e<id>(msg, p)`` of one message."""
+    i = lay.can_id
+    names = [f.name for f in lay.fields]
+    slots, checks, exprs = _decode_exprs(lay)
+    post = "    if strict:\n        check_command(m, p)\n" if lay.cls is Command else ""
+    body = "".join(f"    {c}\n" for c in checks)
+    dec = (f"def _d{i}(data, p, strict):\n"
+           f"    {', '.join(slots)} = _S{i}.unpack(data)\n{body}"
+           f"    m = _C{i}({', '.join(exprs)})\n{post}    return m\n")
+    stmts, out = _encode_exprs(
+        lay, names, lambda attr, inv: f"(1.0 / p.{attr})" if inv else f"p.{attr}")
+    inner = "".join(f"        {s}\n" for s in stmts)
+    pack = (f"def _p{i}(p, {', '.join(names)}):\n    try:\n{inner}"
+            f"        return _S{i}.pack({', '.join(out)})\n"
+            f"    except _PACK_ERRORS:\n"
+            f"        return _checked_pack(_L{i}, p, ({', '.join(names)},))\n")
+    check = "    check_command(m, p)\n" if lay.cls is Command else ""
+    enc = (f"def _e{i}(m, p):\n{check}"
+           f"    return _p{i}(p, {', '.join('m.' + n for n in names)})\n")
+    return dec + "\n" + pack + "\n" + enc
 
 
-def _d_command(data: bytes, p: ModelProfile, strict: bool) -> Command:
-    v, t, cid, param = _SSUU.unpack(data)
-    cmd = Command(v, t, cid, param)
-    if strict:
-        check_command(cmd, p)
-    return cmd
+def _namespace() -> dict[str, Any]:
+    ns: dict[str, Any] = {"CodecError": CodecError, "_PACK_ERRORS": _PACK_ERRORS,
+                          "_checked_pack": _checked_pack}
+    for lay in LAYOUTS:
+        i = lay.can_id
+        ns[f"_S{i}"] = struct.Struct(lay.struct_format)
+        ns[f"_C{i}"] = lay.cls
+        ns[f"_L{i}"] = lay
+        for j, f in enumerate(lay.fields):
+            if f.kind == "enum":
+                assert f.values is not None
+                ns[f"_E{i}_{j}"] = {name: code for code, name in f.values.items()}
+    return ns
 
 
-_DECODERS: dict[int, Callable[[bytes, ModelProfile, bool], Message]] = {
-    ids.HEADER: _d_header,
-    ids.ATTITUDE: _d_attitude,
-    ids.WHEEL_SPEEDS: _d_wheel_speeds,
-    ids.WHEEL_DISPLACEMENT: _d_wheel_disp,
-    ids.BODY_DISPLACEMENT: _d_body_disp,
-    ids.MOTOR_TORQUE: _d_torque,
-    ids.POWER: _d_power,
-    ids.COMMAND_ECHO: _d_echo,
-    ids.CU_STATUS: _d_cu,
-    ids.UI_HEARTBEAT: _d_ui,
-    ids.SHUTDOWN: _d_shutdown,
-    ids.COMMAND: _d_command,
-}
+def _compile() -> tuple[dict[int, Any], dict[int, Any], dict[type, Any], str]:
+    decoders: dict[int, Any] = {}
+    packers: dict[int, Any] = {}
+    encoders: dict[type, Any] = {}
+    sources = []
+    for lay in LAYOUTS:
+        src = _layout_source(lay)
+        ns = _namespace()
+        for j, f in enumerate(lay.fields):
+            if f.kind == "enum":
+                ns[f"_V{j}"] = f.values      # the decoder's value table of field j
+        ns["check_command"] = lambda m, p: check_command(m, p)   # defined further down
+        exec(compile(src, f"<rmp_can.codec layout 0x{lay.can_id:03X}>", "exec"), ns)
+        i = lay.can_id
+        decoders[i], packers[i], encoders[lay.cls] = ns[f"_d{i}"], ns[f"_p{i}"], ns[f"_e{i}"]
+        sources.append(src)
+    return decoders, packers, encoders, "\n\n".join(sources)
+
+
+_DECODERS, _ALL_PACKERS, _ENCODERS, _SOURCE = _compile()
+#: Status packers by CAN id, each ``(profile, *fields in message order) -> payload``.
+_PACKERS: dict[int, Callable[..., bytes]] = {
+    i: fn for i, fn in _ALL_PACKERS.items() if LAYOUT_BY_ID[i].sender == "RMP"}
 
 KNOWN_IDS: frozenset[int] = frozenset(_DECODERS)
 
+
+def generated_source() -> str:
+    """The Python source of every generated decoder (``_d``), packer (``_p``) and encoder
+    (``_e``), for reading and debugging."""
+    return _SOURCE
+
+
+# --- decoding --------------------------------------------------------------------------------
 
 def decode(can_id: int, data: bytes | bytearray | memoryview,
            profile: ModelProfile = DEFAULT_PROFILE, *, strict: bool = True) -> Message:
@@ -143,7 +257,7 @@ def decode(can_id: int, data: bytes | bytearray | memoryview,
     if len(data) != FRAME_LEN:
         raise FrameLengthError(
             f"0x{can_id:03X}: payload is {len(data)} bytes, the RMP always sends {FRAME_LEN}")
-    return decoder(bytes(data), profile, strict)
+    return decoder(bytes(data), profile, strict)  # type: ignore[no-any-return]
 
 
 def decode_message(msg: Any, profile: ModelProfile = DEFAULT_PROFILE, *,
@@ -157,166 +271,7 @@ def decode_message(msg: Any, profile: ModelProfile = DEFAULT_PROFILE, *,
     return decode(msg.arbitration_id, msg.data, profile, strict=strict)
 
 
-# --- encoders ------------------------------------------------------------------------------
-
-def _q(value: float, scale: float, lo: int, hi: int, what: str) -> int:
-    """Quantise an SI value to counts, refusing non-finite or out-of-field values."""
-    if not math.isfinite(value):
-        raise CodecError(f"{what}: {value!r} is not a finite number")
-    counts = round(value * scale)
-    if not lo <= counts <= hi:
-        raise CodecError(f"{what}: {value!r} is {counts} counts, outside [{lo}, {hi}]")
-    return counts
-
-
-def _s16(v: float, k: float, what: str) -> int:
-    return _q(v, k, -0x8000, 0x7FFF, what)
-
-
-def _i32_words(v: float, k: float, what: str) -> tuple[int, int]:
-    c = _q(v, k, -(1 << 31), (1 << 31) - 1, what)
-    u = c & 0xFFFFFFFF
-    return u & 0xFFFF, u >> 16
-
-
-def _u16(v: int, what: str) -> int:
-    if not isinstance(v, int) or not 0 <= v <= 0xFFFF:
-        raise CodecError(f"{what}: {v!r} is not an unsigned 16-bit integer")
-    return v
-
-
-def _words(ws: tuple[int, ...], n: int, what: str) -> tuple[int, ...]:
-    if len(ws) != n:
-        raise CodecError(f"{what}: expected {n} words, got {len(ws)}")
-    return tuple(_u16(w, what) for w in ws)
-
-
-# Fast status packers: SI fields in message-field order -> payload, without building a message.
-# Each tries one unchecked struct call (struct itself refuses out-of-field integers; round()
-# refuses NaN/inf) and only on failure re-runs the checked path, which raises the precise
-# CodecError. So the accepted set and the bytes are exactly those of the checked encoders.
-
-_PACK_ERRORS = (struct.error, ValueError, OverflowError, TypeError)
-
-
-def _pack_attitude(p: ModelProfile, pitch_rad: float, pitch_rate_radps: float,
-                   roll_rad: float, roll_rate_radps: float) -> bytes:
-    k = p.angle_counts_per_rad
-    try:
-        return _S4.pack(round(pitch_rad * k), round(pitch_rate_radps * k), round(roll_rad * k),
-                        round(roll_rate_radps * k))
-    except _PACK_ERRORS:
-        return _S4.pack(_s16(pitch_rad, k, "pitch_rad"),
-                        _s16(pitch_rate_radps, k, "pitch_rate_radps"),
-                        _s16(roll_rad, k, "roll_rad"),
-                        _s16(roll_rate_radps, k, "roll_rate_radps"))
-
-
-def _pack_wheel_speeds(p: ModelProfile, left_wheel_mps: float, right_wheel_mps: float,
-                       yaw_rate_radps: float, servo_frames: int) -> bytes:
-    k = p.wheel_speed_counts_per_mps
-    try:
-        return _SSSU.pack(round(left_wheel_mps * k), round(right_wheel_mps * k),
-                          round(-yaw_rate_radps * p.angle_counts_per_rad), servo_frames)
-    except _PACK_ERRORS:
-        return _SSSU.pack(_s16(left_wheel_mps, k, "left_wheel_mps"),
-                          _s16(right_wheel_mps, k, "right_wheel_mps"),
-                          _s16(-yaw_rate_radps, p.angle_counts_per_rad, "yaw_rate_radps"),
-                          _u16(servo_frames, "servo_frames"))
-
-
-def _pack_wheel_disp(p: ModelProfile, left_wheel_m: float, right_wheel_m: float) -> bytes:
-    k = p.displacement_counts_per_m
-    try:
-        lc, rc = round(left_wheel_m * k), round(right_wheel_m * k)
-        # the signed high word's struct range check is exactly the int32 range check
-        return _I32X2.pack(lc & 0xFFFF, lc >> 16, rc & 0xFFFF, rc >> 16)
-    except _PACK_ERRORS:
-        return _U4.pack(*_i32_words(left_wheel_m, k, "left_wheel_m"),
-                        *_i32_words(right_wheel_m, k, "right_wheel_m"))
-
-
-def _pack_body_disp(p: ModelProfile, fore_aft_m: float, yaw_rad: float) -> bytes:
-    try:
-        fc = round(fore_aft_m * p.displacement_counts_per_m)
-        yc = round(yaw_rad * p.yaw_counts_per_rad)
-        return _I32X2.pack(fc & 0xFFFF, fc >> 16, yc & 0xFFFF, yc >> 16)
-    except _PACK_ERRORS:
-        return _U4.pack(*_i32_words(fore_aft_m, p.displacement_counts_per_m, "fore_aft_m"),
-                        *_i32_words(yaw_rad, p.yaw_counts_per_rad, "yaw_rad"))
-
-
-def _pack_torque(p: ModelProfile, left_torque_nm: float, right_torque_nm: float,
-                 words: tuple[int, int] = (0x0080, 0)) -> bytes:
-    k = p.torque_counts_per_nm
-    try:
-        w2, w3 = words
-        return _SSUU.pack(round(left_torque_nm * k), round(right_torque_nm * k), w2, w3)
-    except _PACK_ERRORS:
-        return _SSUU.pack(_s16(left_torque_nm, k, "left_torque_nm"),
-                          _s16(right_torque_nm, k, "right_torque_nm"),
-                          *_words(words, 2, "motor_torque.words"))
-
-
-def _pack_power(p: ModelProfile, mode: str, gain_schedule: str, ui_battery_v: float,
-                base_battery_v: float) -> bytes:
-    try:
-        m = MODE_VALUES[mode]
-        g = GAIN_VALUES[gain_schedule]
-    except KeyError as exc:
-        raise CodecError(f"power: unknown mode or gain schedule {exc.args[0]!r}") from None
-    ui_k, base_k = 1.0 / p.ui_battery_v_per_count, 1.0 / p.base_battery_v_per_count
-    try:
-        return _U4.pack(m, g, round((ui_battery_v - p.ui_battery_offset_v) * ui_k),
-                        round(base_battery_v * base_k))
-    except _PACK_ERRORS:
-        return _U4.pack(m, g, _q(ui_battery_v - p.ui_battery_offset_v, ui_k, 0, 0xFFFF,
-                                 "ui_battery_v"),
-                        _q(base_battery_v, base_k, 0, 0xFFFF, "base_battery_v"))
-
-
-def _pack_echo(p: ModelProfile, velocity_counts: int, turn_counts: int,
-               words: tuple[int, int] = (0, 0)) -> bytes:
-    _s16(velocity_counts, 1, "velocity_counts")
-    _s16(turn_counts, 1, "turn_counts")
-    return _SSUU.pack(velocity_counts, turn_counts, *_words(words, 2, "command_echo.words"))
-
-
-def _pack_header(p: ModelProfile, build_id: int, words: tuple[int, int, int] = (0, 0, 0)) -> bytes:
-    try:
-        w1, w2, w3 = words
-        return _U4.pack(build_id, w1, w2, w3)
-    except _PACK_ERRORS:
-        return _U4.pack(_u16(build_id, "build_id"), *_words(words, 3, "header.words"))
-
-
-def _pack_cu(p: ModelProfile, mode_word: int, status_word_1: int, status_word_2: int,
-             word3: int = 0) -> bytes:
-    try:
-        return _U4.pack(mode_word, status_word_1, status_word_2, word3)
-    except _PACK_ERRORS:
-        return _U4.pack(_u16(mode_word, "mode_word"), _u16(status_word_1, "status_word_1"),
-                        _u16(status_word_2, "status_word_2"), _u16(word3, "word3"))
-
-
-def _pack_ui(p: ModelProfile, words: tuple[int, int, int, int]) -> bytes:
-    return _U4.pack(*_words(words, 4, "ui_heartbeat.words"))
-
-
-#: Status packers by CAN id, each ``(profile, *fields in message order) -> payload``.
-_PACKERS: dict[int, Callable[..., bytes]] = {
-    ids.HEADER: _pack_header,
-    ids.ATTITUDE: _pack_attitude,
-    ids.WHEEL_SPEEDS: _pack_wheel_speeds,
-    ids.WHEEL_DISPLACEMENT: _pack_wheel_disp,
-    ids.BODY_DISPLACEMENT: _pack_body_disp,
-    ids.MOTOR_TORQUE: _pack_torque,
-    ids.POWER: _pack_power,
-    ids.COMMAND_ECHO: _pack_echo,
-    ids.CU_STATUS: _pack_cu,
-    ids.UI_HEARTBEAT: _pack_ui,
-}
-
+# --- encoding --------------------------------------------------------------------------------
 
 def packer(can_id: int) -> Callable[..., bytes]:
     """The fast encoder of one status message: ``packer(0x401)(profile, pitch_rad, ...)``
@@ -338,39 +293,82 @@ def encode_fields(can_id: int, fields: tuple[Any, ...],
 
 def encode(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> bytes:
     """Encode a message to its 8-byte payload (its ID is ``type(msg).CAN_ID``)."""
-    p = profile
-    t = type(msg)
-    if t is Attitude:
-        return _pack_attitude(p, msg.pitch_rad, msg.pitch_rate_radps, msg.roll_rad,
-                              msg.roll_rate_radps)
-    if t is WheelSpeeds:
-        return _pack_wheel_speeds(p, msg.left_wheel_mps, msg.right_wheel_mps,
-                                  msg.yaw_rate_radps, msg.servo_frames)
-    if t is WheelDisplacement:
-        return _pack_wheel_disp(p, msg.left_wheel_m, msg.right_wheel_m)
-    if t is BodyDisplacement:
-        return _pack_body_disp(p, msg.fore_aft_m, msg.yaw_rad)
-    if t is MotorTorque:
-        return _pack_torque(p, msg.left_torque_nm, msg.right_torque_nm, msg.words)
-    if t is Power:
-        return _pack_power(p, msg.mode, msg.gain_schedule, msg.ui_battery_v, msg.base_battery_v)
-    if t is CommandEcho:
-        return _pack_echo(p, msg.velocity_counts, msg.turn_counts, msg.words)
-    if t is Command:
-        check_command(msg, p)
-        return _SSUU.pack(msg.velocity_counts, msg.turn_counts, msg.config_id, msg.config_param)
-    if t is Header:
-        return _pack_header(p, msg.build_id, msg.words)
-    if t is CUStatus:
-        return _pack_cu(p, msg.mode_word, msg.status_word_1, msg.status_word_2, msg.word3)
-    if t in (UIHeartbeat, Shutdown):
-        return _U4.pack(*_words(msg.words, 4, f"{msg.NAME}.words"))
-    raise CodecError(f"cannot encode {msg!r}: not an RMP message")
+    enc = _ENCODERS.get(type(msg))
+    if enc is None:
+        raise CodecError(f"cannot encode {msg!r}: not an RMP message")
+    return enc(msg, profile)  # type: ignore[no-any-return]
 
 
 def encode_frame(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> tuple[int, bytes]:
     """``(can_id, payload)`` of a message."""
     return type(msg).CAN_ID, encode(msg, profile)
+
+
+_CYCLE_PACKERS: dict[tuple[tuple[int, ...], int], tuple[ModelProfile, Any]] = {}
+
+
+def cycle_packer(can_ids: Sequence[int], profile: ModelProfile = DEFAULT_PROFILE
+                 ) -> Callable[..., list[tuple[int, bytes]]]:
+    """A packer of several status messages at once, e.g. one status cycle:
+    ``cycle_packer(ids, profile)(*values)`` takes every message's fields in order (as
+    :func:`packer` does, but with each ``words`` tuple given as its separate words) and
+    returns ``[(can_id, payload), ...]`` in ``can_ids`` order, the payloads exactly those of
+    :func:`packer` (same checks, same errors). One ``struct`` call for the lot, with the
+    profile's constants bound in; cached per (ids, profile)."""
+    key = (tuple(can_ids), id(profile))
+    hit = _CYCLE_PACKERS.get(key)
+    if hit is not None and hit[0] is profile:
+        return hit[1]  # type: ignore[no-any-return]
+    lays = []
+    for i in key[0]:
+        if i not in _PACKERS:
+            raise UnknownMessageError(i if isinstance(i, int) else -1,
+                                      f"no status packer for id {i!r}")
+        lays.append(LAYOUT_BY_ID[i])
+    consts: dict[str, float] = {}
+
+    def kp(attr: str, inverse: bool) -> str:
+        name = f"{'kinv' if inverse else 'k'}_{attr}"
+        consts[name] = 1.0 / getattr(profile, attr) if inverse else getattr(profile, attr)
+        return name
+
+    args: list[str] = []
+    stmts: list[str] = []
+    slots: list[str] = []
+    calls: list[str] = []          # the per-message packer calls of the checked fallback
+    for m, lay in enumerate(lays):
+        fargs: list[str | list[str]] = []
+        call_args = []
+        for j, f in enumerate(lay.fields):
+            if f.kind == "words":
+                ws = [f"m{m}_{j}_{w}" for w in range(f.n)]
+                args += ws
+                fargs.append(ws)
+                call_args.append("(" + ", ".join(ws) + ",)")
+            else:
+                args.append(f"m{m}_{j}")
+                fargs.append(f"m{m}_{j}")
+                call_args.append(f"m{m}_{j}")
+        st, out = _encode_exprs(lay, fargs, kp)
+        stmts += st
+        slots += out
+        calls.append(f"(0x{lay.can_id:03X}, _p{lay.can_id}(_prof, {', '.join(call_args)}))")
+    fmt = ">" + "".join(lay.struct_format[1:] for lay in lays)
+    pieces = ", ".join(f"(0x{lay.can_id:03X}, b[{8 * m}:{8 * m + 8}])"
+                       for m, lay in enumerate(lays))
+    inner = "".join(f"        {s}\n" for s in stmts)
+    src = (f"def pack_cycle({', '.join(args)}):\n    try:\n{inner}"
+           f"        b = _S.pack({', '.join(slots)})\n"
+           f"    except _PACK_ERRORS:\n        return [{', '.join(calls)}]\n"
+           f"    return [{pieces}]\n")
+    ns: dict[str, Any] = {**_namespace(), **consts, "_S": struct.Struct(fmt), "_prof": profile}
+    for i, fn in _PACKERS.items():
+        ns[f"_p{i}"] = fn
+    exec(compile(src, "<rmp_can.codec cycle packer>", "exec"), ns)
+    fn = ns["pack_cycle"]
+    fn.source = src
+    _CYCLE_PACKERS[key] = (profile, fn)
+    return fn  # type: ignore[no-any-return]
 
 
 # --- commands ------------------------------------------------------------------------------

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 HEADER = 0x400            # status msg 1: build id, frame start
 ATTITUDE = 0x401          # pitch, pitch rate, roll, roll rate
 WHEEL_SPEEDS = 0x402      # left/right wheel velocity, yaw rate, servo frames
@@ -15,22 +17,6 @@ COMMAND = 0x413
 CU_STATUS = 0x680
 UI_HEARTBEAT = 0x688
 
-#: Message names as used in JSON output and the DBC (one table, used everywhere).
-NAMES: dict[int, str] = {
-    HEADER: "header",
-    ATTITUDE: "attitude",
-    WHEEL_SPEEDS: "wheel_speeds",
-    WHEEL_DISPLACEMENT: "wheel_displacement",
-    BODY_DISPLACEMENT: "body_displacement",
-    MOTOR_TORQUE: "motor_torque",
-    POWER: "power",
-    COMMAND_ECHO: "command_echo",
-    SHUTDOWN: "shutdown",
-    COMMAND: "command",
-    CU_STATUS: "cu_status",
-    UI_HEARTBEAT: "ui_heartbeat",
-}
-
 #: IDs the RMP sends every 10 ms, in the captured order (ACFR-LOG; 0x688 only on CAN).
 STATUS_CYCLE_ORDER: tuple[int, ...] = (
     HEADER, ATTITUDE, UI_HEARTBEAT, CU_STATUS, WHEEL_SPEEDS, WHEEL_DISPLACEMENT,
@@ -40,3 +26,11 @@ STATUS_CYCLE_ORDER: tuple[int, ...] = (
 STATUS_IDS: frozenset[int] = frozenset(range(HEADER, COMMAND_ECHO + 1))
 #: Host -> RMP messages.
 HOST_IDS: frozenset[int] = frozenset({SHUTDOWN, COMMAND})
+
+
+def __getattr__(name: str) -> Any:
+    # Message names live in the layout table (rmp_can.messages.NAMES); kept reachable here.
+    if name == "NAMES":
+        from rmp_can.messages import NAMES
+        return NAMES
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

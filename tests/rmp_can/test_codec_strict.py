@@ -9,12 +9,12 @@ from hypothesis import strategies as st
 
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, RMPError, UnknownMessageError
-from rmp_can.messages import Command, MESSAGE_TYPES, WheelSpeeds
+from rmp_can.messages import LAYOUT_BY_ID, Command, WheelSpeeds
 from rmp_can.units import PROFILES, get_profile
 
 payload = st.binary(min_size=8, max_size=8)
 profiles = st.sampled_from(sorted(PROFILES))
-FREE_IDS = [i for i in MESSAGE_TYPES if i not in (ids.POWER, ids.COMMAND)]
+FREE_IDS = [i for i in LAYOUT_BY_ID if i not in (ids.POWER, ids.COMMAND)]
 
 
 @given(st.sampled_from(FREE_IDS), payload, profiles)
