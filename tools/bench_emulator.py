@@ -1,24 +1,41 @@
 """Benchmark: lockstep speed of the emulator, in simulated seconds per wall second.
 
-Cases (each best of ``--repeat`` runs of ``--sim-s`` simulated seconds, balance mode,
-commanding 0.5 m/s and 0.2 rad/s at 20 Hz):
+Cases (balance mode, commanding 0.5 m/s and 0.2 rad/s at 20 Hz, ``--sim-s`` simulated
+seconds each; every case runs once per round, ``--repeat`` rounds interleaved so that a
+noisy moment hits all cases alike; the figure is the best round):
 
 - ``emulator_alone``: VirtualRMP on an ``rmp_can.link`` end whose peer is closed (every
-  status frame is still encoded by the codec and built as a ``can.Message``, then dropped);
-- ``driver_link``: RMPDriver + VirtualRMP over ``rmp_can.link`` (the lockstep pair);
-- ``driver_virtual``: the same over python-can's ``virtual`` interface (deep-copies frames).
+  status frame is still built and encoded by the codec and handed to the link, then
+  dropped);
+- ``driver_link``: RMPDriver + VirtualRMP over ``rmp_can.link`` (the lockstep pair; the
+  driver polls every 10 ms, i.e. once per status cycle, the hardest case for it);
+- ``driver_virtual``: the same over python-can's ``virtual`` interface (deep-copies frames);
+- ``execution``: a whole policy execution as the experiment runs it: ``aopi_hw``'s
+  lockstep session, the 30 Hz ControlLoop with its safety layer, an LWL policy of 3,000
+  points, and the dataset recorder writing every tick to SQLite (``run_episode``).
 
-    python tools/bench_emulator.py [--sim-s 20] [--repeat 3] [--out FILE]
+``reference`` is a fixed pure-Python workload (float arithmetic, tuple packing, dict and
+attribute access, ``struct`` packing: the mix of the hot paths above) timed in the same
+rounds; ``*_per_ref`` divide each speed by it, so a figure measured on a busy or slower
+machine can be compared with one measured on a quiet one. ``--breakdown`` adds where each
+simulated second of the ``execution`` case goes (ms of wall time per simulated second).
+
+    python tools/bench_emulator.py [--sim-s 20] [--repeat 5] [--breakdown] [--out FILE]
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import platform
+import statistics
+import struct
 import sys
+import tempfile
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
+from typing import Any
 
 import can
 
@@ -29,6 +46,36 @@ from virtual_rmp.node import VirtualRMP
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit  # noqa: E402  (tools/ is not a package)
+
+TARGET_PAIR_X = 300
+TARGET_EXECUTION_X = 200
+#: Iterations of the reference loop per measurement (~0.1 s on the workplace machine).
+REFERENCE_LOOPS = 200_000
+
+
+def reference_mloops_per_s(loops: int = REFERENCE_LOOPS) -> float:
+    """Millions of iterations per second of a fixed pure-Python loop (the yardstick)."""
+    pack = struct.Struct(">hhhH").pack
+    d = {0x401: 1.0, 0x402: 2.0}
+
+    class Box:
+        __slots__ = ("a", "b")
+
+        def __init__(self) -> None:
+            self.a = 0.25
+            self.b = 0.5
+
+    box = Box()
+    acc = 0.0
+    t0 = time.perf_counter()
+    for i in range(loops):
+        x = box.a * i + box.b
+        acc += x * 0.5 - d[0x401 + (i & 1)]
+        t = (i & 0x7FFF, -(i & 0x3FFF), i & 0xFF, i & 0xFFFF)
+        pack(*t)
+        box.a = 0.25 if acc > 0 else 0.125
+    wall = time.perf_counter() - t0
+    return loops / wall / 1e6
 
 
 def bench_emulator_alone(sim_s: float) -> float:
@@ -44,6 +91,7 @@ def bench_emulator_alone(sim_s: float) -> float:
             b._deliver(msg)                        # as if the host had sent it
         node.step(node.now_s + 0.01)
     wall = time.perf_counter() - t0
+    assert node.cycles == cycles
     node.close()
     b.shutdown()
     return sim_s / wall
@@ -70,7 +118,9 @@ def bench_pair(sim_s: float, transport: str) -> float:
         driver.poll()
     wall = time.perf_counter() - t0
     state = driver.poll()
-    assert state.cycles > 0.95 * cycles, "the driver did not see the emulator's cycles"
+    # nothing skipped: every cycle the emulator sent was assembled by the driver
+    assert state.cycles >= cycles - 1, f"the driver saw {state.cycles} of {cycles} cycles"
+    assert state.dropped_cycles == 0 and state.bad_frames == 0
     driver.close()
     node.close()
     d_bus.shutdown()
@@ -78,30 +128,130 @@ def bench_pair(sim_s: float, transport: str) -> float:
     return sim_s / wall
 
 
-def best(fn, repeat: int, *args) -> float:
-    return max(fn(*args) for _ in range(repeat))
+def make_policy(n: int = 3000, seed: int = 0) -> Any:
+    """An LWL policy of ``n`` points around the bench goal (as tools/bench_loop.py)."""
+    import numpy as np
+
+    from aopi_hw.observation import observe_batch, sample_goals
+    from aopi_hw.policy import LWLPolicy
+    rng = np.random.default_rng(seed)
+    goal = sample_goals(rng, 1)[0]
+    poses = np.column_stack([rng.uniform(-0.5, 4.5, n), rng.uniform(-4, 0.2, n),
+                             rng.uniform(-np.pi, np.pi, n)])
+    z = observe_batch(poses, goal)
+    a = np.column_stack([np.clip(0.3 * np.sqrt(z[:, 0]), 0, 0.5), np.clip(z[:, 1], -1, 1)])
+    return LWLPolicy(z, a, np.array([0.3, 4.0, 1.0]), fallback="kernel")
+
+
+class _Timer:
+    """Wall time spent inside wrapped callables, per bucket (perf_counter)."""
+
+    def __init__(self) -> None:
+        self.s: dict[str, float] = {}
+        self.calls: dict[str, int] = {}
+
+    def wrap(self, bucket: str, fn: Callable[..., Any]) -> Callable[..., Any]:
+        clock = time.perf_counter
+        self.s.setdefault(bucket, 0.0)
+        self.calls.setdefault(bucket, 0)
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            t = clock()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                self.s[bucket] += clock() - t
+                self.calls[bucket] += 1
+        return timed
+
+
+def bench_execution(sim_s: float, policy: Any, breakdown: bool = False
+                    ) -> tuple[float, dict[str, float] | None]:
+    """A policy execution through ``run_episode`` with recording; speed (x) and, with
+    ``breakdown``, ms of wall time per simulated second by part."""
+    from aopi_hw.dataset import Dataset
+    from aopi_hw.episode import run_episode
+    from aopi_hw.loop import TerminationRules
+    from aopi_hw.session import open_sim
+    from aopi_hw.sources import PolicySource
+
+    rules = TerminationRules(timeout_s=sim_s, start_grace_s=math.inf)
+    goal = (3.0, -2.0, -1.0)
+    timer = _Timer() if breakdown else None
+    with tempfile.TemporaryDirectory() as tmp, Dataset(os.path.join(tmp, "bench.db")) as ds:
+        with open_sim(seed=2) as sim:
+            source = PolicySource(policy)
+            on_loop = None
+            if timer is not None:
+                node, fw, port, drv = sim.node, sim.node.firmware, sim.node.port, sim.driver
+                node.step = timer.wrap("emulator", node.step)
+                fw.status_frames = timer.wrap("encode", fw.status_frames)
+                for name in ("send_frames", "send_frame"):
+                    if hasattr(port, name):
+                        setattr(port, name, timer.wrap("link_send", getattr(port, name)))
+                drv.poll = timer.wrap("driver", drv.poll)
+                source.act = timer.wrap("policy", source.act)
+
+                def on_loop(loop: Any) -> None:
+                    loop.on_tick = timer.wrap("recording", loop.on_tick)
+            t0 = time.perf_counter()
+            ep = run_episode(sim, source, goal, dataset=ds, rules=rules, on_loop=on_loop)
+            wall = time.perf_counter() - t0
+    sim_done = ep.result.duration_s
+    if timer is None:
+        return sim_done / wall, None
+    s = timer.s
+    # nested buckets: encode and link_send run inside the emulator's step
+    parts = {"emulator_dynamics_firmware": s["emulator"] - s["encode"] - s["link_send"],
+             "status_encode": s["encode"], "link_send": s["link_send"],
+             "driver_poll": s["driver"], "policy_query": s["policy"],
+             "recording": s["recording"]}
+    parts["loop_tick_rest"] = wall - sum(parts.values())
+    ms = {k: round(1e3 * v / sim_done, 3) for k, v in parts.items()}
+    ms["total"] = round(1e3 * wall / sim_done, 3)
+    return sim_done / wall, ms
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-s", type=float, default=20.0, help="simulated seconds per run")
-    ap.add_argument("--repeat", type=int, default=3)
+    ap.add_argument("--repeat", type=int, default=5, help="interleaved rounds")
+    ap.add_argument("--breakdown", action="store_true",
+                    help="also time the parts of the execution case (a separate run)")
     ap.add_argument("--out", help="write the JSON here too")
     args = ap.parse_args(argv)
-    result = {
+    policy = make_policy()
+    cases: dict[str, Callable[[], float]] = {
+        "reference": reference_mloops_per_s,
+        "emulator_alone": lambda: bench_emulator_alone(args.sim_s),
+        "driver_link": lambda: bench_pair(args.sim_s, "link"),
+        "driver_virtual": lambda: bench_pair(args.sim_s, "virtual"),
+        "execution": lambda: bench_execution(args.sim_s, policy)[0],
+    }
+    rounds: dict[str, list[float]] = {k: [] for k in cases}
+    for _ in range(max(1, args.repeat)):
+        for name, fn in cases.items():
+            rounds[name].append(fn())
+    ref = max(rounds["reference"])
+    result: dict[str, Any] = {
         "benchmark": "virtual_rmp lockstep speed (simulated s per wall s)",
         "sim_s": args.sim_s, "repeat": args.repeat,
         "python": sys.version.split()[0], "machine": platform.machine(),
-        "python_can": can.__version__,
-        "emulator_alone_x": round(best(bench_emulator_alone, args.repeat, args.sim_s), 1),
+        "python_can": can.__version__, "load_avg_1min": round(os.getloadavg()[0], 2),
+        "reference_mloops_per_s": round(ref, 3),
     }
-    try:
-        result["driver_link_x"] = round(best(bench_pair, args.repeat, args.sim_s, "link"), 1)
-        result["driver_virtual_x"] = round(best(bench_pair, args.repeat, args.sim_s,
-                                                "virtual"), 1)
-    except ImportError as exc:                   # the driver is a separate piece of work
-        result["driver_error"] = str(exc)
-    result["target_pair_x"] = 300
+    for name in ("emulator_alone", "driver_link", "driver_virtual", "execution"):
+        xs = rounds[name]
+        result[f"{name}_x"] = round(max(xs), 1)
+        result[f"{name}_x_median"] = round(statistics.median(xs), 1)
+        # per round, speed / reference of the same round; the median of those
+        result[f"{name}_per_ref"] = round(statistics.median(
+            x / r for x, r in zip(xs, rounds["reference"])), 2)
+    result["target_pair_x"] = TARGET_PAIR_X
+    result["target_execution_x"] = TARGET_EXECUTION_X
+    if args.breakdown:
+        _, ms = bench_execution(args.sim_s, policy, breakdown=True)
+        result["execution_breakdown_ms_per_sim_s"] = ms
     emit(result, args.out)
     return 0
 

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError, ConfigurationError
-from rmp_can.messages import CONFIG_COMMANDS, MODES, Command
+from rmp_can.messages import CONFIG_COMMANDS, MODES, MOTOR_TORQUE_WORDS, Command
 from rmp_can.units import ModelProfile
 from virtual_rmp.dynamics import Dynamics
 from virtual_rmp.params import RMPParams
@@ -269,26 +269,9 @@ class Firmware:
     # --- status out --------------------------------------------------------------------------
 
     def _bind_packers(self) -> None:
-        pk = codec.packer
-        self._p_header = pk(ids.HEADER)
-        self._p_att = pk(ids.ATTITUDE)
-        self._p_ui = pk(ids.UI_HEARTBEAT)
-        self._p_cu = pk(ids.CU_STATUS)
-        self._p_ws = pk(ids.WHEEL_SPEEDS)
-        self._p_wd = pk(ids.WHEEL_DISPLACEMENT)
-        self._p_bd = pk(ids.BODY_DISPLACEMENT)
-        self._p_tq = pk(ids.MOTOR_TORQUE)
-        self._p_pw = pk(ids.POWER)
-        self._p_echo = pk(ids.COMMAND_ECHO)
-        self._cache: dict[int, tuple[tuple, bytes]] = {}
-
-    def _cached(self, can_id: int, fn, key: tuple) -> bytes:
-        hit = self._cache.get(can_id)
-        if hit is not None and hit[0] == key:
-            return hit[1]
-        data = fn(self.profile, *key)
-        self._cache[can_id] = (key, data)
-        return data
+        order = ids.STATUS_CYCLE_ORDER if self.ui_heartbeat else \
+            tuple(i for i in ids.STATUS_CYCLE_ORDER if i != ids.UI_HEARTBEAT)
+        self._pack_cycle = codec.cycle_packer(order, self.profile)
 
     def status_words(self) -> tuple[int, int, int]:
         """(0x680 mode word, status word 1, status word 2) for the current state."""
@@ -316,35 +299,26 @@ class Firmware:
         mode_word, sw1, sw2 = self.status_words()
         ui_v = self.ui_battery_v
         cmd = self.last_command
-        out = [
-            (ids.HEADER, self._p_header(prof, BUILD_ID, (HEADER_WORDS[0], HEADER_WORDS[1], hc))),
-            (ids.ATTITUDE, self._p_att(prof, _clip(d.th, 73.0), _clip(d.om, 73.0), 0.0, 0.0)),
-        ]
+        th, om = d.th, d.om
+        lw, rw, wz = d.left_wheel_mps, d.right_wheel_mps, d.wz
+        # clipped to what the int16 fields hold (73 rad, 98 m/s): a saturated reading
+        head = (BUILD_ID, HEADER_WORDS[0], HEADER_WORDS[1], hc,
+                73.0 if th > 73.0 else (-73.0 if th < -73.0 else th),
+                73.0 if om > 73.0 else (-73.0 if om < -73.0 else om), 0.0, 0.0)
         if self.ui_heartbeat:
-            ui_counts = round((ui_v - prof.ui_battery_offset_v) / prof.ui_battery_v_per_count)
-            out.append((ids.UI_HEARTBEAT, self._cached(ids.UI_HEARTBEAT, self._p_ui,
-                                                       ((0, 0, ui_counts, 0),))))
-        out.append((ids.CU_STATUS, self._cached(ids.CU_STATUS, self._p_cu,
-                                                (mode_word, sw1, sw2, 0))))
-        out.append((ids.WHEEL_SPEEDS, self._p_ws(prof, _clip(d.left_wheel_mps, 98.0),
-                                                 _clip(d.right_wheel_mps, 98.0),
-                                                 _clip(d.wz, 73.0), sf)))
-        out.append((ids.WHEEL_DISPLACEMENT, self._p_wd(prof, cl / kd, cr / kd)))
-        out.append((ids.BODY_DISPLACEMENT, self._p_bd(prof, cf / kd,
-                                                      cy / prof.yaw_counts_per_rad)))
-        out.append((ids.MOTOR_TORQUE, self._p_tq(prof, d.left_torque_nm, d.right_torque_nm,
-                                                 (0x0080, 0))))
-        out.append((ids.POWER, self._p_pw(prof, self.mode, self.settings.gain_schedule, ui_v,
-                                          self.base_battery_v)))
-        out.append((ids.COMMAND_ECHO, self._cached(ids.COMMAND_ECHO, self._p_echo,
-                                                   (cmd.velocity_counts, cmd.turn_counts,
-                                                    (0, 0)))))
-        return out
+            head += (0, 0, round((ui_v - prof.ui_battery_offset_v)
+                                 / prof.ui_battery_v_per_count), 0)
+        return self._pack_cycle(
+            *head, mode_word, sw1, sw2, 0,
+            98.0 if lw > 98.0 else (-98.0 if lw < -98.0 else lw),
+            98.0 if rw > 98.0 else (-98.0 if rw < -98.0 else rw),
+            73.0 if wz > 73.0 else (-73.0 if wz < -73.0 else wz), sf,
+            cl / kd, cr / kd, cf / kd, cy / prof.yaw_counts_per_rad,
+            d.left_torque_nm, d.right_torque_nm, *MOTOR_TORQUE_WORDS,
+            self.mode, self.settings.gain_schedule, ui_v, self.base_battery_v,
+            cmd.velocity_counts, cmd.turn_counts, 0, 0)
 
 
 #: 0x680 mode word low bits per mode (IRI: the "hardware" mode; capture 0x0005 = tractor).
 _HW_MODE = {"disabled": 0, "tractor": 1, "balance": 2, "power_down": 3}
 
-
-def _clip(v: float, lim: float) -> float:
-    return lim if v > lim else (-lim if v < -lim else v)

@@ -22,6 +22,7 @@ import can
 
 from rmp_can import ids
 from rmp_can.clock import Clock, MonotonicClock
+from rmp_can.link import LinkBus
 from rmp_can.units import ModelProfile, get_profile
 from virtual_rmp.dynamics import Dynamics, GroundTruth
 from virtual_rmp.faults import FaultConfig, FaultInjector
@@ -59,7 +60,9 @@ class Port(Protocol):
 class CanPort:
     """A python-can bus as a :class:`Port`. Frames are standard 11-bit, DLC 8; a corrupted
     frame has its last byte cut off, so the codec refuses it (a real CAN controller would
-    drop a frame whose CRC fails; a truncated one is what reaches a host to be counted)."""
+    drop a frame whose CRC fails; a truncated one is what reaches a host to be counted).
+    On an ``rmp_can.link`` end a status cycle goes over as one batch (no ``can.Message``
+    per frame; the link builds them for a receiver that asks)."""
 
     carries_ui_heartbeat = True
 
@@ -69,6 +72,7 @@ class CanPort:
         self._closed = False
         self._send = bus.send
         self._recv = bus.recv
+        self._batch = getattr(bus, "send_frames", None) if isinstance(bus, LinkBus) else None
         self.sent = 0
 
     def poll(self) -> list[tuple[int, bytes]]:
@@ -87,20 +91,26 @@ class CanPort:
     def send_frame(self, can_id: int, data: bytes, t_s: float, corrupt: bool = False) -> None:
         if corrupt:
             data = data[:7]
-        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
-        # is_error_frame, channel, dlc, data (keywords cost ~0.5 us more per frame)
         try:
-            self._send(can.Message(t_s, can_id, False, False, False, None, len(data), data))
+            if self._batch is not None:
+                self._batch(((can_id, data),), t_s)
+            else:
+                # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
+                # is_error_frame, channel, dlc, data (keywords cost ~0.5 us more per frame)
+                self._send(can.Message(t_s, can_id, False, False, False, None, len(data), data))
             self.sent += 1
         except can.CanError as exc:
             log.debug("send 0x%03X failed: %s", can_id, exc)
 
     def send_frames(self, frames: list[tuple[int, bytes]], t_s: float) -> None:
         """A whole clean status cycle (the hot path: one call, no per-frame method)."""
-        send, message = self._send, can.Message
         try:
-            for can_id, data in frames:
-                send(message(t_s, can_id, False, False, False, None, 8, data))
+            if self._batch is not None:
+                self._batch(frames, t_s)
+            else:
+                send, message = self._send, can.Message
+                for can_id, data in frames:
+                    send(message(t_s, can_id, False, False, False, None, 8, data))
         except can.CanError as exc:
             log.debug("status send failed: %s", exc)
         self.sent += len(frames)
