@@ -69,3 +69,34 @@ def test_packer_refuses_like_encode():
         codec.packer(ids.WHEEL_SPEEDS)(codec.DEFAULT_PROFILE, 200.0, 0.0, 0.0, 0)
     with pytest.raises(codec.UnknownMessageError):
         codec.packer(0x123)
+
+
+def test_link_batches_equal_per_message_sends():
+    """The link's batch path and a bus that gets one can.Message per frame (python-can's
+    virtual interface) carry the same frames in the same order; the link keeps the
+    emulator's send times (python-can's virtual bus stamps its own wall-clock time)."""
+    import can
+
+    from rmp_can.link import make_link_pair
+    from virtual_rmp.node import VirtualRMP
+
+    def run(near, far):
+        node = VirtualRMP(far, seed=3, faults=FaultConfig(drop_fraction=0.05))
+        cmd = codec.encode(codec.make_velocity_command(0.6, 0.3))
+        out = []
+        for i in range(150):
+            if i % 3 == 0:
+                near.send(can.Message(arbitration_id=ids.COMMAND, data=cmd, is_extended_id=False))
+            node.step(node.now_s + 0.01)
+            while (m := near.recv(0)) is not None:
+                out.append((m.arbitration_id, bytes(m.data), m.timestamp, m.is_extended_id))
+        near.shutdown()
+        far.shutdown()
+        return out
+
+    linked = run(*make_link_pair("cmp"))
+    virtual = run(can.Bus(interface="virtual", channel="cmp-v"),
+                  can.Bus(interface="virtual", channel="cmp-v"))
+    assert len(linked) > 1300
+    assert [f[:2] + f[3:] for f in linked] == [f[:2] + f[3:] for f in virtual]
+    assert all(abs(f[2] * 100 - round(f[2] * 100)) < 1e-6 for f in linked)   # 10 ms cycles
