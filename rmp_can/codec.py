@@ -23,10 +23,9 @@ import struct
 from collections.abc import Sequence
 from typing import Any, Callable
 
-from rmp_can import ids
 from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, UnknownMessageError
 from rmp_can.messages import (
-    CONFIG_COMMANDS, CONFIG_IDS, LAYOUT_BY_CLASS, LAYOUT_BY_ID, LAYOUTS, Command, CommandEcho,
+    CONFIG_COMMANDS, CONFIG_IDS, LAYOUT_BY_ID, LAYOUTS, BodyDisplacement, Command, CommandEcho,
     CUStatus, Field, Layout, Message, UIHeartbeat, WheelDisplacement,
 )
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile

@@ -85,7 +85,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             for i, d in fs:
                 by_id[i].decode(d)
 
-        # cantools is ~10x slower: a tenth of the frames keeps the run short, rates compare.
+        # cantools is slower per frame (speedup_per_frame says by how much): a tenth of the
+        # frames keeps the run short; the rates compare.
         sub = frames[: max(1000, len(frames) // 10)]
         result["cantools_version"] = cantools.__version__
         result["cantools_frames_per_s"] = best_rate(theirs, sub, args.repeat)

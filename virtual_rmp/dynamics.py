@@ -521,10 +521,6 @@ def _wrapf(c: float) -> float:
     return c
 
 
-def _wrap_round(c: float) -> int:
-    return ((round(c) + _I31) & 0xFFFFFFFF) - _I31
-
-
 def _ramp_to_zero(v: float, dv: float) -> float:
     if v > dv:
         return v - dv

@@ -215,8 +215,3 @@ class FaultInjector:
                 (out if f.t_s <= t_s + 1e-12 else keep).append(f)
             self._delayed = keep
         return out
-
-    @property
-    def next_due_s(self) -> float | None:
-        """When the earliest delayed frame is due (s), or None."""
-        return min(f.t_s for f in self._delayed) if self._delayed else None

@@ -76,7 +76,17 @@ class CanPort:
         self.sent = 0
 
     def poll(self) -> list[tuple[int, bytes]]:
+        host_ids = ids.HOST_IDS
         out = []
+        if self._batch is not None:           # a link end: take what waits in one call
+            for item in self.bus.drain():     # type: ignore[attr-defined]
+                if type(item) is tuple:
+                    if item[0] in host_ids:
+                        out.append((item[0], item[1]))
+                elif not (item.is_error_frame or item.is_remote_frame or item.is_extended_id) \
+                        and item.arbitration_id in host_ids:
+                    out.append((item.arbitration_id, bytes(item.data)))
+            return out
         recv = self._recv
         while True:
             msg = recv(0.0)
@@ -85,7 +95,7 @@ class CanPort:
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 continue
             can_id = msg.arbitration_id
-            if can_id in ids.HOST_IDS:
+            if can_id in host_ids:
                 out.append((can_id, bytes(msg.data)))
 
     def send_frame(self, can_id: int, data: bytes, t_s: float, corrupt: bool = False) -> None:

@@ -98,10 +98,6 @@ class RMPParams:
         """Body pitch inertia about the wheel axle (parallel-axis theorem)."""
         return self.body_pitch_inertia_kgm2 + self.total_mass_kg * self.com_height_m ** 2
 
-    def with_profile(self, profile: ModelProfile | str) -> "RMPParams":
-        """The same parameters with the track taken from a model profile."""
-        return replace(self, track_m=get_profile(profile).track_m)
-
 
 def params_for(profile: ModelProfile | str = "rmp200", **overrides: float) -> RMPParams:
     """Default parameters for a model (track from its profile), with field overrides.

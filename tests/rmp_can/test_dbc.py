@@ -1,4 +1,5 @@
-"""The hand-kept DBC agrees with rmp_can.codec on every message, over whole value ranges."""
+"""The DBC is what the layout table gives, and agrees with rmp_can.codec on every message,
+over whole value ranges."""
 
 import struct
 from importlib.resources import files
@@ -8,7 +9,8 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rmp_can import codec, ids
+from rmp_can import codec, dbcgen, ids
+from rmp_can.units import PROFILES, get_profile
 
 DBC = cantools.database.load_file(str(files("rmp_can") / "rmp200.dbc"), strict=True)
 payload = st.binary(min_size=8, max_size=8)
@@ -111,3 +113,39 @@ def test_cu_status_and_raw_messages(data):
     assert ours.words == (dbc["Word0"], dbc["Word1"], dbc["UIBatteryWord"], dbc["Word3"])
     ours, dbc = both(ids.SHUTDOWN, data)
     assert ours.words == (dbc["Word0"], dbc["Word1"], dbc["Word2"], dbc["Word3"])
+
+
+def test_checked_in_dbc_is_what_the_table_gives():
+    """Regenerating the DBC from rmp_can.messages.LAYOUTS changes nothing."""
+    assert (files("rmp_can") / "rmp200.dbc").read_text(encoding="utf-8") == dbcgen.render("rmp200")
+    assert dbcgen.main(["--check"]) == 0
+
+
+def test_dbcgen_check_refuses_a_stale_file_and_writes_nothing(tmp_path, capsys):
+    path = tmp_path / "rmp.dbc"
+    stale = dbcgen.render("rmp200").replace("PitchAngle", "Pitch")
+    path.write_text(stale, encoding="utf-8")
+    assert dbcgen.main(["--check", "--out", str(path)]) == 1
+    assert "python -m rmp_can.dbcgen" in capsys.readouterr().err
+    assert path.read_text(encoding="utf-8") == stale
+    assert dbcgen.main(["--out", str(path)]) == 0
+    assert dbcgen.main(["--check", "--out", str(path)]) == 0
+    assert dbcgen.main(["--model", "nope", "--out", str(path)]) == 2
+
+
+_DBS: dict = {}
+
+
+@pytest.mark.parametrize("model", sorted(PROFILES))
+@given(data=payload)
+def test_every_profile_dbc_decodes_as_the_codec(model, data):
+    p = get_profile(model)
+    db = _DBS.get(model) or _DBS.setdefault(
+        model, cantools.database.load_string(dbcgen.render(model), strict=True))
+    ours = codec.decode(ids.WHEEL_DISPLACEMENT, data, p)
+    theirs = db.get_message_by_frame_id(ids.WHEEL_DISPLACEMENT).decode(data, decode_choices=False)
+    assert ours.left_wheel_m == pytest.approx(theirs["LeftWheelLo"] + theirs["LeftWheelHi"],
+                                              rel=1e-12, abs=1e-9)
+    ours = codec.decode(ids.ATTITUDE, data, p)
+    theirs = db.get_message_by_frame_id(ids.ATTITUDE).decode(data, decode_choices=False)
+    assert ours.pitch_rad == pytest.approx(theirs["PitchAngle"], **close)
