@@ -14,7 +14,9 @@ from dataclasses import dataclass
 
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError, ConfigurationError
-from rmp_can.messages import CONFIG_COMMANDS, MODES, MOTOR_TORQUE_WORDS, Command
+from rmp_can.messages import (
+    CONFIG_COMMANDS, MODES, MOTOR_TORQUE_WORDS, Command, StatusWord1, StatusWord2, both_sides,
+)
 from rmp_can.units import ModelProfile
 from virtual_rmp.dynamics import Dynamics
 from virtual_rmp.params import RMPParams
@@ -46,13 +48,14 @@ DYNAMICS_FOR_MODE: dict[str, str] = {"disabled": "off", "tractor": "tractor",
 #: Modes in which the motors are powered (unless the E-stop is open).
 MOTOR_MODES = frozenset({"tractor", "balance"})
 
-#: 0x680 status word bits the emulator drives (reference section 4, ACFR-DEFS).
-SW1_MOTORS_ENABLED = 0x0080
-SW1_BALANCE_MODE = 0x0100
-SW1_EMPTY_BATTERY = 0x0400
-SW1_LOW_BATTERY = 0x4000
-SW2_ESTOP = 0x0202          # E-stop switch open, sides A and B
-SW2_LOW_BUS_VOLTAGE = 0x8080
+#: 0x680 status word bits the emulator drives (their one definition: rmp_can.messages;
+#: plain ints here because IntFlag arithmetic is slow for a 100 Hz status cycle)
+_SW1_MOTORS_ENABLED = int(StatusWord1.MOTORS_ENABLED)
+_SW1_BALANCE_MODE = int(StatusWord1.BALANCE_MODE)
+_SW1_EMPTY_BATTERY = int(StatusWord1.EMPTY_BATTERY_HAZARD)
+_SW1_LOW_BATTERY = int(StatusWord1.LOW_BATTERY_HAZARD)
+_SW2_ESTOP = both_sides(StatusWord2.ESTOP_OPEN)               # switch open, sides A and B
+_SW2_LOW_BUS_VOLTAGE = both_sides(StatusWord2.LOW_BUS_VOLTAGE)
 
 #: 0x400 contents: firmware build id of the capture and its undocumented slots, the last of
 #: which counts up by 2 per frame (ACFR-LOG).
@@ -276,15 +279,15 @@ class Firmware:
     def status_words(self) -> tuple[int, int, int]:
         """(0x680 mode word, status word 1, status word 2) for the current state."""
         p = self.params
-        sw1 = SW1_MOTORS_ENABLED if self.motors_enabled else 0
+        sw1 = _SW1_MOTORS_ENABLED if self.motors_enabled else 0
         if self.mode == "balance":
-            sw1 |= SW1_BALANCE_MODE
-        sw2 = SW2_ESTOP if self.estop else 0
+            sw1 |= _SW1_BALANCE_MODE
+        sw2 = _SW2_ESTOP if self.estop else 0
         if self.base_battery_v < p.battery_low_v:
-            sw1 |= SW1_LOW_BATTERY
-            sw2 |= SW2_LOW_BUS_VOLTAGE
+            sw1 |= _SW1_LOW_BATTERY
+            sw2 |= _SW2_LOW_BUS_VOLTAGE
         if self.base_battery_v <= p.battery_empty_v:
-            sw1 |= SW1_EMPTY_BATTERY
+            sw1 |= _SW1_EMPTY_BATTERY
         return 0x0004 | _HW_MODE[self.mode], sw1, sw2
 
     def status_frames(self) -> list[tuple[int, bytes]]:

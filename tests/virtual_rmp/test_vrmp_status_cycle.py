@@ -108,3 +108,15 @@ def test_usb_pty_sends_each_frame_twice_without_0x688():
         node.close()
     finally:
         port.close()
+
+
+def test_the_emulator_sets_the_same_bits(host_factory):
+    h = host_factory()
+    h.run(0.2, 0.0)
+    cu = h.latest[ids.CU_STATUS]
+    assert cu.motors_enabled and not cu.estop_open and "balance_mode" in cu.flags
+    h.node.update_faults({"estop": True})
+    h.run(0.1, 0.0)
+    cu = h.latest[ids.CU_STATUS]
+    assert cu.estop_open and not cu.motors_enabled
+    assert cu.status_word_2 & 0x0202 == 0x0202
