@@ -7,9 +7,14 @@ Examples::
     virtual-rmp --interface socketcan --channel vcan0    # any python-can bus
     virtual-rmp --pty-link /tmp/rmp --drop-fraction 0.2 --duration 30
 
+    virtual-rmp --pty-link /tmp/rmp --only-ids 0x402,0x407 --burst missing 5 10
+    virtual-rmp --pty-link /tmp/rmp --burst frozen_encoders 3 15 --burst estop 20 1
+
 Prints one line ``ready <what> <where>`` on stdout once serving. Fault changes while
-running: one JSON object per line on stdin, e.g. ``{"drop_fraction": 0.5}`` or
-``{"estop": true}``. Stops on SIGINT/SIGTERM, at ``--duration``, or on ``{"quit": true}``.
+running: one JSON object per line on stdin, e.g. ``{"drop_fraction": 0.5}``,
+``{"estop": true}``, ``{"estop_for_s": 1.0}`` (E-stop now, released after 1 s),
+``{"report_pitch_rad": 1.5}`` or ``{"missing_ids": ["0x401"], "missing_for_s": 3}``.
+Stops on SIGINT/SIGTERM, at ``--duration``, or on ``{"quit": true}``.
 """
 
 from __future__ import annotations
@@ -29,12 +34,19 @@ from typing import Any
 from rmp_can.cli.framework import positive_seconds
 from rmp_can.errors import RMPError
 from rmp_can.units import PROFILES
-from virtual_rmp.faults import FaultConfig, burst
+from virtual_rmp.faults import BURST_KINDS, FAULTABLE_IDS, FaultConfig, burst, parse_ids
 from virtual_rmp.node import CanPort, RealTimeRunner, VirtualRMP
 
 log = logging.getLogger("virtual_rmp.cli")
 
 
+
+
+def _ids_arg(text: str) -> list[int]:
+    try:
+        return parse_ids(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -69,18 +81,64 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--stuck-encoder", choices=("left", "right"))
     f.add_argument("--low-battery", action="store_true")
     f.add_argument("--estop", action="store_true")
+    f.add_argument("--motors-off", action="store_true",
+                   help="motors disabled without the E-stop")
+    f.add_argument("--frozen-encoders", action="store_true",
+                   help="integrators and wheel speeds frozen, servo-frame counter counting")
+    f.add_argument("--missing-ids", type=_ids_arg, metavar="IDS", default=None,
+                   help="status ids that stop arriving, e.g. 0x401,0x680")
+    f.add_argument("--only-ids", type=_ids_arg, metavar="IDS", default=None,
+                   help="the status ids that keep arriving (all others go missing)")
+    f.add_argument("--undecodable-ids", type=_ids_arg, metavar="IDS", default=[],
+                   help="status ids sent in a form the codec refuses, e.g. 0x406")
+    f.add_argument("--report-pitch-rad", type=float, metavar="RAD")
+    f.add_argument("--report-battery-v", type=float, metavar="V")
+    f.add_argument("--report-wheel-speed-mps", type=float, metavar="MPS")
+    f.add_argument("--integrator-jump-m", type=float, default=0.0, metavar="M",
+                   help="added to the reported wheel and fore/aft integrators")
+    f.add_argument("--burst", nargs=3, action="append", default=[],
+                   metavar=("KIND", "START_S", "DURATION_S"),
+                   help="a time window of a fault (" + ", ".join(BURST_KINDS) + "); a "
+                        "valued fault given with windows applies only inside them")
     return ap
 
 
+def _bursts(args: argparse.Namespace) -> dict[str, list[Any]]:
+    out: dict[str, list[Any]] = {}
+    for kind, start, duration in args.burst:
+        if kind not in BURST_KINDS:
+            raise ValueError(f"--burst: unknown fault {kind!r}; choose one of "
+                             + ", ".join(BURST_KINDS))
+        try:
+            window = burst(float(start), float(duration))
+        except ValueError as exc:
+            raise ValueError(f"--burst {kind}: {exc}") from None
+        out.setdefault(f"{kind}_bursts", []).append(window)
+    return out
+
+
 def faults_from_args(args: argparse.Namespace) -> FaultConfig:
+    if args.missing_ids is not None and args.only_ids is not None:
+        raise ValueError("give --missing-ids or --only-ids, not both")
+    missing = args.missing_ids or []
+    if args.only_ids is not None:
+        missing = sorted(FAULTABLE_IDS - set(args.only_ids))
+    bursts = _bursts(args)
+    bursts["drop_bursts"] = [burst(s, d) for s, d in args.drop_burst] + \
+        bursts.get("drop_bursts", [])
     return FaultConfig(drop_fraction=args.drop_fraction,
-                       drop_bursts=[burst(s, d) for s, d in args.drop_burst],
                        duplicate_fraction=args.duplicate_fraction,
                        reorder_fraction=args.reorder_fraction,
                        corrupt_fraction=args.corrupt_fraction, delay_s=args.delay_s,
                        silent=args.silent, bus_off=args.bus_off,
                        stuck_encoder=args.stuck_encoder, low_battery=args.low_battery,
-                       estop=args.estop)
+                       estop=args.estop, motors_off=args.motors_off,
+                       frozen_encoders=args.frozen_encoders, missing_ids=missing,
+                       undecodable_ids=args.undecodable_ids,
+                       report_pitch_rad=args.report_pitch_rad,
+                       report_battery_v=args.report_battery_v,
+                       report_wheel_speed_mps=args.report_wheel_speed_mps,
+                       integrator_jump_m=args.integrator_jump_m, **bursts)
 
 
 def open_port(args: argparse.Namespace) -> tuple[Any, str]:

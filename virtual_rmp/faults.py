@@ -16,10 +16,29 @@ which every frame is affected):
 - ``bus_off`` / ``bus_off_bursts``: error frames (python-can ``is_error_frame``) instead of
   status, one per cycle.
 
-State faults: ``stuck_encoder`` (``"left"`` / ``"right"``: that wheel's encoder and speed read
-zero), ``low_battery`` (the powerbase reads below the low threshold and the status words say
-so), ``estop`` (the E-stop is open: motors disabled bit cleared, word-2 E-stop bits set, the
-robot brakes to rest and ignores motion until released).
+State faults (each also settable for windows of time through ``<name>_bursts``; a valued
+setting with bursts applies only inside them):
+
+- ``stuck_encoder`` (``"left"`` / ``"right"``): that wheel's encoder and speed read zero;
+- ``frozen_encoders``: the integrators (0x403, 0x404) and wheel speeds (0x402) keep the
+  values they had when the fault began, while the servo-frame counter keeps counting and the
+  robot keeps moving (a dead encoder bus or a stuck firmware task);
+- ``missing_ids``: those status IDs stop arriving (any of 0x400-0x407, 0x680, 0x688);
+- ``undecodable_ids``: those IDs arrive in a form the codec refuses (CAN, socketcand: one
+  byte short; USB, whose packets always carry 8 bytes: 0x406 with an undefined mode, other
+  IDs with a failing checksum);
+- implausible readings: ``report_pitch_rad`` (e.g. 1.5: the base has fallen),
+  ``report_battery_v`` (0 or 900 V), ``report_wheel_speed_mps`` (both wheels, e.g. 98) replace
+  what 0x401 / 0x406 / 0x402 report, and ``integrator_jump_m`` is added to the reported wheel
+  and fore/aft integrators (setting it makes them jump); windows: ``implausible_bursts``;
+- ``low_battery``: the powerbase reads below the low threshold and the status words say so;
+- ``estop``: the E-stop is open (motors disabled bit cleared, word-2 E-stop bits set, the robot
+  brakes to rest and ignores motion until released); ``motors_off``: the motors are disabled
+  without the E-stop (bit cleared, no E-stop bits).
+
+Live changes (``VirtualRMP.update_faults``, the CLI's JSON lines) may also say
+``"<name>_for_s": d``: a window of ``d`` seconds of that fault starting now on the emulator's
+time line, e.g. ``{"estop_for_s": 1.0}`` (E-stop for 1 s, then released).
 """
 
 from __future__ import annotations
@@ -29,6 +48,8 @@ import math
 import random
 from dataclasses import dataclass, field, fields
 from typing import Any, NamedTuple
+
+from rmp_can import ids
 
 
 class Burst(NamedTuple):
@@ -59,9 +80,37 @@ def _any_active(bursts: list[Burst], t_s: float) -> bool:
 
 
 _FRACTIONS = ("drop_fraction", "duplicate_fraction", "reorder_fraction", "corrupt_fraction")
-_BURSTS = ("drop_bursts", "duplicate_bursts", "reorder_bursts", "corrupt_bursts",
-           "delay_bursts", "silent_bursts", "bus_off_bursts")
+#: faults that take time windows, by the name ``<kind>_bursts`` and ``<kind>_for_s`` use
+BURST_KINDS = ("drop", "duplicate", "reorder", "corrupt", "delay", "silent", "bus_off",
+               "frozen_encoders", "missing", "undecodable", "implausible", "estop", "motors_off")
+_BURSTS = tuple(f"{k}_bursts" for k in BURST_KINDS)
+#: the state faults the node re-judges every cycle while any of their windows exist
+STATE_BURSTS = ("frozen_encoders_bursts", "missing_bursts", "undecodable_bursts",
+                "implausible_bursts", "estop_bursts", "motors_off_bursts")
 _WHEELS = (None, "left", "right")
+#: status IDs a fault may withhold or damage (0x400-0x407, 0x680, 0x688)
+FAULTABLE_IDS = frozenset(ids.STATUS_CYCLE_ORDER)
+#: what the wire can carry for the implausible readings (int16 / uint16 fields, RMP 200)
+_REPORT_LIMITS = {"report_pitch_rad": (-73.0, 73.0), "report_battery_v": (0.0, 16383.0),
+                  "report_wheel_speed_mps": (-98.0, 98.0),
+                  "integrator_jump_m": (-60000.0, 60000.0)}
+
+
+def _status_id(v: Any) -> int:
+    """A status CAN id from an int or a text such as ``"0x401"``; ValueError otherwise."""
+    try:
+        i = int(v, 0) if isinstance(v, str) else v
+    except ValueError:
+        raise ValueError(f"{v!r} is not a CAN id") from None
+    if isinstance(i, bool) or not isinstance(i, int) or i not in FAULTABLE_IDS:
+        known = ", ".join(f"0x{x:03X}" for x in sorted(FAULTABLE_IDS))
+        raise ValueError(f"{v!r} is not a status id this fault applies to (one of {known})")
+    return i
+
+
+def parse_ids(text: str) -> list[int]:
+    """``"0x401,0x403"`` -> ``[0x401, 0x403]`` (status ids; ValueError for anything else)."""
+    return sorted({_status_id(t.strip()) for t in text.split(",") if t.strip()})
 
 
 @dataclass
@@ -87,11 +136,30 @@ class FaultConfig:
     bus_off: bool = False
     bus_off_bursts: list[Burst] = field(default_factory=list)
     stuck_encoder: str | None = None
+    frozen_encoders: bool = False
+    frozen_encoders_bursts: list[Burst] = field(default_factory=list)
+    missing_ids: list[int] = field(default_factory=list)
+    missing_bursts: list[Burst] = field(default_factory=list)
+    undecodable_ids: list[int] = field(default_factory=list)
+    undecodable_bursts: list[Burst] = field(default_factory=list)
+    report_pitch_rad: float | None = None
+    report_battery_v: float | None = None
+    report_wheel_speed_mps: float | None = None
+    integrator_jump_m: float = 0.0
+    implausible_bursts: list[Burst] = field(default_factory=list)
     low_battery: bool = False
     estop: bool = False
+    estop_bursts: list[Burst] = field(default_factory=list)
+    motors_off: bool = False
+    motors_off_bursts: list[Burst] = field(default_factory=list)
 
     def __post_init__(self) -> None:
         self.validate()
+
+    def __setattr__(self, name: str, value: Any) -> None:
+        # every change bumps a version, so the node re-reads the faults only when they change
+        object.__setattr__(self, name, value)
+        object.__setattr__(self, "version", getattr(self, "version", 0) + 1)
 
     def validate(self) -> None:
         """Raise ``ValueError`` for an out-of-range or malformed setting."""
@@ -109,11 +177,31 @@ class FaultConfig:
         if self.stuck_encoder not in _WHEELS:
             raise ValueError(f"stuck_encoder must be 'left', 'right' or None, "
                              f"got {self.stuck_encoder!r}")
+        for name in ("missing_ids", "undecodable_ids"):
+            v = getattr(self, name)
+            if isinstance(v, (str, int)):
+                v = [v]
+            setattr(self, name, sorted({_status_id(i) for i in v}))
+        for name, (lo, hi) in _REPORT_LIMITS.items():
+            v = getattr(self, name)
+            if v is None:
+                continue
+            if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                    or not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"{name} must be a number in [{lo:g}, {hi:g}] (what the "
+                                 f"wire can carry), got {v!r}")
+            setattr(self, name, float(v))
+        for name in ("silent", "bus_off", "frozen_encoders", "low_battery", "estop",
+                     "motors_off"):
+            if not isinstance(getattr(self, name), bool):
+                raise ValueError(f"{name} must be true or false, got {getattr(self, name)!r}")
 
     def update(self, changes: dict[str, Any]) -> None:
         """Apply a dict of changes (unknown keys raise ``KeyError``; bursts as ``[[s, d]]``)."""
         known = {f.name for f in fields(self)}
         bad = set(changes) - known
+        if "version" in changes:
+            bad.add("version")
         if bad:
             raise KeyError(f"unknown fault option(s) {sorted(bad)}; known: {sorted(known)}")
         old = {k: getattr(self, k) for k in changes}
@@ -132,6 +220,24 @@ class FaultConfig:
         if not isinstance(obj, dict):
             raise ValueError("a fault update must be a JSON object")
         self.update(obj)
+
+    def active(self, kind: str, t_s: float) -> bool:
+        """Whether the fault ``kind`` (one of :data:`BURST_KINDS` or a boolean state fault)
+        applies at ``t_s``: a boolean setting, or (for a valued setting) the setting with no
+        windows given, or inside one of its windows."""
+        bursts = getattr(self, f"{kind}_bursts", ())
+        in_burst = bool(bursts) and _any_active(bursts, t_s)
+        if kind in ("silent", "bus_off", "frozen_encoders", "estop", "motors_off"):
+            return bool(getattr(self, kind)) or in_burst
+        setting = {"missing": self.missing_ids, "undecodable": self.undecodable_ids,
+                   "implausible": self.has_implausible(), "delay": self.delay_s}.get(kind)
+        if setting is None:                            # drop, duplicate, reorder, corrupt
+            return in_burst
+        return bool(setting) and (not bursts or in_burst)
+
+    def has_implausible(self) -> bool:
+        return (self.report_pitch_rad is not None or self.report_battery_v is not None
+                or self.report_wheel_speed_mps is not None or bool(self.integrator_jump_m))
 
     def is_silent(self, t_s: float) -> bool:
         return self.silent or _any_active(self.silent_bursts, t_s)

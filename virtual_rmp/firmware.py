@@ -63,6 +63,8 @@ BUILD_ID = 0x07F0
 HEADER_WORDS = (0x0504, 0x0D35)
 HEADER_COUNTER_START = 0x0423
 
+_I31 = 1 << 31
+
 #: The command watchdog (FORUM, ACFR-DEFS RMP_COMMAND_TIMEOUT).
 COMMAND_TIMEOUT_S = 0.4
 #: How often the battery voltage reading is recomputed (s).
@@ -85,6 +87,28 @@ class FirmwareSettings:
     balance_lockout: bool = False
 
 
+@dataclass
+class SensorFaults:
+    """What the status frames report instead of the plant (the node sets these from its
+    :class:`~virtual_rmp.faults.FaultConfig` every cycle): ``frozen`` holds the integrators
+    and wheel speeds at their values when it was set; ``pitch_rad``, ``battery_v`` and
+    ``wheel_speed_mps`` replace the readings; ``integrator_jump_m`` is added to the wheel and
+    fore/aft integrators."""
+
+    frozen: bool = False
+    pitch_rad: float | None = None
+    battery_v: float | None = None
+    wheel_speed_mps: float | None = None
+    integrator_jump_m: float = 0.0
+    #: (left, right, fore_aft, yaw counts, left, right wheel m/s) when the freeze began
+    latch: tuple[int, int, int, int, float, float] | None = None
+
+    @property
+    def active(self) -> bool:
+        return (self.frozen or self.pitch_rad is not None or self.battery_v is not None
+                or self.wheel_speed_mps is not None or bool(self.integrator_jump_m))
+
+
 class Firmware:
     """Modes, command handling, watchdog, battery and status payloads of one emulated RMP."""
 
@@ -104,7 +128,9 @@ class Firmware:
         self.mode = mode
         # faults the node sets every cycle
         self.estop = False
+        self.motors_off = False
         self.low_battery_fault = False
+        self.sensor_faults = SensorFaults()
         # command state
         self.last_command: Command = Command(0, 0)
         self.last_command_s: float | None = None
@@ -154,7 +180,7 @@ class Firmware:
 
     @property
     def motors_enabled(self) -> bool:
-        return self.mode in MOTOR_MODES and not self.estop
+        return self.mode in MOTOR_MODES and not self.estop and not self.motors_off
 
     # --- frames in -------------------------------------------------------------------------
 
@@ -227,7 +253,7 @@ class Firmware:
                 log.info("command watchdog: no 0x413 for %.1f s, ramping to zero",
                          COMMAND_TIMEOUT_S)
             self.watchdog_tripped = True
-        key = (self.last_command, self.watchdog_tripped, self.estop, self.mode)
+        key = (self.last_command, self.watchdog_tripped, self.estop, self.motors_off, self.mode)
         if key == self._tick_key:       # nothing changed since the last tick: same targets
             return
         self._tick_key = key
@@ -304,6 +330,27 @@ class Firmware:
         cmd = self.last_command
         th, om = d.th, d.om
         lw, rw, wz = d.left_wheel_mps, d.right_wheel_mps, d.wz
+        base_v = self.base_battery_v
+        sens = self.sensor_faults
+        if sens.active:
+            if sens.frozen:
+                if sens.latch is None:
+                    sens.latch = (cl, cr, cf, cy, lw, rw)
+                cl, cr, cf, cy, lw, rw = sens.latch
+            else:
+                sens.latch = None
+            jump = sens.integrator_jump_m
+            if jump:
+                j = round(jump * kd)
+                cl, cr, cf = (((c + j + _I31) & 0xFFFFFFFF) - _I31 for c in (cl, cr, cf))
+            if sens.pitch_rad is not None:
+                th = sens.pitch_rad
+            if sens.wheel_speed_mps is not None:
+                lw = rw = sens.wheel_speed_mps
+            if sens.battery_v is not None:
+                base_v = sens.battery_v
+        elif sens.latch is not None:
+            sens.latch = None
         # clipped to what the int16 fields hold (73 rad, 98 m/s): a saturated reading
         head = (BUILD_ID, HEADER_WORDS[0], HEADER_WORDS[1], hc,
                 73.0 if th > 73.0 else (-73.0 if th < -73.0 else th),
@@ -318,7 +365,7 @@ class Firmware:
             73.0 if wz > 73.0 else (-73.0 if wz < -73.0 else wz), sf,
             cl / kd, cr / kd, cf / kd, cy / prof.yaw_counts_per_rad,
             d.left_torque_nm, d.right_torque_nm, *MOTOR_TORQUE_WORDS,
-            self.mode, self.settings.gain_schedule, ui_v, self.base_battery_v,
+            self.mode, self.settings.gain_schedule, ui_v, base_v,
             cmd.velocity_counts, cmd.turn_counts, 0, 0)
 
 

@@ -25,7 +25,9 @@ from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.link import LinkBus
 from rmp_can.units import ModelProfile, get_profile
 from virtual_rmp.dynamics import Dynamics, GroundTruth
-from virtual_rmp.faults import FaultConfig, FaultInjector
+from virtual_rmp.faults import (
+    BURST_KINDS, STATE_BURSTS, FaultConfig, FaultInjector, Outgoing, burst,
+)
 from virtual_rmp.firmware import Firmware
 from virtual_rmp.params import RMPParams, params_for
 
@@ -39,7 +41,8 @@ CAN_ERR_BUSOFF = 0x00000040
 
 @runtime_checkable
 class Port(Protocol):
-    """The transport seam: non-blocking frame I/O in CAN terms."""
+    """The transport seam: non-blocking frame I/O in CAN terms. A port whose frames always
+    carry 8 data bytes (the RMP's USB) says so with ``fixed_length = True`` (optional)."""
 
     #: whether the transport carries 0x688 (CAN does; the RMP's USB does not)
     carries_ui_heartbeat: bool
@@ -179,6 +182,10 @@ class VirtualRMP:
         self._next_cycle_k = CYCLE_STEPS
         self.cycles = 0
         self.frames_sent = 0
+        self._faults_seen = -1            # FaultConfig.version last applied
+        self._timed_faults = False
+        self._missing: frozenset[int] = frozenset()
+        self._undecodable: frozenset[int] = frozenset()
         self._closed = False
 
     # --- time ------------------------------------------------------------------------------
@@ -201,7 +208,7 @@ class VirtualRMP:
             nk = self._next_cycle_k
             n = (nk if nk < target_k else target_k) - k
             t = self.t0_s + k * STEP_S
-            self._sync_faults()
+            self._sync_faults(t)
             fw.tick(t)
             dyn.advance(n)
             fw.account(n * STEP_S)
@@ -222,12 +229,30 @@ class VirtualRMP:
             for can_id, data in frames:
                 handle(can_id, data, t)
 
-    def _sync_faults(self) -> None:
-        """State faults (E-stop, low battery, stuck encoder) take effect at once."""
-        f, fw = self.faults, self.firmware
-        if f.estop != fw.estop or f.low_battery != fw.low_battery_fault:
-            fw.estop, fw.low_battery_fault = f.estop, f.low_battery
+    def _sync_faults(self, t_s: float) -> None:
+        """State faults (E-stop, motors off, low battery, stuck or frozen encoders, implausible
+        readings, missing or undecodable IDs) take effect at once; re-judged only when the
+        faults changed or while any of their time windows exist."""
+        f = self.faults
+        if f.version == self._faults_seen and not self._timed_faults:
+            return
+        self._faults_seen = f.version
+        self._timed_faults = any(getattr(f, b) for b in STATE_BURSTS)
+        fw = self.firmware
+        fw.estop = f.active("estop", t_s)
+        fw.motors_off = f.active("motors_off", t_s)
+        fw.low_battery_fault = f.low_battery
         self.dynamics.stuck_wheel = f.stuck_encoder
+        sens = fw.sensor_faults
+        sens.frozen = f.active("frozen_encoders", t_s)
+        implausible = f.active("implausible", t_s)
+        sens.pitch_rad = f.report_pitch_rad if implausible else None
+        sens.battery_v = f.report_battery_v if implausible else None
+        sens.wheel_speed_mps = f.report_wheel_speed_mps if implausible else None
+        sens.integrator_jump_m = f.integrator_jump_m if implausible else 0.0
+        self._missing = frozenset(f.missing_ids) if f.active("missing", t_s) else frozenset()
+        self._undecodable = frozenset(f.undecodable_ids) if f.active("undecodable", t_s) \
+            else frozenset()
 
     def _cycle(self, t_s: float) -> None:
         f = self.faults
@@ -239,17 +264,35 @@ class VirtualRMP:
         if f.bus_off or f.bus_off_bursts and f.is_bus_off(t_s):
             self.port.send_error(t_s)
             return
+        missing, undecodable = self._missing, self._undecodable
+        if missing:
+            frames = [fr for fr in frames if fr[0] not in missing]
         if f.frame_faults_active() or self.injector._delayed or self.injector._held:
-            self._send(self.injector.process(frames, t_s))
-            return
-        batch = getattr(self.port, "send_frames", None)
-        if batch is not None:
-            batch(frames, t_s)
+            outgoing = self.injector.process(frames, t_s)
+        elif undecodable:
+            outgoing = [Outgoing(i, d, t_s) for i, d in frames]
         else:
-            send = self.port.send_frame
-            for can_id, data in frames:
-                send(can_id, data, t_s)
-        self.frames_sent += len(frames)
+            batch = getattr(self.port, "send_frames", None)
+            if batch is not None:
+                batch(frames, t_s)
+            else:
+                send = self.port.send_frame
+                for can_id, data in frames:
+                    send(can_id, data, t_s)
+            self.frames_sent += len(frames)
+            return
+        if undecodable:
+            outgoing = [self._undecodable_form(o) if o.can_id in undecodable else o
+                        for o in outgoing]
+        self._send(outgoing)
+
+    def _undecodable_form(self, o: Outgoing) -> Outgoing:
+        """A frame the host's codec refuses: the transport's own damage (one byte short on
+        CAN, a failing checksum on USB), except 0x406 on USB, whose packets always carry 8
+        bytes: there it gets an operational mode no firmware defines."""
+        if o.can_id == ids.POWER and getattr(self.port, "fixed_length", False):
+            return o._replace(data=b"\xff\xff" + o.data[2:])
+        return o._replace(corrupt=True)
 
     def _send(self, outgoing: list) -> None:
         send = self.port.send_frame
@@ -270,8 +313,23 @@ class VirtualRMP:
         return self.firmware.mode
 
     def update_faults(self, changes: dict[str, Any]) -> None:
-        """Change fault settings (validated; see :class:`~virtual_rmp.faults.FaultConfig`)."""
-        self.faults.update(changes)
+        """Change fault settings (validated; see :class:`~virtual_rmp.faults.FaultConfig`).
+        ``"<kind>_for_s": d`` adds a window of ``d`` s of that fault starting now, e.g.
+        ``{"estop_for_s": 1.0}``; the changes apply all or none."""
+        plain: dict[str, Any] = {}
+        now = self.now_s
+        for key, value in changes.items():
+            if key.endswith("_for_s"):
+                kind = key[:-len("_for_s")]
+                if kind not in BURST_KINDS:
+                    raise KeyError(f"unknown fault window {key!r}; known: "
+                                   + ", ".join(f"{k}_for_s" for k in BURST_KINDS))
+                name = f"{kind}_bursts"
+                plain[name] = list(plain.get(name, getattr(self.faults, name))) + \
+                    [burst(now, value)]
+            else:
+                plain[key] = value
+        self.faults.update(plain)
 
     # --- lifetime --------------------------------------------------------------------------
 

@@ -41,6 +41,8 @@ class PtyPort:
     """
 
     carries_ui_heartbeat = False
+    #: USB packets always carry 8 data bytes (a frame cannot be made short)
+    fixed_length = True
 
     def __init__(self, link_path: str | None = None) -> None:
         self.master_fd, self.slave_fd = os.openpty()

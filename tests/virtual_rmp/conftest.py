@@ -83,3 +83,49 @@ def host_factory():
 @pytest.fixture
 def host(host_factory) -> Host:
     return host_factory()
+
+
+@pytest.fixture
+def pty_host():
+    """``make(faults) -> (node, read_frames)``: the emulator serving RMP USB on a pty;
+    ``read_frames(until_s)`` steps it to ``until_s`` and returns the channel-A frames a host
+    deframes (``(can_id, payload)``; packets failing the checksum are not among them)."""
+    import os
+    import select
+    import time
+
+    from rmp_can import usbframe
+    from virtual_rmp.serve import PtyPort
+
+    opened = []
+
+    def make(faults):
+        port = PtyPort()
+        node = VirtualRMP(port, faults=faults)
+        fd = os.open(port.slave_name, os.O_RDWR | os.O_NOCTTY | os.O_NONBLOCK)
+        opened.append((node, port, fd))
+        deframer = usbframe.USBDeframer("rmp_to_host")
+
+        def read_frames(until_s):
+            out = []
+            while node.now_s < until_s - 1e-9:
+                node.step(node.now_s + 0.01)
+                deadline = time.monotonic() + 0.5
+                got = b""
+                while time.monotonic() < deadline:
+                    if not select.select([fd], [], [], 0.02)[0]:
+                        if got:
+                            break
+                        continue
+                    got += os.read(fd, 65536)
+                out += [(f.can_id, f.data) for f in deframer.feed(got)
+                        if f.channel == usbframe.CHANNEL_A]
+            return out
+
+        return node, read_frames
+
+    yield make
+    for node, port, fd in opened:
+        os.close(fd)
+        node.close()
+        port.close()
