@@ -14,6 +14,7 @@ with balancing dynamics, the firmware's modes and watchdog, and fault injection.
 
 from virtual_rmp.faults import FaultConfig, burst  # noqa: F401
 from virtual_rmp.node import RealTimeRunner, VirtualRMP  # noqa: F401
-from virtual_rmp.params import RMPParams, params_for  # noqa: F401
+from virtual_rmp.params import Realism, RMPParams, params_for  # noqa: F401
 
-__all__ = ["FaultConfig", "burst", "RealTimeRunner", "VirtualRMP", "RMPParams", "params_for"]
+__all__ = ["FaultConfig", "burst", "RealTimeRunner", "VirtualRMP", "Realism", "RMPParams",
+           "params_for"]

@@ -28,8 +28,9 @@ Motors off (disabled, power down, E-stop)
 Yaw in balance mode follows the (lateral-acceleration limited) yaw-rate target with a
 first-order lag. Encoders are motor encoders: a wheel's count grows with its travel relative
 to the body, ``x -+ track/2 * heading - r * pitch``; they are float accumulators reported as
-rounded, wrapping int32 counters, with optional multiplicative wheel-slip noise and a yaw drift
-so dead-reckoned odometry drifts from the ground truth, which is kept separately.
+rounded, wrapping int32 counters. The ground truth is kept separately; with a
+:class:`~virtual_rmp.params.Realism` (wheel slip, turn slip, heading drift) the true pose moves
+differently from what the wheels, and so the encoders, say.
 """
 
 from __future__ import annotations
@@ -44,13 +45,15 @@ import numpy as np
 import scipy.linalg
 
 from rmp_can.units import ModelProfile, get_profile
-from virtual_rmp.params import RMPParams
+from virtual_rmp.params import Realism, RMPParams
 
 log = logging.getLogger(__name__)
 
 _I31 = 1 << 31
 _U32 = 1 << 32
 _WRAP_GUARD = float(_I31 - 1)
+#: Above this wheel speed (m/s) the base counts as driving (for the heading drift).
+_DRIVING_MPS = 0.05
 #: Dynamics modes: what the motors do.
 DYNAMICS_MODES = ("balance", "tractor", "off")
 
@@ -165,12 +168,16 @@ class Dynamics:
 
     def __init__(self, params: RMPParams | None = None,
                  profile: ModelProfile | str = "rmp200", *, seed: int = 0,
-                 mode: str = "balance", dt_s: float = 0.001, block_steps: int = 10) -> None:
+                 mode: str = "balance", dt_s: float = 0.001, block_steps: int = 10,
+                 realism: Realism | None = None) -> None:
         self.params = p = params if params is not None else RMPParams()
         self.profile = get_profile(profile)
         self.dt_s = dt_s
         self.block_steps = block_steps
-        self._rng = random.Random(seed)
+        #: how the true motion differs from the wheels' (None or ideal: not at all)
+        self.realism = realism if realism is not None and not realism.is_ideal else None
+        self._realism_rng = random.Random(f"realism:{seed}")
+        self._true_rates = (0.0, 0.0)
         self.design = design_balance_controller(p, dt_s, block_steps)
         d = self.design
         self._F = d.F
@@ -287,10 +294,14 @@ class Dynamics:
         else:
             ds, dpsi = self._off_block(n)
         # ground truth pose: midpoint heading over the block (2nd order; <= 10 ms)
-        hm = self.heading + 0.5 * dpsi
-        self.x += ds * math.cos(hm)
-        self.y += ds * math.sin(hm)
-        self.heading += dpsi
+        if self.realism is None:
+            ds_t, dpsi_t = ds, dpsi
+        else:
+            ds_t, dpsi_t = self._true_motion(ds, dpsi, n)
+        hm = self.heading + 0.5 * dpsi_t
+        self.x += ds_t * math.cos(hm)
+        self.y += ds_t * math.sin(hm)
+        self.heading += dpsi_t
         # motor encoders: travel relative to the body
         r = self._r
         h = self._half_track
@@ -302,27 +313,42 @@ class Dynamics:
         vrel = self.v - r * self.om
         wl = vrel - h * self.wz
         wr = vrel + h * self.wz
-        std = self.params.wheel_slip_std
-        if std:
-            gauss = self._rng.gauss
-            dl *= 1.0 + gauss(0.0, std)
-            dr *= 1.0 + gauss(0.0, std)
         if self.stuck_wheel is not None:
             if self.stuck_wheel == "left":
                 dl, wl = 0.0, 0.0
             elif self.stuck_wheel == "right":
                 dr, wr = 0.0, 0.0
         self.left_wheel_mps, self.right_wheel_mps = wl, wr
-        drift = self.params.yaw_drift_radps
         cl, cr = self._cl + dl, self._cr + dr
         cf = self._cf + 0.5 * (dl + dr)
-        cy = self._cy + (dr - dl) + (drift * n * dt * self._k_yaw if drift else 0.0)
+        cy = self._cy + (dr - dl)
         lim = _WRAP_GUARD
         if not (-lim < cl < lim and -lim < cr < lim and -lim < cf < lim and -lim < cy < lim):
             cl, cr, cf, cy = _wrapf(cl), _wrapf(cr), _wrapf(cf), _wrapf(cy)
         self._cl, self._cr, self._cf, self._cy = cl, cr, cf, cy
         self.steps += n
         self._update_torques()
+
+    def _true_motion(self, ds: float, dpsi: float, n: int) -> tuple[float, float]:
+        """The body's true travel (m) and turn (rad) over a block in which the wheels rolled
+        ``ds`` and turned ``dpsi`` (see :class:`~virtual_rmp.params.Realism`)."""
+        rz = self.realism
+        assert rz is not None
+        h = self._half_track
+        dl, dr = ds - h * dpsi, ds + h * dpsi           # each wheel's rolling distance
+        keep_l = keep_r = 1.0 - rz.slip_fraction
+        if rz.slip_noise:
+            gauss = self._realism_rng.gauss
+            keep_l -= gauss(0.0, rz.slip_noise)
+            keep_r -= gauss(0.0, rz.slip_noise)
+        dl, dr = dl * keep_l, dr * keep_r
+        ds_t = 0.5 * (dl + dr)
+        dpsi_t = (dr - dl) / (2.0 * h) * (1.0 - rz.turn_slip_fraction)
+        t = n * self.dt_s
+        if rz.yaw_drift_radps and max(abs(dl), abs(dr)) > _DRIVING_MPS * t:
+            dpsi_t += rz.yaw_drift_radps * t
+        self._true_rates = (ds_t / t, dpsi_t / t)
+        return ds_t, dpsi_t
 
     def _balance_block(self, n: int) -> float:
         """Advance the balance loop n steps while the reference ramps; returns travel (m)."""
@@ -498,7 +524,15 @@ class Dynamics:
     @property
     def ground_truth(self) -> GroundTruth:
         """The true pose and motion (x, y in m; heading rad; m/s; rad/s; pitch rad)."""
-        return GroundTruth(self.x, self.y, self.heading, self.v, self.wz, self.th)
+        if self.realism is None:
+            return GroundTruth(self.x, self.y, self.heading, self.v, self.wz, self.th)
+        v, wz = self._true_rates
+        return GroundTruth(self.x, self.y, self.heading, v, wz, self.th)
+
+    @property
+    def gyro_yaw_rate_radps(self) -> float:
+        """What the body's yaw gyro reads (rad/s, CCW): the true turn rate."""
+        return self.wz if self.realism is None else self._true_rates[1]
 
     @property
     def wheel_power_w(self) -> float:

@@ -329,7 +329,8 @@ class Firmware:
         ui_v = self.ui_battery_v
         cmd = self.last_command
         th, om = d.th, d.om
-        lw, rw, wz = d.left_wheel_mps, d.right_wheel_mps, d.wz
+        lw, rw = d.left_wheel_mps, d.right_wheel_mps
+        wz = d.wz if d.realism is None else d.gyro_yaw_rate_radps     # the body's gyro
         base_v = self.base_battery_v
         sens = self.sensor_faults
         if sens.active:

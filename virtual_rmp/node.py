@@ -29,7 +29,7 @@ from virtual_rmp.faults import (
     BURST_KINDS, STATE_BURSTS, FaultConfig, FaultInjector, Outgoing, burst,
 )
 from virtual_rmp.firmware import Firmware
-from virtual_rmp.params import RMPParams, params_for
+from virtual_rmp.params import Realism, RMPParams, params_for
 
 log = logging.getLogger(__name__)
 
@@ -160,12 +160,14 @@ class VirtualRMP:
     ``params``: physical parameters (default: :func:`~virtual_rmp.params.params_for` the
     profile); ``faults``: a :class:`~virtual_rmp.faults.FaultConfig` you may keep and mutate;
     ``t0_s``: the emulator's start time (s). ``close_port``: close the port on :meth:`close`.
+    ``realism``: how the true motion departs from the wheels' (wheel slip, heading drift;
+    :class:`~virtual_rmp.params.Realism`); None (the default) = not at all.
     """
 
     def __init__(self, port_or_bus: Any, *, profile: str | ModelProfile = "rmp200",
                  seed: int = 0, mode: str = "balance", params: RMPParams | None = None,
                  faults: FaultConfig | None = None, t0_s: float = 0.0,
-                 close_port: bool = False) -> None:
+                 close_port: bool = False, realism: Realism | None = None) -> None:
         self.profile = get_profile(profile)
         self.params = params if params is not None else params_for(self.profile)
         self.port = as_port(port_or_bus)
@@ -173,8 +175,11 @@ class VirtualRMP:
         self.seed = seed
         self.faults = faults if faults is not None else FaultConfig()
         self.injector = FaultInjector(self.faults, seed)
+        if realism is not None and not isinstance(realism, Realism):
+            raise TypeError(f"realism must be a virtual_rmp.Realism, got {realism!r}")
+        self.realism = realism
         self.dynamics = Dynamics(self.params, self.profile, seed=seed, mode="off",
-                                 dt_s=STEP_S, block_steps=CYCLE_STEPS)
+                                 dt_s=STEP_S, block_steps=CYCLE_STEPS, realism=realism)
         self.firmware = Firmware(self.dynamics, self.profile, self.params, mode=mode,
                                  ui_heartbeat=self.port.carries_ui_heartbeat)
         self.t0_s = float(t0_s)

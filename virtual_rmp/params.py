@@ -39,7 +39,8 @@ The body pitch inertia about the axle (the number the pendulum equations use) is
 
 from __future__ import annotations
 
-from dataclasses import dataclass, replace
+import math
+from dataclasses import dataclass, fields, replace
 
 from rmp_can.units import STANDARD_GRAVITY_MPS2, ModelProfile, get_profile
 
@@ -82,11 +83,6 @@ class RMPParams:
     idle_power_w: float = 60.0
     motor_efficiency: float = 0.8
     ui_battery_v: float = 9.3
-    #: wheel-slip noise: std of the multiplicative error on each wheel's encoder increment
-    wheel_slip_std: float = 0.0
-    #: constant yaw-integrator drift (rad/s) added to the encoders' yaw, as a miscalibrated
-    #: track would give; 0 by default
-    yaw_drift_radps: float = 0.0
 
     @property
     def total_mass_kg(self) -> float:
@@ -108,3 +104,59 @@ def params_for(profile: ModelProfile | str = "rmp200", **overrides: float) -> RM
     p = get_profile(profile)
     base = RMPParams(track_m=p.track_m)
     return replace(base, **overrides) if overrides else base
+
+
+@dataclass(frozen=True, slots=True)
+class Realism:
+    """How the true motion differs from what the wheels (and so the encoders) do: the
+    dead-reckoning error of a real RMP on a real floor. All zero (the default) = the true
+    pose is exactly what the wheels imply, bit for bit as without it.
+
+    The encoders and integrators always report the wheels' rolling; only the ground truth
+    (``VirtualRMP.ground_truth``, what a person beside the robot would measure) and the gyro
+    yaw rate in 0x402 (a body-fixed sensor) follow the true motion. Random parts are seeded
+    from the emulator's seed. Valid ranges in brackets.
+
+    ``slip_fraction`` [0, 0.5]: mean longitudinal slip; each wheel's contact travels
+    ``1 - slip_fraction`` of its rolling distance (odometry over-reads distance by that much).
+    ``slip_noise`` [0, 0.5]: std of an extra random slip of each wheel, drawn independently
+    every 10 ms; unequal slip of the two wheels turns the robot, so heading error grows as
+    a random walk with the distance driven.
+    ``turn_slip_fraction`` [-0.5, 0.5]: fraction of the wheels' differential rotation that
+    the body does not make (tyre scrub, an effective track wider than the nominal 0.54 m);
+    negative = the body turns more.
+    ``yaw_drift_radps`` [-0.5, 0.5]: the true heading turns at this rate while the base
+    drives (either wheel above 0.05 m/s), e.g. a sloping or carpeted floor, unequal tyre
+    pressure; a robot at rest does not turn.
+    """
+
+    slip_fraction: float = 0.0
+    slip_noise: float = 0.0
+    turn_slip_fraction: float = 0.0
+    yaw_drift_radps: float = 0.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            v = getattr(self, f.name)
+            lo, hi = _REALISM_RANGES[f.name]
+            if isinstance(v, bool) or not isinstance(v, (int, float)) \
+                    or not (math.isfinite(v) and lo <= v <= hi):
+                raise ValueError(f"Realism.{f.name} must be a number in [{lo:g}, {hi:g}], "
+                                 f"got {v!r}")
+
+    @property
+    def is_ideal(self) -> bool:
+        """True when every effect is off (the true pose is what the wheels imply)."""
+        return not (self.slip_fraction or self.slip_noise or self.turn_slip_fraction
+                    or self.yaw_drift_radps)
+
+    @classmethod
+    def indoor(cls) -> "Realism":
+        """Plausible magnitudes for an RMP 200 on an indoor floor (see docs/emulator.md,
+        "Realism"): 1 % longitudinal slip, 5 % turn slip, 2 % slip noise, 0.003 rad/s drift."""
+        return cls(slip_fraction=0.01, slip_noise=0.02, turn_slip_fraction=0.05,
+                   yaw_drift_radps=0.003)
+
+
+_REALISM_RANGES = {"slip_fraction": (0.0, 0.5), "slip_noise": (0.0, 0.5),
+                   "turn_slip_fraction": (-0.5, 0.5), "yaw_drift_radps": (-0.5, 0.5)}

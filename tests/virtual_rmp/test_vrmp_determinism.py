@@ -9,14 +9,15 @@ from rmp_can import codec, ids
 from rmp_can.messages import Attitude, BodyDisplacement, MotorTorque, Power, WheelDisplacement, WheelSpeeds
 from rmp_can.units import counter_delta32
 from virtual_rmp.faults import FaultConfig
-from virtual_rmp.params import params_for
+from virtual_rmp.params import Realism
 
 
 def transcript(host_factory, seed):
-    h = host_factory(seed=seed, params=params_for("rmp200", wheel_slip_std=0.02),
+    h = host_factory(seed=seed, realism=Realism(slip_noise=0.05, yaw_drift_radps=0.01),
                      faults=FaultConfig(drop_fraction=0.1, duplicate_fraction=0.1))
     h.run(2.0, 0.7, 0.4)
-    return [(m.arbitration_id, bytes(m.data), m.timestamp) for m in h.frames]
+    return [(m.arbitration_id, bytes(m.data), m.timestamp) for m in h.frames] + \
+        [tuple(h.node.ground_truth)]
 
 
 def test_same_seed_identical_frames(host_factory):

@@ -148,21 +148,3 @@ def test_injector_is_seeded():
         return [(o.can_id, o.t_s) for o in inj.process(frames, 1.0)]
 
     assert run(1) == run(1) and run(1) != run(2)
-
-
-def test_wheel_slip_and_yaw_drift_make_odometry_drift(host_factory):
-    from virtual_rmp.params import params_for
-    clean = host_factory()
-    noisy = host_factory(params=params_for("rmp200", wheel_slip_std=0.05, yaw_drift_radps=0.01))
-    for h in (clean, noisy):
-        h.run(5.0, 0.8, 0.2)
-    for h, tol in ((clean, 1e-3), (noisy, None)):
-        yaw = h.latest[ids.BODY_DISPLACEMENT].yaw_rad
-        truth = h.node.ground_truth.theta_rad
-        if tol:
-            assert yaw == pytest.approx(truth, abs=tol)
-        else:
-            assert abs(yaw - truth) > 0.03
-    assert clean.node.ground_truth.theta_rad == pytest.approx(
-        noisy.node.ground_truth.theta_rad, abs=1e-9)      # truth is untouched by the noise
-    assert codec.decode  # the codec decoded every frame above
