@@ -33,6 +33,7 @@ from rmp_can import codec, ids
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.errors import CommandRangeError, ConfigurationError, TransportError
 from rmp_can.limits import MotionLimits
+from rmp_can.link import LinkBus
 from rmp_can.messages import CONFIG_IDS, GAIN_VALUES, MODE_VALUES, RESET_ALL, Command
 from rmp_can.odometry import IntegratorOffsets, Odometry
 from rmp_can.status import (
@@ -222,35 +223,52 @@ class RMPDriver:
     def _drain_primary(self, bus: can.BusABC) -> None:
         # The hot path (~10 frames per 10 ms cycle): keep per-frame work to a few attribute
         # reads beyond the assembler; no logging here.
-        receive, matches = _recv_parts(bus)
         status = self.status
-        accept = status.accept
         t = self.clock.now()
-        count = 0
         limit = self.max_frames_per_poll
         restarts = status.counters.counter_restarts
-        while count < limit:
-            msg, already_filtered = receive(0)
-            if msg is None:
-                break
-            count += 1
-            if not already_filtered and not matches(msg):
-                continue
-            if msg.is_error_frame:
-                status.note_error_frame(describe_error_frame(msg))
-                continue
-            if msg.is_extended_id:
-                status.counters.unknown_frames += 1
-                continue
-            cid = msg.arbitration_id
-            if msg.channel == "B" and cid in STATE_IDS:  # rmp_usb with keep_channel_b=True
-                status.note_duplicate()
-                continue
-            accept(cid, msg.data, t)
+        if isinstance(bus, LinkBus):
+            # our own in-process link: batch frames come as (id, data, t) tuples, no
+            # can.Message per frame (anything sent with send() is still a message)
+            accept = status.accept
+            items = bus.drain(limit)
+            for item in items:
+                if type(item) is tuple:
+                    accept(item[0], item[1], t)
+                else:
+                    self._take(item, t)  # type: ignore[arg-type]
+            count = len(items)
+        else:
+            receive, matches = _recv_parts(bus)
+            take = self._take
+            count = 0
+            while count < limit:
+                msg, already_filtered = receive(0)
+                if msg is None:
+                    break
+                count += 1
+                if not already_filtered and not matches(msg):
+                    continue
+                take(msg, t)
         self._frames += count
         if status.counters.counter_restarts != restarts:
             log.warning("the RMP's servo-frame counter went backwards: if the base restarted, "
                         "odometry continues from the new integrators")
+
+    def _take(self, msg: can.Message, t: float) -> None:
+        """One received (and filter-passed) message into the assembler."""
+        status = self.status
+        if msg.is_error_frame:
+            status.note_error_frame(describe_error_frame(msg))
+            return
+        if msg.is_extended_id:
+            status.counters.unknown_frames += 1
+            return
+        cid = msg.arbitration_id
+        if msg.channel == "B" and cid in STATE_IDS:  # rmp_usb with keep_channel_b=True
+            status.note_duplicate()
+            return
+        status.accept(cid, msg.data, t)
 
     def _drain_secondary(self, bus: can.BusABC) -> None:
         status = self.status

@@ -32,5 +32,6 @@ def __getattr__(name: str) -> Any:
     # Message names live in the layout table (rmp_can.messages.NAMES); kept reachable here.
     if name == "NAMES":
         from rmp_can.messages import NAMES
+        globals()["NAMES"] = NAMES          # later lookups are plain attribute reads
         return NAMES
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -34,12 +34,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass
+from dataclasses import fields as dataclass_fields
 from enum import Enum
 from typing import Any
 
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError
-from rmp_can.messages import RESET_FORE_AFT, RESET_YAW
+from rmp_can.messages import ESTOP_OPEN_BITS, MOTORS_ENABLED_BIT, RESET_FORE_AFT, RESET_YAW
 from rmp_can.odometry import IntegratorOffsets, Odometry
 from rmp_can.units import ModelProfile, counter_delta32, get_profile
 
@@ -68,7 +69,12 @@ _BASE_CREEP = 1e-3
 
 def message_label(can_id: int) -> str:
     """``"attitude (0x401)"``: how messages are named in reasons and errors."""
-    return f"{ids.NAMES.get(can_id, 'unknown')} (0x{can_id:03X})"
+    label = _LABELS.get(can_id)
+    return label if label is not None else f"{ids.NAMES.get(can_id, 'unknown')} (0x{can_id:03X})"
+
+
+_LABELS: dict[int, str] = {}
+_LABELS.update({cid: message_label(cid) for cid in ids.NAMES})   # built per state: precomputed
 
 
 class SensorFaultKind(str, Enum):
@@ -200,12 +206,16 @@ class RMPState:
     stale_after_s: float = 0.1
 
     @classmethod
-    def _from_fields(cls, fields: dict[str, Any]) -> RMPState:
+    def _from_fields(cls, fields: dict[str, Any], own: bool = False) -> RMPState:
         # The hot path: a frozen dataclass __init__ costs ~12 us for 45 fields (one
-        # object.__setattr__ each); filling __dict__ costs ~1 us. Missing keys fall back to
-        # the class defaults. Instances stay frozen for everyone else.
+        # object.__setattr__ each); filling __dict__ costs ~1 us, adopting a dict nothing
+        # else holds (``own``) less. Missing keys fall back to the class defaults.
+        # Instances stay frozen for everyone else.
         obj = object.__new__(cls)
-        obj.__dict__.update(fields)
+        if own:
+            object.__setattr__(obj, "__dict__", fields)
+        else:
+            obj.__dict__.update(fields)
         return obj
 
     def age_s(self, now_s: float) -> float:
@@ -336,11 +346,12 @@ class StatusAssembler:
                 n.unknown_frames += 1
                 self._dirty = True
             return False
-        if self._raw.get(can_id) == data:  # unchanged payload: same message (pure codec)
+        raw = self._raw
+        if raw.get(can_id) == data:  # unchanged payload: same message (pure codec)
             m = self._latest[can_id]
         else:
             try:
-                m = codec.decode(can_id, data, self.profile)
+                m = _decode(can_id, data, self.profile)
             except CodecError as exc:
                 self.counters.bad_frames += 1
                 self._dirty = True
@@ -348,7 +359,7 @@ class StatusAssembler:
                     self._fault(SensorFaultKind.UNDECODABLE,
                                 f"{message_label(can_id)}: {exc}", t_s)
                 return False
-            self._raw[can_id] = bytes(data)
+            raw[can_id] = data if type(data) is bytes else bytes(data)
             self._latest[can_id] = m
             check = _CHECKS.get(can_id)
             if check is not None:
@@ -357,12 +368,12 @@ class StatusAssembler:
         if bit is not None:
             self._seen |= bit
             self._msg_t[can_id] = t_s
-            if can_id == ids.WHEEL_SPEEDS:
+            if can_id == _WHEEL_SPEEDS:
                 self._on_wheel_speeds(m)
-            elif can_id == ids.BODY_DISPLACEMENT:
+            elif can_id == _BODY_DISPLACEMENT:
                 self._on_body_displacement(m)
             return False
-        if can_id == ids.COMMAND_ECHO:
+        if can_id == _COMMAND_ECHO:
             return self._on_cycle_end(t_s)
         return False
 
@@ -431,6 +442,8 @@ class StatusAssembler:
 
     def _check_wheel_speeds(self, m: Any, t_s: float) -> None:
         lim = self.limits.max_wheel_speed_mps
+        if -lim <= m.left_wheel_mps <= lim and -lim <= m.right_wheel_mps <= lim:
+            return                                  # the usual case (NaN fails both tests)
         for side, v in (("left", m.left_wheel_mps), ("right", m.right_wheel_mps)):
             if not abs(v) <= lim:
                 self._fault(SensorFaultKind.IMPLAUSIBLE,
@@ -446,6 +459,13 @@ class StatusAssembler:
         frames = 1
         if servo is not None and prev[2] >= 0:
             frames = max(1, (servo - prev[2]) & 0xFFFF)
+        base = self._max_step_counts * frames + self._slack_counts
+        # the usual case, without the loop: both steps (counter_delta32) within the limit
+        da = ((a_counts - prev[0] + _I31) & 0xFFFFFFFF) - _I31
+        db = ((b_counts - prev[1] + _I31) & 0xFFFFFFFF) - _I31
+        if -factors[0] * base <= da <= factors[0] * base \
+                and -factors[1] * base <= db <= factors[1] * base:
+            return
         for value, old, factor, name in ((a_counts, prev[0], factors[0], names[0]),
                                          (b_counts, prev[1], factors[1], names[1])):
             allowed = factor * (self._max_step_counts * frames + self._slack_counts)
@@ -471,6 +491,9 @@ class StatusAssembler:
 
     def _check_power(self, m: Any, t_s: float) -> None:
         lim = self.limits
+        (blo, bhi), (ulo, uhi) = lim.base_battery_v, lim.ui_battery_v
+        if blo <= m.base_battery_v <= bhi and ulo <= m.ui_battery_v <= uhi:
+            return
         for name, v, (lo, hi) in (("powerbase battery", m.base_battery_v, lim.base_battery_v),
                                   ("UI battery", m.ui_battery_v, lim.ui_battery_v)):
             if not lo <= v <= hi:
@@ -630,16 +653,15 @@ class StatusAssembler:
         return s
 
     def _build(self) -> RMPState:
-        latest = self._latest
         n = self.counters
-        fields: dict[str, Any] = {
-            "cycles": n.cycles, "dropped_cycles": n.dropped_cycles,
-            "incomplete_cycles": n.incomplete_cycles, "bad_frames": n.bad_frames,
-            "unknown_frames": n.unknown_frames, "error_frames": n.error_frames,
-            "duplicates": n.duplicates, "bus_error": self._bus_error,
-            "stale_after_s": self.stale_after_s, "sensor_faults": self._faults_t}
         if self._cycle_t_s is None:
-            return RMPState._from_fields(fields)
+            return RMPState._from_fields({
+                "cycles": n.cycles, "dropped_cycles": n.dropped_cycles,
+                "incomplete_cycles": n.incomplete_cycles, "bad_frames": n.bad_frames,
+                "unknown_frames": n.unknown_frames, "error_frames": n.error_frames,
+                "duplicates": n.duplicates, "bus_error": self._bus_error,
+                "stale_after_s": self.stale_after_s, "sensor_faults": self._faults_t})
+        latest = self._latest
         att = latest[ids.ATTITUDE]
         ws = latest[ids.WHEEL_SPEEDS]
         wd = latest[ids.WHEEL_DISPLACEMENT]
@@ -664,34 +686,69 @@ class StatusAssembler:
             self._cu_faults = tuple(cu.faults)
         lw, rw = ws.left_wheel_mps, ws.right_wheel_mps
         oldest = self._oldest
-        fields.update({
-            "t_s": self._fresh_t_s, "cycle_t_s": self._cycle_t_s,
-            "servo_frames": ws.servo_frames,
-            "build_id": hdr.build_id if hdr is not None else None,
-            "pitch_rad": att.pitch_rad, "pitch_rate_radps": att.pitch_rate_radps,
-            "roll_rad": att.roll_rad, "roll_rate_radps": att.roll_rate_radps,
-            "left_wheel_mps": lw, "right_wheel_mps": rw, "linear_mps": 0.5 * (lw + rw),
-            "yaw_rate_radps": ws.yaw_rate_radps,
-            "x_m": odo.x_m, "y_m": odo.y_m, "theta_rad": odo.theta_rad,
-            "fore_aft_m": fa_m, "yaw_rad": yaw_rad,
-            "left_wheel_m": left_m, "right_wheel_m": right_m,
-            "left_torque_nm": tq.left_torque_nm, "right_torque_nm": tq.right_torque_nm,
-            "mode": pw.mode, "gain_schedule": pw.gain_schedule,
-            "ui_battery_v": pw.ui_battery_v, "base_battery_v": pw.base_battery_v,
-            "motors_enabled": cu.motors_enabled, "estop_open": cu.estop_open,
-            "status_word_1": cu.status_word_1, "status_word_2": cu.status_word_2,
-            "faults": self._cu_faults, "missing": self._missing,
-            "stale_message": message_label(oldest) if oldest is not None else None,
-            "echo_velocity_counts": echo.velocity_counts if echo is not None else 0,
-            "echo_turn_counts": echo.turn_counts if echo is not None else 0,
-        })
-        return RMPState._from_fields(fields)
+        sw1, sw2 = cu.status_word_1, cu.status_word_2
+        # The hot path (~45 fields, once per poll): filling a copy of a dict already of the
+        # right size is ~2x cheaper than a 45-key dict literal; the state adopts it.
+        d = _STATE_TEMPLATE.copy()
+        d["cycles"] = n.cycles
+        d["dropped_cycles"] = n.dropped_cycles
+        d["incomplete_cycles"] = n.incomplete_cycles
+        d["bad_frames"] = n.bad_frames
+        d["unknown_frames"] = n.unknown_frames
+        d["error_frames"] = n.error_frames
+        d["duplicates"] = n.duplicates
+        d["bus_error"] = self._bus_error
+        d["stale_after_s"] = self.stale_after_s
+        d["sensor_faults"] = self._faults_t
+        d["t_s"] = self._fresh_t_s
+        d["cycle_t_s"] = self._cycle_t_s
+        d["servo_frames"] = ws.servo_frames
+        d["build_id"] = hdr.build_id if hdr is not None else None
+        d["pitch_rad"] = att.pitch_rad
+        d["pitch_rate_radps"] = att.pitch_rate_radps
+        d["roll_rad"] = att.roll_rad
+        d["roll_rate_radps"] = att.roll_rate_radps
+        d["left_wheel_mps"] = lw
+        d["right_wheel_mps"] = rw
+        d["linear_mps"] = 0.5 * (lw + rw)
+        d["yaw_rate_radps"] = ws.yaw_rate_radps
+        d["x_m"] = odo.x_m
+        d["y_m"] = odo.y_m
+        d["theta_rad"] = odo.theta_rad
+        d["fore_aft_m"] = fa_m
+        d["yaw_rad"] = yaw_rad
+        d["left_wheel_m"] = left_m
+        d["right_wheel_m"] = right_m
+        d["left_torque_nm"] = tq.left_torque_nm
+        d["right_torque_nm"] = tq.right_torque_nm
+        d["mode"] = pw.mode
+        d["gain_schedule"] = pw.gain_schedule
+        d["ui_battery_v"] = pw.ui_battery_v
+        d["base_battery_v"] = pw.base_battery_v
+        d["motors_enabled"] = bool(sw1 & MOTORS_ENABLED_BIT)
+        d["estop_open"] = bool(sw2 & ESTOP_OPEN_BITS)
+        d["status_word_1"] = sw1
+        d["status_word_2"] = sw2
+        d["faults"] = self._cu_faults
+        d["missing"] = self._missing
+        d["stale_message"] = _LABELS.get(oldest) or message_label(oldest) \
+            if oldest is not None else None
+        d["echo_velocity_counts"] = echo.velocity_counts if echo is not None else 0
+        d["echo_turn_counts"] = echo.turn_counts if echo is not None else 0
+        return RMPState._from_fields(d, own=True)
 
     def silence_detail(self) -> str:
         """Which required messages were never received (for 'no cycle completed' errors)."""
         never = [message_label(c) for c in REQUIRED_IDS if c not in self._msg_t]
         return "never received: " + ", ".join(never) if never else "all required messages seen"
 
+
+_decode = codec.decode
+#: every RMPState field at its default: the size-ready dict _build fills
+_STATE_TEMPLATE: dict[str, Any] = {f.name: f.default for f in dataclass_fields(RMPState)}
+_WHEEL_SPEEDS, _BODY_DISPLACEMENT, _COMMAND_ECHO = (ids.WHEEL_SPEEDS, ids.BODY_DISPLACEMENT,
+                                                    ids.COMMAND_ECHO)
+_I31 = 1 << 31
 
 _CHECKS = {
     ids.ATTITUDE: StatusAssembler._check_attitude,

@@ -14,7 +14,9 @@ noisy moment hits all cases alike; the figure is the best round):
   lockstep session, the 30 Hz ControlLoop with its safety layer, an LWL policy of 3,000
   points, and the dataset recorder writing every tick to SQLite (``run_episode``).
 
-``reference`` is a fixed pure-Python workload (float arithmetic, tuple packing, dict and
+``*_x`` is simulated seconds per wall second (best round; ``*_x_range`` the worst and best),
+``*_cpu_x`` per CPU second of this process (what the code costs, whatever else the machine
+runs). ``reference`` is a fixed pure-Python workload (float arithmetic, tuple packing, dict and
 attribute access, ``struct`` packing: the mix of the hot paths above) timed in the same
 rounds; ``*_per_ref`` divide each speed by it, so a figure measured on a busy or slower
 machine can be compared with one measured on a quiet one. ``--breakdown`` adds where each
@@ -85,16 +87,16 @@ def bench_emulator_alone(sim_s: float) -> float:
     cmd = codec.encode(codec.make_velocity_command(0.5, 0.2))
     msg = can.Message(arbitration_id=0x413, data=cmd, is_extended_id=False)
     cycles = int(round(sim_s * 100))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(cycles):
         if i % 5 == 0:
             b._deliver(msg)                        # as if the host had sent it
         node.step(node.now_s + 0.01)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     assert node.cycles == cycles
     node.close()
     b.shutdown()
-    return sim_s / wall
+    return sim_s / wall, sim_s / cpu
 
 
 def bench_pair(sim_s: float, transport: str) -> float:
@@ -109,14 +111,14 @@ def bench_pair(sim_s: float, transport: str) -> float:
     node = VirtualRMP(r_bus)
     driver = RMPDriver(d_bus, clock=clock)
     cycles = int(round(sim_s * 100))
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for i in range(cycles):
         if i % 5 == 0:
             driver.send_velocity(0.5, 0.2)
         node.step(clock.t + 0.01)
         clock.t = node.now_s
         driver.poll()
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     state = driver.poll()
     # nothing skipped: every cycle the emulator sent was assembled by the driver
     assert state.cycles >= cycles - 1, f"the driver saw {state.cycles} of {cycles} cycles"
@@ -125,7 +127,7 @@ def bench_pair(sim_s: float, transport: str) -> float:
     node.close()
     d_bus.shutdown()
     r_bus.shutdown()
-    return sim_s / wall
+    return sim_s / wall, sim_s / cpu
 
 
 def make_policy(n: int = 3000, seed: int = 0) -> Any:
@@ -144,14 +146,15 @@ def make_policy(n: int = 3000, seed: int = 0) -> Any:
 
 
 class _Timer:
-    """Wall time spent inside wrapped callables, per bucket (perf_counter)."""
+    """CPU time of this process spent inside wrapped callables, per bucket (process_time:
+    other processes' load does not count)."""
 
     def __init__(self) -> None:
         self.s: dict[str, float] = {}
         self.calls: dict[str, int] = {}
 
     def wrap(self, bucket: str, fn: Callable[..., Any]) -> Callable[..., Any]:
-        clock = time.perf_counter
+        clock = time.process_time
         self.s.setdefault(bucket, 0.0)
         self.calls.setdefault(bucket, 0)
 
@@ -166,9 +169,9 @@ class _Timer:
 
 
 def bench_execution(sim_s: float, policy: Any, breakdown: bool = False
-                    ) -> tuple[float, dict[str, float] | None]:
-    """A policy execution through ``run_episode`` with recording; speed (x) and, with
-    ``breakdown``, ms of wall time per simulated second by part."""
+                    ) -> tuple[tuple[float, float], dict[str, float] | None]:
+    """A policy execution through ``run_episode`` with recording; speed (wall x, CPU x)
+    and, with ``breakdown``, ms of CPU time per simulated second by part."""
     from aopi_hw.dataset import Dataset
     from aopi_hw.episode import run_episode
     from aopi_hw.loop import TerminationRules
@@ -194,22 +197,23 @@ def bench_execution(sim_s: float, policy: Any, breakdown: bool = False
 
                 def on_loop(loop: Any) -> None:
                     loop.on_tick = timer.wrap("recording", loop.on_tick)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             ep = run_episode(sim, source, goal, dataset=ds, rules=rules, on_loop=on_loop)
-            wall = time.perf_counter() - t0
+            wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     sim_done = ep.result.duration_s
+    speeds = (sim_done / wall, sim_done / cpu)
     if timer is None:
-        return sim_done / wall, None
+        return speeds, None
     s = timer.s
     # nested buckets: encode and link_send run inside the emulator's step
     parts = {"emulator_dynamics_firmware": s["emulator"] - s["encode"] - s["link_send"],
              "status_encode": s["encode"], "link_send": s["link_send"],
              "driver_poll": s["driver"], "policy_query": s["policy"],
              "recording": s["recording"]}
-    parts["loop_tick_rest"] = wall - sum(parts.values())
+    parts["loop_tick_rest"] = cpu - sum(parts.values())
     ms = {k: round(1e3 * v / sim_done, 3) for k, v in parts.items()}
-    ms["total"] = round(1e3 * wall / sim_done, 3)
-    return sim_done / wall, ms
+    ms["total"] = round(1e3 * cpu / sim_done, 3)
+    return speeds, ms
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -221,32 +225,36 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--out", help="write the JSON here too")
     args = ap.parse_args(argv)
     policy = make_policy()
-    cases: dict[str, Callable[[], float]] = {
+    cases: dict[str, Callable[[], Any]] = {
         "reference": reference_mloops_per_s,
         "emulator_alone": lambda: bench_emulator_alone(args.sim_s),
         "driver_link": lambda: bench_pair(args.sim_s, "link"),
         "driver_virtual": lambda: bench_pair(args.sim_s, "virtual"),
         "execution": lambda: bench_execution(args.sim_s, policy)[0],
     }
-    rounds: dict[str, list[float]] = {k: [] for k in cases}
+    rounds: dict[str, list[Any]] = {k: [] for k in cases}
     for _ in range(max(1, args.repeat)):
         for name, fn in cases.items():
             rounds[name].append(fn())
-    ref = max(rounds["reference"])
+    refs = rounds["reference"]
     result: dict[str, Any] = {
         "benchmark": "virtual_rmp lockstep speed (simulated s per wall s)",
         "sim_s": args.sim_s, "repeat": args.repeat,
         "python": sys.version.split()[0], "machine": platform.machine(),
-        "python_can": can.__version__, "load_avg_1min": round(os.getloadavg()[0], 2),
-        "reference_mloops_per_s": round(ref, 3),
+        "cpus": os.cpu_count(), "python_can": can.__version__,
+        "load_avg_1min": round(os.getloadavg()[0], 2),
+        "reference_mloops_per_s": round(max(refs), 3),
     }
     for name in ("emulator_alone", "driver_link", "driver_virtual", "execution"):
-        xs = rounds[name]
-        result[f"{name}_x"] = round(max(xs), 1)
-        result[f"{name}_x_median"] = round(statistics.median(xs), 1)
+        wall = [w for w, _ in rounds[name]]
+        cpu = [c for _, c in rounds[name]]
+        result[f"{name}_x"] = round(max(wall), 1)
+        result[f"{name}_x_range"] = [round(min(wall), 1), round(max(wall), 1)]
+        # simulated s per CPU s of this process: what the code costs, whatever else runs
+        result[f"{name}_cpu_x"] = round(max(cpu), 1)
         # per round, speed / reference of the same round; the median of those
         result[f"{name}_per_ref"] = round(statistics.median(
-            x / r for x, r in zip(xs, rounds["reference"])), 2)
+            x / r for x, r in zip(wall, refs)), 2)
     result["target_pair_x"] = TARGET_PAIR_X
     result["target_execution_x"] = TARGET_EXECUTION_X
     if args.breakdown:

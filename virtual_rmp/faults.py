@@ -118,7 +118,9 @@ class FaultConfig:
     """What goes wrong, and when (fractions in [0, 1], times in s on the emulator's clock).
 
     Mutate it while the emulator runs (``faults.drop_fraction = 0.5``, or
-    :meth:`update` with a dict, e.g. one JSON line from the CLI's stdin).
+    :meth:`update` with a dict, e.g. one JSON line from the CLI's stdin). Assign a new list
+    rather than editing one in place: the node re-reads the settings when an attribute is
+    assigned (:attr:`version` counts assignments).
     """
 
     drop_fraction: float = 0.0

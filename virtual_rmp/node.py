@@ -189,6 +189,7 @@ class VirtualRMP:
         self.frames_sent = 0
         self._faults_seen = -1            # FaultConfig.version last applied
         self._timed_faults = False
+        self._frame_faults = False
         self._missing: frozenset[int] = frozenset()
         self._undecodable: frozenset[int] = frozenset()
         self._closed = False
@@ -208,14 +209,17 @@ class VirtualRMP:
         target_k = math.floor((until_s - self.t0_s) / STEP_S + 1e-6)
         self._read()
         k = self._k
-        fw, dyn = self.firmware, self.dynamics
+        fw, dyn, f = self.firmware, self.dynamics, self.faults
+        # a stretch between two cycles is at most one dynamics block (block_steps >= 10)
+        advance = dyn._block if dyn.block_steps >= CYCLE_STEPS else dyn.advance
         while k < target_k:
             nk = self._next_cycle_k
             n = (nk if nk < target_k else target_k) - k
             t = self.t0_s + k * STEP_S
-            self._sync_faults(t)
+            if f.version != self._faults_seen or self._timed_faults:
+                self._sync_faults(t)
             fw.tick(t)
-            dyn.advance(n)
+            advance(n)
             fw.account(n * STEP_S)
             k += n
             self._k = k
@@ -243,6 +247,7 @@ class VirtualRMP:
             return
         self._faults_seen = f.version
         self._timed_faults = any(getattr(f, b) for b in STATE_BURSTS)
+        self._frame_faults = f.frame_faults_active()
         fw = self.firmware
         fw.estop = f.active("estop", t_s)
         fw.motors_off = f.active("motors_off", t_s)
@@ -272,7 +277,7 @@ class VirtualRMP:
         missing, undecodable = self._missing, self._undecodable
         if missing:
             frames = [fr for fr in frames if fr[0] not in missing]
-        if f.frame_faults_active() or self.injector._delayed or self.injector._held:
+        if self._frame_faults or self.injector._delayed or self.injector._held:
             outgoing = self.injector.process(frames, t_s)
         elif undecodable:
             outgoing = [Outgoing(i, d, t_s) for i, d in frames]

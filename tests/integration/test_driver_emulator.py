@@ -192,3 +192,35 @@ def test_watchdog_stops_robot_when_commands_cease(rig):
     state = drive(rig, settle_s(rig, 3.0))
     assert abs(state.linear_mps) < 0.02
     assert state.echo_velocity_counts == 166      # 0x407 still echoes the last command
+
+
+def test_link_fast_path_gives_the_driver_exactly_what_python_can_messages_give():
+    """The driver drains rmp_can.link as (id, data, t) tuples; over python-can's virtual bus
+    it gets can.Message objects. Same emulator, same commands: the same states, bit for bit
+    (faults included, so bad frames and missing cycles take both paths too)."""
+    from virtual_rmp.faults import FaultConfig
+
+    def states(near, far):
+        clock = FakeClock(0.0)
+        node = VirtualRMP(far, seed=9, faults=FaultConfig(drop_fraction=0.05,
+                                                           corrupt_fraction=0.02))
+        drv = RMPDriver(near, clock=clock)
+        out = []
+        for i in range(300):
+            if i % 3 == 0:
+                drv.send_velocity(0.4 + 0.001 * i, 0.3)
+            node.step(clock.t + 0.01 * (1 + i % 4))
+            clock.t = node.now_s
+            out.append(drv.poll().to_dict())
+        drv.close()
+        node.close()
+        near.shutdown()
+        far.shutdown()
+        return out
+
+    link = states(*make_link_pair("fast"))
+    ch = f"fast-{os.getpid()}"
+    virtual = states(can.Bus(interface="virtual", channel=ch),
+                     can.Bus(interface="virtual", channel=ch))
+    assert link[-1]["cycles"] > 200 and link[-1]["bad_frames"] > 0
+    assert link == virtual
