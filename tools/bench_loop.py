@@ -27,6 +27,8 @@ from typing import Any
 
 import numpy as np
 
+from rmp_can.errors import TransportError
+
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit  # noqa: E402  (tools/ is not a package)
 
@@ -54,27 +56,58 @@ def make_policy(n: int = 3000, seed: int = 0) -> Any:
 
 
 class TimedDriver:
-    """The real driver, with poll-return and send-return times noted (perf_counter)."""
+    """The real driver, with poll-return and send-return times noted (perf_counter).
+
+    A transport error (e.g. the 0.1 s pty write timeout when the far side is starved of CPU
+    on a loaded machine) is counted and the run goes on, as the benchmark measures timing,
+    not the link: a failed send leaves the last command on the wire (the RMP's 0.4 s watchdog
+    is the backstop), a failed poll returns the last state (which then goes stale).
+    """
 
     def __init__(self, driver: Any) -> None:
         self.d = driver
         self.sense_to_command: list[float] = []
-        self._t_poll = None
+        self._t_poll: float | None = None
+        self.transport_errors = {"send": 0, "poll": 0}
+        self.last_transport_error: str | None = None
+
+    def _failed(self, where: str, exc: Exception) -> None:
+        self.transport_errors[where] += 1
+        self.last_transport_error = f"{where}: {exc}"
 
     def poll(self) -> Any:
-        st = self.d.poll()
+        try:
+            st = self.d.poll()
+        except TransportError as exc:
+            self._failed("poll", exc)
+            st = self.d.state
         self._t_poll = time.perf_counter()
         return st
 
     def send_velocity(self, v: float, w: float) -> Any:
-        out = self.d.send_velocity(v, w)
+        try:
+            out = self.d.send_velocity(v, w)
+        except TransportError as exc:
+            self._failed("send", exc)
+            out = None
         if self._t_poll is not None:
             self.sense_to_command.append(time.perf_counter() - self._t_poll)
             self._t_poll = None
         return out
 
     def stop(self) -> Any:
-        return self.d.stop()
+        try:
+            return self.d.stop()
+        except TransportError as exc:
+            self._failed("send", exc)
+            return None
+
+    @property
+    def commanded(self) -> tuple[float, float]:
+        return self.d.commanded  # type: ignore[no-any-return]
+
+    def report(self) -> dict[str, Any]:
+        return {**self.transport_errors, "last": self.last_transport_error}
 
 
 class EmulatorProcess:
@@ -134,7 +167,8 @@ def bench_realtime(duration_s: float, rt: bool, transport: str = "virtual") -> d
            "overruns": res.health["overruns"], "stale_ticks": res.health["stale_ticks"],
            "lateness": _pct([max(0.0, x) for x in lat]),
            "work": _pct(loop.health.work_s),
-           "sense_to_command": _pct(drv.sense_to_command), "end": res.reason}
+           "sense_to_command": _pct(drv.sense_to_command), "end": res.reason,
+           "transport_errors": drv.report()}
     if steps:
         out["realtime_setup"] = [{"name": s["name"], "applied": s["applied"]} for s in steps]
     return out
@@ -148,21 +182,22 @@ def bench_naive(duration_s: float) -> dict[str, Any]:
     policy = make_policy()
     lat = []
     with open_sim(seed=1, realtime=True) as sim:
+        drv = TimedDriver(sim.driver)
         t0 = time.monotonic()
         k = 0
         while True:
             now = time.monotonic()
             lat.append(now - (t0 + k * PERIOD_S))
-            st = sim.driver.poll()
+            st = drv.poll()
             a = policy.predict(observe((st.x_m, st.y_m, st.theta_rad), (3.0, -2.0, -1.0)))
-            sim.driver.send_velocity(float(a[0]), float(a[1]))
+            drv.send_velocity(float(a[0]), float(a[1]))
             if now - t0 >= duration_s:
                 break
             k += 1
             time.sleep(PERIOD_S)
-        sim.driver.stop()
+        drv.stop()
     return {"duration_s": duration_s, "ticks": len(lat), "lateness": _pct(lat),
-            "drift_after_run_ms": round(lat[-1] * 1e3, 3)}
+            "drift_after_run_ms": round(lat[-1] * 1e3, 3), "transport_errors": drv.report()}
 
 
 def bench_lockstep(seconds: float) -> dict[str, Any]:

@@ -1,0 +1,74 @@
+"""The benchmarks' own logic: transport failures are counted, not fatal (bench_loop), and
+bench_emulator's cases check that nothing was skipped. Timing itself is never asserted."""
+
+from __future__ import annotations
+
+import importlib.util
+import math
+import sys
+from pathlib import Path
+
+import can
+
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _load(name: str):
+    if name in sys.modules:
+        return sys.modules[name]
+    sys.path.insert(0, str(ROOT / "tools"))         # the tools import their benchio helper
+    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
+    return mod
+
+
+class FlakyLink:
+    """Wraps a link end: every ``every``-th send fails as a starved pty's write timeout."""
+
+    def __init__(self, bus, every: int) -> None:
+        self.bus, self.every, self.sends = bus, every, 0
+        real_send = bus.send
+
+        def send(msg, timeout=None):
+            self.sends += 1
+            if self.sends % every == 0:
+                raise can.CanOperationError("Write timeout")
+            real_send(msg, timeout)
+
+        bus.send = send
+
+
+def test_bench_loop_counts_transport_write_timeouts_and_finishes():
+    bench = _load("bench_loop")
+    from aopi_hw.loop import ControlLoop, TerminationRules
+    from aopi_hw.session import open_sim
+    from aopi_hw.sources import ConstantSource
+
+    with open_sim(seed=3) as sim:
+        flaky = FlakyLink(sim.driver.buses[0], every=7)
+        drv = bench.TimedDriver(sim.driver)
+        rules = TerminationRules(timeout_s=3.0, start_grace_s=math.inf)
+        loop = ControlLoop(drv, ConstantSource(0.3, 0.0, 10.0), (3.0, 0.0, 0.0),
+                           clock=sim.clock, termination=rules, track_m=sim.track_m)
+        res = loop.run()
+    assert res.reason == "timeout" and res.ticks >= 90         # ran to its end
+    report = drv.report()
+    assert report["send"] == flaky.sends // 7 > 10 and report["poll"] == 0
+    assert "Write timeout" in report["last"]
+    assert len(drv.sense_to_command) == res.ticks
+
+
+def test_bench_emulator_cases_run_and_check_their_work():
+    bench = _load("bench_emulator")
+    wall_x, cpu_x = bench.bench_emulator_alone(0.2)
+    assert wall_x > 0 and cpu_x > 0
+    for transport in ("link", "virtual"):
+        assert min(bench.bench_pair(0.2, transport)) > 0
+    (wall_x, cpu_x), ms = bench.bench_execution(0.5, bench.make_policy(300), breakdown=True)
+    parts = {k: v for k, v in ms.items() if k != "total"}
+    assert set(parts) == {"emulator_dynamics_firmware", "status_encode", "link_send",
+                          "driver_poll", "policy_query", "recording", "loop_tick_rest"}
+    assert all(v >= 0 for k, v in parts.items() if k != "loop_tick_rest")
+    assert bench.reference_mloops_per_s(10_000) > 0
