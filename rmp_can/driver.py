@@ -227,7 +227,7 @@ class RMPDriver:
         t = self.clock.now()
         limit = self.max_frames_per_poll
         restarts = status.counters.counter_restarts
-        if isinstance(bus, LinkBus):
+        if type(bus) is LinkBus:
             # our own in-process link: batch frames come as (id, data, t) tuples, no
             # can.Message per frame (anything sent with send() is still a message)
             accept = status.accept

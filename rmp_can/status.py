@@ -310,6 +310,7 @@ class StatusAssembler:
         self._fa_counts = 0
         self._yaw_counts = 0
         self._wheel_counts: tuple[int, int] | None = None
+        self._bd_counts: tuple[Any, int, int] | None = None
         self._step_ref: dict[int, tuple[int, int, int]] = {}  # id -> (a, b, servo)
         self._reset: _Reset | None = None
         self.reset_raw_counts: tuple[int, int, int, int] | None = None
@@ -479,13 +480,14 @@ class StatusAssembler:
 
     def _check_wheel_displacement(self, m: Any, t_s: float) -> None:
         kd = self._k_disp
-        left, right = round(m.left_wheel_m * kd), round(m.right_wheel_m * kd)
+        left, right = _round(m.left_wheel_m * kd), _round(m.right_wheel_m * kd)
         self._wheel_counts = (right, left)
         self._check_steps(ids.WHEEL_DISPLACEMENT, left, right, (1, 1),
                           ("left wheel", "right wheel"), t_s)
 
     def _check_body_displacement(self, m: Any, t_s: float) -> None:
-        fa, yaw = round(m.fore_aft_m * self._k_disp), round(m.yaw_rad * self._k_yaw)
+        fa, yaw = _round(m.fore_aft_m * self._k_disp), _round(m.yaw_rad * self._k_yaw)
+        self._bd_counts = (m, fa, yaw)          # _on_body_displacement needs them too
         # fore/aft is the mean of the wheels; yaw counts (right - left) wheel counts
         self._check_steps(ids.BODY_DISPLACEMENT, fa, yaw, (1, 2), ("fore/aft", "yaw"), t_s)
 
@@ -520,8 +522,12 @@ class StatusAssembler:
         self._last_servo = frames
 
     def _on_body_displacement(self, m: Any) -> None:
-        fa = round(m.fore_aft_m * self._k_disp)
-        yaw = round(m.yaw_rad * self._k_yaw)
+        seen = self._bd_counts
+        if seen is not None and seen[0] is m:
+            fa, yaw = seen[1], seen[2]
+        else:
+            fa = _round(m.fore_aft_m * self._k_disp)
+            yaw = _round(m.yaw_rad * self._k_yaw)
         self._fa_counts = fa
         self._yaw_counts = yaw
         if (self._reset is not None and self._reset.holds_pose) or self._base_restarted:
@@ -749,6 +755,8 @@ _STATE_TEMPLATE: dict[str, Any] = {f.name: f.default for f in dataclass_fields(R
 _WHEEL_SPEEDS, _BODY_DISPLACEMENT, _COMMAND_ECHO = (ids.WHEEL_SPEEDS, ids.BODY_DISPLACEMENT,
                                                     ids.COMMAND_ECHO)
 _I31 = 1 << 31
+#: round() of a float (decoded integrator values are floats) without round()'s method lookup
+_round = float.__round__
 
 _CHECKS = {
     ids.ATTITUDE: StatusAssembler._check_attitude,

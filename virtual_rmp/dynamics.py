@@ -51,6 +51,8 @@ log = logging.getLogger(__name__)
 
 _I31 = 1 << 31
 _U32 = 1 << 32
+#: round() of a float without round()'s method lookup (what round() calls for a float)
+_round = float.__round__
 _WRAP_GUARD = float(_I31 - 1)
 #: Above this wheel speed (m/s) the base counts as driving (for the heading drift).
 _DRIVING_MPS = 0.05
@@ -492,10 +494,11 @@ class Dynamics:
     def encoder_counts(self) -> tuple[int, int, int, int]:
         """``(left, right, fore_aft, yaw)`` int32 integrator counts as the RMP reports them."""
         i31 = _I31
-        return (((round(self._cl) + i31) & 0xFFFFFFFF) - i31,
-                ((round(self._cr) + i31) & 0xFFFFFFFF) - i31,
-                ((round(self._cf) + i31) & 0xFFFFFFFF) - i31,
-                ((round(self._cy) + i31) & 0xFFFFFFFF) - i31)
+        r = _round        # the accumulators are floats
+        return (((r(self._cl) + i31) & 0xFFFFFFFF) - i31,
+                ((r(self._cr) + i31) & 0xFFFFFFFF) - i31,
+                ((r(self._cf) + i31) & 0xFFFFFFFF) - i31,
+                ((r(self._cy) + i31) & 0xFFFFFFFF) - i31)
 
     def set_encoder_counts(self, left: int, right: int, fore_aft: int, yaw: int) -> None:
         """Preset the integrators (e.g. near the int32 limit to exercise wrap)."""

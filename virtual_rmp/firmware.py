@@ -301,6 +301,10 @@ class Firmware:
         order = ids.STATUS_CYCLE_ORDER if self.ui_heartbeat else \
             tuple(i for i in ids.STATUS_CYCLE_ORDER if i != ids.UI_HEARTBEAT)
         self._pack_cycle = codec.cycle_packer(order, self.profile)
+        self._k_disp = self.profile.displacement_counts_per_m
+        self._k_yaw = self.profile.yaw_counts_per_rad
+        self._ui_counts_of: float | None = None
+        self._ui_counts = 0
 
     def status_words(self) -> tuple[int, int, int]:
         """(0x680 mode word, status word 1, status word 2) for the current state."""
@@ -323,7 +327,7 @@ class Firmware:
         self._header_counter = hc = (self._header_counter + 2) & 0xFFFF
         prof = self.profile
         d = self.dyn
-        kd = prof.displacement_counts_per_m
+        kd = self._k_disp
         cl, cr, cf, cy = d.encoder_counts()   # exact ints: counts / k * k survives float64
         mode_word, sw1, sw2 = self.status_words()
         ui_v = self.ui_battery_v
@@ -357,14 +361,17 @@ class Firmware:
                 73.0 if th > 73.0 else (-73.0 if th < -73.0 else th),
                 73.0 if om > 73.0 else (-73.0 if om < -73.0 else om), 0.0, 0.0)
         if self.ui_heartbeat:
-            head += (0, 0, round((ui_v - prof.ui_battery_offset_v)
-                                 / prof.ui_battery_v_per_count), 0)
+            if ui_v != self._ui_counts_of:           # the reading changes at 10 Hz at most
+                self._ui_counts_of = ui_v
+                self._ui_counts = round((ui_v - prof.ui_battery_offset_v)
+                                        / prof.ui_battery_v_per_count)
+            head += (0, 0, self._ui_counts, 0)
         return self._pack_cycle(
             *head, mode_word, sw1, sw2, 0,
             98.0 if lw > 98.0 else (-98.0 if lw < -98.0 else lw),
             98.0 if rw > 98.0 else (-98.0 if rw < -98.0 else rw),
             73.0 if wz > 73.0 else (-73.0 if wz < -73.0 else wz), sf,
-            cl / kd, cr / kd, cf / kd, cy / prof.yaw_counts_per_rad,
+            cl / kd, cr / kd, cf / kd, cy / self._k_yaw,
             d.left_torque_nm, d.right_torque_nm, *MOTOR_TORQUE_WORDS,
             self.mode, self.settings.gain_schedule, ui_v, base_v,
             cmd.velocity_counts, cmd.turn_counts, 0, 0)

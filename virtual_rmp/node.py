@@ -75,7 +75,7 @@ class CanPort:
         self._closed = False
         self._send = bus.send
         self._recv = bus.recv
-        self._batch = getattr(bus, "send_frames", None) if isinstance(bus, LinkBus) else None
+        self._batch = bus.send_frames if isinstance(bus, LinkBus) else None
         self.sent = 0
 
     def poll(self) -> list[tuple[int, bytes]]:
