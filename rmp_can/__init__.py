@@ -3,8 +3,10 @@
 Layers (each importable without the ones above it):
 
 - :mod:`rmp_can.units`    model profiles and the project's conventions (pure)
-- :mod:`rmp_can.messages` frozen dataclasses with SI field names (pure)
-- :mod:`rmp_can.codec`    encode/decode between messages and 8-byte CAN payloads (pure)
+- :mod:`rmp_can.messages` frozen dataclasses with SI field names and the wire-layout table (pure)
+- :mod:`rmp_can.codec`    encode/decode between messages and 8-byte CAN payloads, generated
+  from the layout table (pure); :mod:`rmp_can.columnar` the same for numpy columns;
+  :mod:`rmp_can.dbcgen` the DBC file
 - :mod:`rmp_can.usbframe` the RMP's 18-byte USB framing and a resynchronising deframer (pure)
 - :mod:`rmp_can.candump`  candump text-line parsing (pure)
 - :mod:`rmp_can.clock`    injected clocks (monotonic and fake)

@@ -222,6 +222,8 @@ def _compile() -> tuple[dict[int, Any], dict[int, Any], dict[type, Any], str]:
     encoders: dict[type, Any] = {}
     sources = []
     for lay in LAYOUTS:
+        # decoders build messages without __init__ (see _layout_source): nothing may hide there
+        assert not hasattr(lay.cls, "__post_init__"), f"{lay.name}: decoders skip __post_init__"
         src = _layout_source(lay)
         ns = _namespace()
         for j, f in enumerate(lay.fields):

@@ -67,6 +67,18 @@ RESTART_MIN_BACKSTEP = 16
 _BASE_CREEP = 1e-3
 
 
+def _oldest_of(msg_t: dict[int, float]) -> int:
+    """The required id received longest ago (the first such in REQUIRED_IDS order on a tie,
+    as ``min(REQUIRED_IDS, key=msg_t.__getitem__)``)."""
+    a, b, c, d, e, f, g = REQUIRED_IDS
+    best, t = a, msg_t[a]
+    for cid in (b, c, d, e, f, g):
+        tc = msg_t[cid]
+        if tc < t:
+            best, t = cid, tc
+    return best
+
+
 def message_label(can_id: int) -> str:
     """``"attitude (0x401)"``: how messages are named in reasons and errors."""
     label = _LABELS.get(can_id)
@@ -339,7 +351,8 @@ class StatusAssembler:
     def accept(self, can_id: int, data: bytes, t_s: float) -> bool:
         """Fold one frame without building the state; True if it completed a cycle. The
         driver's hot path: it builds the state once per poll (:meth:`build`)."""
-        if can_id not in STATE_IDS:
+        route = _ROUTES.get(can_id)
+        if route is None:
             n = self.counters
             if can_id == ids.SHUTDOWN:
                 n.shutdown_frames += 1  # UI box on, motor power off (ACFR-DRV)
@@ -347,6 +360,7 @@ class StatusAssembler:
                 n.unknown_frames += 1
                 self._dirty = True
             return False
+        bit, check, handler = route
         raw = self._raw
         if raw.get(can_id) == data:  # unchanged payload: same message (pure codec)
             m = self._latest[can_id]
@@ -356,23 +370,19 @@ class StatusAssembler:
             except CodecError as exc:
                 self.counters.bad_frames += 1
                 self._dirty = True
-                if can_id in _BIT:
+                if bit:
                     self._fault(SensorFaultKind.UNDECODABLE,
                                 f"{message_label(can_id)}: {exc}", t_s)
                 return False
             raw[can_id] = data if type(data) is bytes else bytes(data)
             self._latest[can_id] = m
-            check = _CHECKS.get(can_id)
             if check is not None:
                 check(self, m, t_s)
-        bit = _BIT.get(can_id)
-        if bit is not None:
+        if bit:
             self._seen |= bit
             self._msg_t[can_id] = t_s
-            if can_id == _WHEEL_SPEEDS:
-                self._on_wheel_speeds(m)
-            elif can_id == _BODY_DISPLACEMENT:
-                self._on_body_displacement(m)
+            if handler is not None:
+                handler(self, m)
             return False
         if can_id == _COMMAND_ECHO:
             return self._on_cycle_end(t_s)
@@ -555,7 +565,7 @@ class StatusAssembler:
         elif self._missing:
             self._missing = ()
         msg_t = self._msg_t
-        oldest = min(REQUIRED_IDS, key=msg_t.__getitem__)
+        oldest = _oldest_of(msg_t)
         data_t = self._data_time(t_s)
         if data_t < msg_t[oldest]:
             self._oldest = None   # the whole cycle is behind the robot's clock
@@ -750,10 +760,9 @@ class StatusAssembler:
 
 
 _decode = codec.decode
+_COMMAND_ECHO = ids.COMMAND_ECHO
 #: every RMPState field at its default: the size-ready dict _build fills
 _STATE_TEMPLATE: dict[str, Any] = {f.name: f.default for f in dataclass_fields(RMPState)}
-_WHEEL_SPEEDS, _BODY_DISPLACEMENT, _COMMAND_ECHO = (ids.WHEEL_SPEEDS, ids.BODY_DISPLACEMENT,
-                                                    ids.COMMAND_ECHO)
 _I31 = 1 << 31
 #: round() of a float (decoded integrator values are floats) without round()'s method lookup
 _round = float.__round__
@@ -765,6 +774,14 @@ _CHECKS = {
     ids.BODY_DISPLACEMENT: StatusAssembler._check_body_displacement,
     ids.POWER: StatusAssembler._check_power,
 }
+_HANDLERS = {
+    ids.WHEEL_SPEEDS: StatusAssembler._on_wheel_speeds,
+    ids.BODY_DISPLACEMENT: StatusAssembler._on_body_displacement,
+}
+#: per state id, what accept does with it in one lookup: (required bit or 0, plausibility
+#: check on a new payload or None, handler of every frame of a required id or None)
+_ROUTES: dict[int, tuple[int, object, object]] = {
+    cid: (_BIT.get(cid, 0), _CHECKS.get(cid), _HANDLERS.get(cid)) for cid in STATE_IDS}
 
 __all__ = ["IGNORED_IDS", "Plausibility", "REQUIRED_IDS", "RMPState", "STATE_IDS", "SensorFault",
            "SensorFaultKind", "StatusAssembler", "StatusCounters", "message_label"]

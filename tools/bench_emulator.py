@@ -23,6 +23,9 @@ machine can be compared with one measured on a quiet one. ``--breakdown`` adds w
 simulated second of the ``execution`` case goes (ms of wall time per simulated second).
 
     python tools/bench_emulator.py [--sim-s 20] [--repeat 5] [--breakdown] [--out FILE]
+
+Machine-independent cost: ``--count alone|pair|execution --count-s S`` runs one case
+untimed, for instruction counts under valgrind (see docs/emulator.md, "Lockstep speed").
 """
 
 from __future__ import annotations
@@ -216,6 +219,19 @@ def bench_execution(sim_s: float, policy: Any, breakdown: bool = False
     return speeds, ms
 
 
+def run_for_counting(case: str, sim_s: float) -> int:
+    """One case, untimed (the setup runs whatever ``sim_s``): the difference in instructions
+    between two ``sim_s`` values, divided by the simulated seconds between them, is the
+    case's cost per simulated second with no noise from the machine (docs/emulator.md)."""
+    if case == "alone":
+        bench_emulator_alone(sim_s) if sim_s > 0 else None
+    elif case == "pair":
+        bench_pair(sim_s, "link") if sim_s > 0 else None
+    else:
+        bench_execution(sim_s, make_policy()) if sim_s > 0 else make_policy()
+    return 0
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--sim-s", type=float, default=20.0, help="simulated seconds per run")
@@ -223,7 +239,13 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--breakdown", action="store_true",
                     help="also time the parts of the execution case (a separate run)")
     ap.add_argument("--out", help="write the JSON here too")
+    ap.add_argument("--count", choices=("alone", "pair", "execution"),
+                    help="only run this case for --count-s simulated seconds, untimed: for "
+                         "counting instructions (valgrind --tool=callgrind) without noise")
+    ap.add_argument("--count-s", type=float, default=5.0)
     args = ap.parse_args(argv)
+    if args.count is not None:
+        return run_for_counting(args.count, args.count_s)
     policy = make_policy()
     cases: dict[str, Callable[[], Any]] = {
         "reference": reference_mloops_per_s,
