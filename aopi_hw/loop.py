@@ -81,12 +81,23 @@ class ActionSource(Protocol):
 class LoopState(RobotState, Protocol):
     """What the loop reads of a robot state (:class:`rmp_can.status.RMPState`)."""
 
-    t_s: float | None
-    x_m: float
-    y_m: float
-    theta_rad: float
-    left_wheel_mps: float
-    right_wheel_mps: float
+    @property
+    def t_s(self) -> float | None: ...
+
+    @property
+    def x_m(self) -> float: ...
+
+    @property
+    def y_m(self) -> float: ...
+
+    @property
+    def theta_rad(self) -> float: ...
+
+    @property
+    def left_wheel_mps(self) -> float: ...
+
+    @property
+    def right_wheel_mps(self) -> float: ...
 
 
 class Driver(Protocol):
@@ -147,9 +158,9 @@ class TickFacts:
 class TerminationRules:
     """When a run ends (:meth:`verdict`, in order of precedence):
 
-    - ``stop_requested``: Ctrl-C, SIGTERM, the stop key;
     - ``safety_stop``: the safety layer latched a stop (E-stop, motors off, stale, stalled
       or implausible data, a non-finite action): the tick commanded zero and the run ends;
+    - ``stop_requested``: Ctrl-C, SIGTERM, the stop key;
     - ``overrun``: the leaky overrun counter reached ``overrun_limit``;
     - ``source_error`` / ``source_done``: the source raised, or said so (saved, aborted);
     - ``stopped``: after ``start_grace_s``, both the command and the measured speeds stayed
@@ -179,10 +190,10 @@ class TerminationRules:
     def verdict(self, f: TickFacts, still_ticks: int) -> RunEnd | None:
         """The run's end after this tick, or None to go on. ``still_ticks``: consecutive
         still ticks up to and including this one (see :meth:`is_still`)."""
+        if f.latched is not None:  # first: a run the safety layer stopped is never "requested"
+            return RunEnd(EndReason.SAFETY_STOP, str(f.latched))
         if f.stop_requested is not None:
             return RunEnd(EndReason.STOP_REQUESTED, f.stop_requested)
-        if f.latched is not None:
-            return RunEnd(EndReason.SAFETY_STOP, str(f.latched))
         if f.overrun_level >= self.overrun_limit:
             return RunEnd(EndReason.OVERRUN)
         if f.source_error is not None:
@@ -344,15 +355,22 @@ class ControlLoop:
         stop = self._stop_reason or (f"source:{act.stop_reason}" if act.stop_reason else None)
         # the source (or the poll) may have taken long: judge the state again at the moment
         # of sending, so a stall of this process never lets a command computed from stale
-        # state reach the robot. That tick commands zero; it does not latch (the robot's
-        # data was fresh when read; the next tick reads the frames that queued meanwhile).
+        # state reach the robot. After a stall (the tick took longer than a period) that
+        # tick commands zero and does not latch (the robot's data was fresh when read; the
+        # next tick reads the frames that queued meanwhile). In an ordinary tick the data
+        # simply aged past the limit: they are stale, which latches as it would at wake.
         send_s = clock.now()
+        stale = cond.stale
         if stop is None and cond.fault is None and send_s > wake \
                 and state.is_stale(send_s):
+            stale = True          # what the record says: the state was stale when sent
             self.health.stale_ticks += 1
-            stop = f"host_stall:{1e3 * (send_s - wake):.0f}ms"
-            self._warn(send_s, "the tick took %.0f ms: the state went stale before sending; "
-                       "commanding zero this tick", 1e3 * (send_s - wake))
+            if send_s - wake > period:
+                stop = f"host_stall:{1e3 * (send_s - wake):.0f}ms"
+                self._warn(send_s, "the tick took %.0f ms: the state went stale before "
+                           "sending; commanding zero this tick", 1e3 * (send_s - wake))
+            else:
+                cond = RobotCondition.from_state(state, send_s)
         dt = period if self._last_send_s is None else wake - self._last_send_s
         was_latched = self.safety.latched
         decision = self.safety.filter(act.linear_mps, act.yaw_rate_radps, cond, stop, dt,
@@ -383,7 +401,7 @@ class ControlLoop:
             self._leaky = max(0.0, self._leaky - self.overrun_leak)
         rec = TickRecord(k, wake - t0, lateness, work, missed, z, pose,
                          (act.linear_mps, act.yaw_rate_radps), commanded, measured,
-                         decision.reason, cond.stale, act.extra)
+                         decision.reason, stale, act.extra)
         facts = TickFacts(wake - t0, self._stop_reason, self._leaky, source_error, act.done,
                           decision.latched, decision.stopped, commanded, measured, pose,
                           self.goal)
@@ -415,14 +433,17 @@ class ControlLoop:
         except KeyboardInterrupt:
             end = RunEnd(EndReason.STOP_REQUESTED, "SIGINT")
         except TransportError as exc:
-            log.error("the link to the robot failed: %s", exc)
+            # the run's end carries it; the caller reports it (once)
+            log.info("the link to the robot failed: %s", exc)
             end = RunEnd(EndReason.TRANSPORT_ERROR, str(exc))
         finally:
             try:
                 self.driver.stop()
             except Exception as exc:  # the bus may be what failed; the RMP watchdog is the backstop
-                log.error("could not send the final stop command (the RMP's 0.4 s watchdog "
-                          "stops the robot): %s", exc)
+                lost = end is not None and end.reason is EndReason.TRANSPORT_ERROR
+                (log.info if lost else log.error)(
+                    "could not send the final stop command (the RMP's 0.4 s watchdog stops "
+                    "the robot): %s", exc)
         assert end is not None
         log.info("run ended: %s after %d ticks", end, self.health.ticks)
         return RunResult(end, self.health.ticks, clock.now() - t0, self._pose, self.goal,

@@ -1,5 +1,5 @@
 """Dead reckoning from the RMP's fore/aft and yaw integrators (0x404), and the integrator
-reset fallback (reference sections 10 and 12, pitfall 7). Pure: no bus, no clock.
+reset fallback (docs/protocol.md §10, pitfall 7). Pure: no bus, no clock.
 
 Rules:
 
@@ -110,7 +110,7 @@ class IntegratorOffsets:
     """Software offsets of the four integrators (right wheel, left wheel, yaw, fore/aft),
     in counts; reported values are ``counter_delta32(raw, offset)``.
 
-    The software-reset fallback (pitfall 7, after the ROS node): after sending the hardware
+    The software-reset fallback (docs/protocol.md pitfall 7, after the ROS node): after sending the hardware
     reset, wait ``settle_s`` (~0.25 s); if every integrator in the mask reads below
     ``tolerance`` in SI units (m or rad) the hardware reset worked and the offsets for the mask
     are cleared; otherwise the current raw values are adopted as the offsets.
@@ -126,11 +126,13 @@ class IntegratorOffsets:
 
     def resolve(self, mask: int, raw_counts: tuple[int, int, int, int],
                 si_per_count: tuple[float, float, float, float],
-                tolerance: float = 1e-3) -> bool:
+                tolerance: float | tuple[float, float, float, float] = 1e-3) -> bool:
         """Decide after a reset: returns True when the hardware reset took effect (offsets
-        cleared), False when the current raw values were adopted as offsets."""
+        cleared), False when the current raw values were adopted as offsets. ``tolerance``
+        (m or rad): one for all four integrators, or one each (right, left, yaw, fore/aft)."""
+        tol = (tolerance,) * 4 if isinstance(tolerance, (int, float)) else tuple(tolerance)
         bits = [(bit, i) for bit, i in _RESET_BITS if mask & bit]
-        hardware_ok = all(abs(raw_counts[i] * si_per_count[i]) < tolerance for _, i in bits)
+        hardware_ok = all(abs(raw_counts[i] * si_per_count[i]) < tol[i] for _, i in bits)
         for _, i in bits:
             self.counts[i] = 0 if hardware_ok else raw_counts[i]
         return hardware_ok
