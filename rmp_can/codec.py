@@ -9,246 +9,50 @@ protocol does not define raises :class:`UnknownMessageError`, a command field ou
 range raises :class:`CommandRangeError`, and an SI value that does not fit its wire field
 raises :class:`CodecError`. The hot path is one precompiled ``struct`` call per frame.
 
-Every decoder, packer and encoder here is generated from the layout table
-(:data:`rmp_can.messages.LAYOUTS`) when the module loads, as :mod:`dataclasses` generates
-``__init__``: straight-line code with one ``struct`` call, no per-field dispatch at run time
-(:func:`generated_source` shows it). :func:`cycle_packer` builds a whole status cycle in one
-``struct`` call, for emulators.
+Every decoder, packer and encoder is generated from the layout table
+(:data:`rmp_can.messages.LAYOUTS`) by :mod:`rmp_can.codegen` into ``rmp_can/_codec_gen.py``
+(checked in; a test proves it current): straight-line code with one ``struct`` call and no
+per-field dispatch at run time (:func:`generated_source` shows it). :func:`cycle_packer`
+builds a whole status cycle in one ``struct`` call, for emulators. The checked path and the
+command range check are :mod:`rmp_can.wirecheck`.
 """
 
 from __future__ import annotations
 
-import math
-import struct
 from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Callable
 
+from rmp_can import _codec_gen
 from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, UnknownMessageError
 from rmp_can.messages import (
-    CONFIG_COMMANDS, CONFIG_IDS, LAYOUT_BY_ID, LAYOUTS, BodyDisplacement, Command, CommandEcho,
-    CUStatus, Field, Layout, Message, UIHeartbeat, WheelDisplacement,
+    CONFIG_IDS, LAYOUT_BY_ID, BodyDisplacement, Command, CommandEcho, CUStatus, Message,
+    UIHeartbeat, WheelDisplacement,
 )
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile
+from rmp_can.wirecheck import _q, check_command
+
+__all__ = ["FRAME_LEN", "KNOWN_IDS", "check_command", "command_linear_mps",
+           "command_yaw_rate_radps", "cycle_packer", "decode", "decode_message", "encode",
+           "encode_fields", "encode_frame", "generated_source", "integrator_counts",
+           "make_config_command", "make_velocity_command", "packer", "to_dict", "turn_counts",
+           "velocity_counts"]
 
 FRAME_LEN = 8
 
-# Fast packers: SI fields in message-field order -> payload, without building a message.
-# Each tries one unchecked struct call (struct itself refuses out-of-field integers; round()
-# refuses NaN/inf; an unknown enum name is a KeyError) and only on failure runs the checked
-# path, which raises the precise CodecError. So the accepted set and the bytes are exactly
-# those of the checked path.
-_PACK_ERRORS = (struct.error, ValueError, OverflowError, TypeError, KeyError)
-
-
-# --- the checked path (slow, precise errors) -------------------------------------------------
-
-def _q(value: float, scale: float, lo: int, hi: int, what: str) -> int:
-    """Quantise an SI value to counts, refusing non-finite or out-of-field values."""
-    if not math.isfinite(value):
-        raise CodecError(f"{what}: {value!r} is not a finite number")
-    counts = round(value * scale)
-    if not lo <= counts <= hi:
-        raise CodecError(f"{what}: {value!r} is {counts} counts, outside [{lo}, {hi}]")
-    return counts
-
-
-def _int(v: Any, lo: int, hi: int, what: str) -> int:
-    if not isinstance(v, int) or not lo <= v <= hi:
-        kind = "unsigned 16-bit" if lo == 0 else "signed 16-bit"
-        raise CodecError(f"{what}: {v!r} is not an {kind} integer")
-    return v
-
-
-def _u16(v: int, what: str) -> int:
-    return _int(v, 0, 0xFFFF, what)
-
-
-def _words(ws: tuple[int, ...], n: int, what: str) -> tuple[int, ...]:
-    if not isinstance(ws, (tuple, list)) or len(ws) != n:
-        raise CodecError(f"{what}: expected {n} words, got {ws!r}")
-    return tuple(_u16(w, what) for w in ws)
-
-
-def _checked_slots(f: Field, v: Any, p: ModelProfile, what: str) -> tuple[int, ...]:
-    """The wire slots of one field's value, or the CodecError that says why not."""
-    if f.kind == "words":
-        return _words(v, f.n, what)
-    if f.kind == "enum":
-        assert f.values is not None
-        for code, name in f.values.items():
-            if name == v:
-                return (code,)
-        raise CodecError(f"{what}: unknown {f.what} {v!r}; known: {', '.join(f.values.values())}")
-    if f.kind == "i32":
-        c = _q(v, getattr(p, f.scale), -(1 << 31), (1 << 31) - 1, what)   # type: ignore[arg-type]
-        u = c & 0xFFFFFFFF
-        return (u & 0xFFFF, u >> 16)
-    lo, hi = (-0x8000, 0x7FFF) if f.kind == "s16" else (0, 0xFFFF)
-    if f.scale is not None:
-        return (_q(v if f.sign == 1 else -v, getattr(p, f.scale), lo, hi, what),)
-    if f.per_count is not None:
-        off = getattr(p, f.offset) if f.offset else 0.0
-        return (_q(v - off if f.offset else v, 1.0 / getattr(p, f.per_count), lo, hi, what),)
-    return (_int(v, lo, hi, what),)
-
-
-def _checked_pack(lay: Layout, p: ModelProfile, values: Sequence[Any]) -> bytes:
-    slots: list[int] = []
-    for f, v in zip(lay.fields, values):
-        slots += _checked_slots(f, v, p, f"{lay.name}.{f.name}" if f.kind == "words"
-                                else f.name)
-    return struct.pack(lay.struct_format, *slots)
-
-
-# --- code generation from the layout table ---------------------------------------------------
-
-def _decode_exprs(lay: Layout) -> tuple[list[str], list[str], list[str]]:
-    """(slot variable names, checks to run, one expression per field) of a decoder."""
-    slots: list[str] = []
-    checks: list[str] = []
-    exprs: list[str] = []
-    for j, f in enumerate(lay.fields):
-        base = len(slots)
-        names = [f"s{base + i}" for i in range(f.slots)]
-        slots += names
-        s0 = names[0]
-        if f.kind == "words":
-            exprs.append("(" + ", ".join(names) + ",)")
-        elif f.kind == "enum":
-            checks.append(
-                f"try:\n        v{j} = _V{j}[{s0}]\n    except KeyError:\n"
-                f"        raise CodecError(f\"0x{lay.can_id:03X}: unknown {f.what} {{{s0}}}\") "
-                f"from None")
-            exprs.append(f"v{j}")
-        elif f.kind == "i32":
-            exprs.append(f"(({names[1]} << 16) | {s0}) / p.{f.scale}")
-        elif f.scale is not None:
-            exprs.append(f"{'-' if f.sign < 0 else ''}{s0} / p.{f.scale}")
-        elif f.per_count is not None:
-            exprs.append(f"p.{f.offset} + p.{f.per_count} * {s0}" if f.offset
-                         else f"{s0} * p.{f.per_count}")
-        else:
-            exprs.append(s0)
-    return slots, checks, exprs
-
-
-def _encode_exprs(lay: Layout, args: Sequence[str | list[str]],
-                  kp: Callable[[str, bool], str]) -> tuple[list[str], list[str]]:
-    """(statements, slot expressions) packing ``args`` (one per field) for ``lay``. A words
-    field's argument is a tuple variable, or a list of one variable per word;
-    ``kp(attr, inverse)`` is how a profile constant (or its inverse) is written."""
-    stmts: list[str] = []
-    out: list[str] = []
-    for j, (f, a) in enumerate(zip(lay.fields, args)):
-        if f.kind == "words":
-            if isinstance(a, list):
-                out += a
-            else:
-                ws = [f"{a}_{i}" for i in range(f.n)]
-                stmts.append(", ".join(ws) + f", = {a}")
-                out += ws
-            continue
-        assert isinstance(a, str)
-        if f.kind == "enum":
-            out.append(f"_E{lay.can_id}_{j}[{a}]")
-        elif f.kind == "i32":
-            c = f"{a}_c"
-            stmts.append(f"{c} = _round({a} * {kp(f.scale, False)})")   # type: ignore[arg-type]
-            # the signed high word's struct range check is exactly the int32 range check
-            out += [f"{c} & 0xFFFF", f"{c} >> 16"]
-        elif f.scale is not None:
-            out.append(f"_round({'-' if f.sign < 0 else ''}{a} * {kp(f.scale, False)})")
-        elif f.per_count is not None:
-            inv = kp(f.per_count, True)
-            out.append(f"_round(({a} - {kp(f.offset, False)}) * {inv})" if f.offset
-                       else f"_round({a} * {inv})")
-        else:
-            out.append(a)
-    return stmts, out
-
-
-def _layout_source(lay: Layout) -> str:
-    """Decoder ``_d<id>(data, p, strict)``, packer ``_p<id>(p, *fields)`` and encoder
-    ``_e<id>(msg, p)`` of one message."""
-    i = lay.can_id
-    names = [f.name for f in lay.fields]
-    slots, checks, exprs = _decode_exprs(lay)
-    post = "    if strict:\n        check_command(m, p)\n" if lay.cls is Command else ""
-    body = "".join(f"    {c}\n" for c in checks)
-    # The message is built with its slots' descriptors, not the frozen dataclass __init__
-    # (one object.__setattr__ per field): the same object, ~40 % cheaper (the driver
-    # decodes ~600 frames per simulated second).
-    sets = "".join(f"    _F{i}_{j}(m, {e})\n" for j, e in enumerate(exprs))
-    dec = (f"def _d{i}(data, p, strict):\n"
-           f"    {', '.join(slots)} = _S{i}.unpack(data)\n{body}"
-           f"    m = _new(_C{i})\n{sets}{post}    return m\n")
-    stmts, out = _encode_exprs(
-        lay, names, lambda attr, inv: f"(1.0 / p.{attr})" if inv else f"p.{attr}")
-    inner = "".join(f"        {s}\n" for s in stmts)
-    pack = (f"def _p{i}(p, {', '.join(names)}):\n    try:\n{inner}"
-            f"        return _S{i}.pack({', '.join(out)})\n"
-            f"    except _PACK_ERRORS:\n"
-            f"        return _checked_pack(_L{i}, p, ({', '.join(names)},))\n")
-    check = "    check_command(m, p)\n" if lay.cls is Command else ""
-    enc = (f"def _e{i}(m, p):\n{check}"
-           f"    return _p{i}(p, {', '.join('m.' + n for n in names)})\n")
-    return dec + "\n" + pack + "\n" + enc
-
-
-def _namespace() -> dict[str, Any]:
-    # _round: float.__round__, what round() calls for a float, without round()'s method
-    # lookup (2.4x fewer instructions); anything not a float (an int, a str) raises
-    # TypeError and takes the checked path, which rounds with round() itself.
-    ns: dict[str, Any] = {"CodecError": CodecError, "_PACK_ERRORS": _PACK_ERRORS,
-                          "_checked_pack": _checked_pack, "_new": object.__new__,
-                          "_round": float.__round__}
-    for lay in LAYOUTS:
-        i = lay.can_id
-        ns[f"_S{i}"] = struct.Struct(lay.struct_format)
-        ns[f"_C{i}"] = lay.cls
-        ns[f"_L{i}"] = lay
-        for j, f in enumerate(lay.fields):
-            ns[f"_F{i}_{j}"] = lay.cls.__dict__[f.name].__set__   # the slot's descriptor
-        for j, f in enumerate(lay.fields):
-            if f.kind == "enum":
-                assert f.values is not None
-                ns[f"_E{i}_{j}"] = {name: code for code, name in f.values.items()}
-    return ns
-
-
-def _compile() -> tuple[dict[int, Any], dict[int, Any], dict[type, Any], str]:
-    decoders: dict[int, Any] = {}
-    packers: dict[int, Any] = {}
-    encoders: dict[type, Any] = {}
-    sources = []
-    for lay in LAYOUTS:
-        # decoders build messages without __init__ (see _layout_source): nothing may hide there
-        assert not hasattr(lay.cls, "__post_init__"), f"{lay.name}: decoders skip __post_init__"
-        src = _layout_source(lay)
-        ns = _namespace()
-        for j, f in enumerate(lay.fields):
-            if f.kind == "enum":
-                ns[f"_V{j}"] = f.values      # the decoder's value table of field j
-        ns["check_command"] = lambda m, p: check_command(m, p)   # defined further down
-        exec(compile(src, f"<rmp_can.codec layout 0x{lay.can_id:03X}>", "exec"), ns)
-        i = lay.can_id
-        decoders[i], packers[i], encoders[lay.cls] = ns[f"_d{i}"], ns[f"_p{i}"], ns[f"_e{i}"]
-        sources.append(src)
-    return decoders, packers, encoders, "\n\n".join(sources)
-
-
-_DECODERS, _ALL_PACKERS, _ENCODERS, _SOURCE = _compile()
+_DECODERS: dict[int, Any] = _codec_gen.DECODERS
+_ENCODERS: dict[type, Any] = _codec_gen.ENCODERS
 #: Status packers by CAN id, each ``(profile, *fields in message order) -> payload``.
 _PACKERS: dict[int, Callable[..., bytes]] = {
-    i: fn for i, fn in _ALL_PACKERS.items() if LAYOUT_BY_ID[i].sender == "RMP"}
+    i: fn for i, fn in _codec_gen.PACKERS.items() if LAYOUT_BY_ID[i].sender == "RMP"}
 
 KNOWN_IDS: frozenset[int] = frozenset(_DECODERS)
 
 
 def generated_source() -> str:
-    """The Python source of every generated decoder (``_d``), packer (``_p``) and encoder
-    (``_e``), for reading and debugging."""
-    return _SOURCE
+    """The Python source of every generated decoder (``_d``), packer (``_p``), encoder
+    (``_e``) and cycle packer, for reading and debugging (``rmp_can/_codec_gen.py``)."""
+    return Path(_codec_gen.__file__).read_text(encoding="utf-8")
 
 
 # --- decoding --------------------------------------------------------------------------------
@@ -324,84 +128,48 @@ def cycle_packer(can_ids: Sequence[int], profile: ModelProfile = DEFAULT_PROFILE
     ``cycle_packer(ids, profile)(*values)`` takes every message's fields in order (as
     :func:`packer` does, but with each ``words`` tuple given as its separate words) and
     returns ``[(can_id, payload), ...]`` in ``can_ids`` order, the payloads exactly those of
-    :func:`packer` (same checks, same errors). One ``struct`` call for the lot, with the
-    profile's constants bound in; cached per (ids, profile)."""
+    :func:`packer` (same checks, same errors). For the two status-cycle orders (CAN and USB,
+    :data:`rmp_can.codegen.CYCLE_ORDERS`) one generated ``struct`` call with the profile's
+    constants bound; any other order composes the per-message packers. Cached per
+    (ids, profile)."""
     key = (tuple(can_ids), id(profile))
     hit = _CYCLE_PACKERS.get(key)
     if hit is not None and hit[0] is profile:
         return hit[1]  # type: ignore[no-any-return]
-    lays = []
     for i in key[0]:
         if i not in _PACKERS:
             raise UnknownMessageError(i if isinstance(i, int) else -1,
                                       f"no status packer for id {i!r}")
-        lays.append(LAYOUT_BY_ID[i])
-    consts: dict[str, float] = {}
-
-    def kp(attr: str, inverse: bool) -> str:
-        name = f"{'kinv' if inverse else 'k'}_{attr}"
-        consts[name] = 1.0 / getattr(profile, attr) if inverse else getattr(profile, attr)
-        return name
-
-    args: list[str] = []
-    stmts: list[str] = []
-    slots: list[str] = []
-    calls: list[str] = []          # the per-message packer calls of the checked fallback
-    for m, lay in enumerate(lays):
-        fargs: list[str | list[str]] = []
-        call_args = []
-        for j, f in enumerate(lay.fields):
-            if f.kind == "words":
-                ws = [f"m{m}_{j}_{w}" for w in range(f.n)]
-                args += ws
-                fargs.append(ws)
-                call_args.append("(" + ", ".join(ws) + ",)")
-            else:
-                args.append(f"m{m}_{j}")
-                fargs.append(f"m{m}_{j}")
-                call_args.append(f"m{m}_{j}")
-        st, out = _encode_exprs(lay, fargs, kp)
-        stmts += st
-        slots += out
-        calls.append(f"(0x{lay.can_id:03X}, _p{lay.can_id}(_prof, {', '.join(call_args)}))")
-    fmt = ">" + "".join(lay.struct_format[1:] for lay in lays)
-    pieces = ", ".join(f"(0x{lay.can_id:03X}, b[{8 * m}:{8 * m + 8}])"
-                       for m, lay in enumerate(lays))
-    inner = "".join(f"        {s}\n" for s in stmts)
-    src = (f"def pack_cycle({', '.join(args)}):\n    try:\n{inner}"
-           f"        b = _S.pack({', '.join(slots)})\n"
-           f"    except _PACK_ERRORS:\n        return [{', '.join(calls)}]\n"
-           f"    return [{pieces}]\n")
-    ns: dict[str, Any] = {**_namespace(), **consts, "_S": struct.Struct(fmt), "_prof": profile}
-    for i, fn in _PACKERS.items():
-        ns[f"_p{i}"] = fn
-    exec(compile(src, "<rmp_can.codec cycle packer>", "exec"), ns)
-    fn = ns["pack_cycle"]
-    fn.source = src
+    factory = _codec_gen.CYCLE_PACKER_FACTORIES.get(key[0])
+    fn = factory(profile) if factory is not None else _composed_packer(key[0], profile)
     _CYCLE_PACKERS[key] = (profile, fn)
     return fn  # type: ignore[no-any-return]
 
 
+def _composed_packer(can_ids: tuple[int, ...], profile: ModelProfile
+                     ) -> Callable[..., list[tuple[int, bytes]]]:
+    plan = [(i, _PACKERS[i], tuple((f.kind == "words", f.n) for f in LAYOUT_BY_ID[i].fields))
+            for i in can_ids]
+
+    def pack_cycle(*values: Any) -> list[tuple[int, bytes]]:
+        out = []
+        k = 0
+        for can_id, pack, fields in plan:
+            args: list[Any] = []
+            for is_words, n in fields:
+                if is_words:
+                    args.append(tuple(values[k:k + n]))
+                    k += n
+                else:
+                    args.append(values[k])
+                    k += 1
+            out.append((can_id, pack(profile, *args)))
+        return out
+
+    return pack_cycle
+
+
 # --- commands ------------------------------------------------------------------------------
-
-def check_command(cmd: Command, profile: ModelProfile = DEFAULT_PROFILE) -> None:
-    """Raise :class:`CommandRangeError` unless every field of ``cmd`` is in range."""
-    mv, mt = profile.max_velocity_counts, profile.max_turn_counts
-    for name, value, lim in (("velocity_counts", cmd.velocity_counts, mv),
-                             ("turn_counts", cmd.turn_counts, mt)):
-        if not isinstance(value, int) or not -lim <= value <= lim:
-            raise CommandRangeError(f"command {name} {value!r} outside [-{lim}, {lim}]")
-    entry = CONFIG_COMMANDS.get(cmd.config_id)
-    if entry is None:
-        raise CommandRangeError(
-            f"unknown configuration command id {cmd.config_id!r}; known: "
-            + ", ".join(f"{k} ({v[0]})" for k, v in CONFIG_COMMANDS.items()))
-    name, lo, hi = entry
-    if not isinstance(cmd.config_param, int) or not lo <= cmd.config_param <= hi:
-        raise CommandRangeError(
-            f"configuration {name} (id {cmd.config_id}) parameter {cmd.config_param!r} "
-            f"outside [{lo}, {hi}]")
-
 
 def velocity_counts(linear_mps: float, profile: ModelProfile = DEFAULT_PROFILE) -> int:
     """Velocity command counts for ``linear_mps`` (strict: raises outside +-1176 counts)."""

@@ -39,6 +39,10 @@ NUMBERS = ("nan", "inf", "-inf", "1e999", "", "x", "0x", "99999999999999999999",
 #: clamps them to its limits and says so (tests/rmp_can/test_cli_tools.py). They get the
 #: rest of NUMBERS.
 SIGNED = {"--velocity", "--yaw-rate"}
+#: Negative values valid, huge ones refused: virtual-rmp's implausible readings (a negative
+#: pitch, wheel speed or integrator jump is a fault to inject; beyond what the wire can
+#: carry is refused).
+SIGNED_BOUNDED = {"--report-pitch-rad", "--report-wheel-speed-mps", "--integrator-jump-m"}
 HUGE = ("1e308", "-1e308", "99999999999999999999")
 GOALS = ("nan,0,0", "inf,0,0", "1e308,1e308,0", "-1e308,0,0", "1,2", "", "a,b,c", "0,0,1e9")
 CHOICES = ("", "no-such-choice", "-1")
@@ -151,7 +155,9 @@ def bad_values(action: argparse.Action, rig: dict, case_dir: Path,
         return vals
     if _type_name(action) in NUMERIC_TYPES or action.dest in ("run_id", "advice_id"):
         vals = [v for v in NUMBERS if not (opt in SIGNED and v in HUGE)]
-        return vals + ([] if opt in SIGNED else ["-5"] + ([] if opt in MINUS_ONE_OK else ["-1"]))
+        if opt in SIGNED or opt in SIGNED_BOUNDED:
+            return vals
+        return vals + ["-5"] + ([] if opt in MINUS_ONE_OK else ["-1"])
     return []  # free text (names, reasons, channels): no value is wrong for every one
 
 

@@ -69,3 +69,52 @@ def test_status_bits_have_one_definition():
     assert cu.motors_enabled and cu.faults == ["safety_shutdown_1", "estop_open_a"]
     assert "low_bus_voltage_b" in cu.flags
 
+
+
+def test_generated_codec_is_what_the_table_gives(tmp_path, capsys):
+    """rmp_can/_codec_gen.py is current: regenerating it changes nothing."""
+    from rmp_can import codegen
+    assert codegen.main(["--check"]) == 0
+    stale = tmp_path / "gen.py"
+    stale.write_text(codegen.render().replace("_round(", "round("), encoding="utf-8")
+    assert codegen.main(["--check", "--out", str(stale)]) == 1
+    assert "python -m rmp_can.codegen" in capsys.readouterr().err
+
+
+def test_cycle_packers_equal_per_message_packers():
+    """The generated one-struct cycle packers (CAN and USB orders) and the composed packer of
+    any other order give exactly the per-message packers' payloads, and refuse alike."""
+    import random
+
+    from rmp_can import codegen
+    from rmp_can.codec import cycle_packer, packer
+    from rmp_can.errors import CodecError
+    from rmp_can.units import PROFILES
+    rng = random.Random(5)
+
+    def values(lay):
+        out = []
+        for f in lay.fields:
+            if f.kind == "words":
+                out.append(tuple(rng.randrange(0x10000) for _ in range(f.n)))
+            elif f.kind == "enum":
+                out.append(rng.choice(list(f.values.values())))
+            elif f.scale or f.per_count:
+                out.append(rng.uniform(2.0, 60.0) if f.per_count else rng.uniform(-20, 20))
+            else:
+                out.append(rng.randrange(0, 0x7FFF))
+        return out
+
+    orders = list(codegen.CYCLE_ORDERS) + [(ids.WHEEL_SPEEDS, ids.HEADER)]
+    for name in sorted(PROFILES):
+        p = PROFILES[name]
+        for order in orders:
+            pack = cycle_packer(order, p)
+            for _ in range(50):
+                per = [values(LAYOUT_BY_ID[i]) for i in order]
+                flat = [x for v in per for f in v for x in (f if isinstance(f, tuple) else (f,))]
+                want = [(i, packer(i)(p, *v)) for i, v in zip(order, per)]
+                assert pack(*flat) == want
+            flat[0] = float("nan") if order[0] != ids.HEADER else -1
+            with pytest.raises(CodecError):
+                pack(*flat)

@@ -125,4 +125,5 @@ def test_realism_validation():
     a, b = make_link_pair()
     with pytest.raises(TypeError, match="Realism"):
         VirtualRMP(b, realism={"slip_fraction": 0.1})
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()

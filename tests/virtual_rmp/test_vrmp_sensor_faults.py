@@ -77,7 +77,8 @@ def test_only_0x402_and_0x407_keep_arriving_from_a_live_json_window(host_factory
 
 
 @pytest.mark.parametrize("change, check", [
-    ({"report_pitch_rad": 1.5}, lambda h: h.latest[ids.ATTITUDE].pitch_rad == pytest.approx(1.5, abs=0.003)),
+    ({"report_pitch_rad": 1.5},
+     lambda h: h.latest[ids.ATTITUDE].pitch_rad == pytest.approx(1.5, abs=0.003)),
     ({"report_battery_v": 0.0}, lambda h: h.latest[ids.POWER].base_battery_v == 0.0),
     ({"report_battery_v": 900.0}, lambda h: h.latest[ids.POWER].base_battery_v == 900.0),
     ({"report_wheel_speed_mps": 98.0},
