@@ -8,125 +8,54 @@ Strict by design: a payload that is not 8 bytes raises :class:`FrameLengthError`
 protocol does not define raises :class:`UnknownMessageError`, a command field outside its
 range raises :class:`CommandRangeError`, and an SI value that does not fit its wire field
 raises :class:`CodecError`. The hot path is one precompiled ``struct`` call per frame.
+
+Every decoder, packer and encoder is generated from the layout table
+(:data:`rmp_can.messages.LAYOUTS`) by :mod:`rmp_can.codegen` into ``rmp_can/_codec_gen.py``
+(checked in; a test proves it current): straight-line code with one ``struct`` call and no
+per-field dispatch at run time (:func:`generated_source` shows it). :func:`cycle_packer`
+builds a whole status cycle in one ``struct`` call, for emulators. The checked path and the
+command range check are :mod:`rmp_can.wirecheck`.
 """
 
 from __future__ import annotations
 
-import math
-import struct
+from collections.abc import Sequence
+from pathlib import Path
 from typing import Any, Callable
 
-from rmp_can import ids
+from rmp_can import _codec_gen
 from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, UnknownMessageError
 from rmp_can.messages import (
-    CONFIG_COMMANDS, CONFIG_IDS, GAIN_SCHEDULES, GAIN_VALUES, MODE_VALUES, MODES, Attitude,
-    BodyDisplacement, Command, CommandEcho, CUStatus, Header, Message, MotorTorque, Power,
-    Shutdown, UIHeartbeat, WheelDisplacement, WheelSpeeds,
+    CONFIG_IDS, LAYOUT_BY_ID, BodyDisplacement, Command, CommandEcho, CUStatus, Message,
+    UIHeartbeat, WheelDisplacement,
 )
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile
+from rmp_can.wirecheck import _q, check_command
+
+__all__ = ["FRAME_LEN", "KNOWN_IDS", "check_command", "command_linear_mps",
+           "command_yaw_rate_radps", "cycle_packer", "decode", "decode_message", "encode",
+           "encode_fields", "encode_frame", "generated_source", "integrator_counts",
+           "make_config_command", "make_velocity_command", "packer", "to_dict", "turn_counts",
+           "velocity_counts"]
 
 FRAME_LEN = 8
 
-_U4 = struct.Struct(">HHHH")
-_S4 = struct.Struct(">hhhh")
-_SSSU = struct.Struct(">hhhH")
-_I32X2 = struct.Struct(">HhHh")   # low word (unsigned), high word (signed), twice
-_SSUU = struct.Struct(">hhHH")
-
-
-# --- decoders ------------------------------------------------------------------------------
-
-def _d_header(data: bytes, p: ModelProfile, strict: bool) -> Header:
-    b, w1, w2, w3 = _U4.unpack(data)
-    return Header(b, (w1, w2, w3))
-
-
-def _d_attitude(data: bytes, p: ModelProfile, strict: bool) -> Attitude:
-    a, ar, r, rr = _S4.unpack(data)
-    k = p.angle_counts_per_rad
-    return Attitude(a / k, ar / k, r / k, rr / k)
-
-
-def _d_wheel_speeds(data: bytes, p: ModelProfile, strict: bool) -> WheelSpeeds:
-    lw, rw, yaw_cw, frames = _SSSU.unpack(data)
-    k = p.wheel_speed_counts_per_mps
-    return WheelSpeeds(lw / k, rw / k, -yaw_cw / p.angle_counts_per_rad, frames)
-
-
-def _d_wheel_disp(data: bytes, p: ModelProfile, strict: bool) -> WheelDisplacement:
-    ll, lh, rl, rh = _I32X2.unpack(data)
-    k = p.displacement_counts_per_m
-    return WheelDisplacement(((lh << 16) | ll) / k, ((rh << 16) | rl) / k)
-
-
-def _d_body_disp(data: bytes, p: ModelProfile, strict: bool) -> BodyDisplacement:
-    fl, fh, yl, yh = _I32X2.unpack(data)
-    return BodyDisplacement(((fh << 16) | fl) / p.displacement_counts_per_m,
-                            ((yh << 16) | yl) / p.yaw_counts_per_rad)
-
-
-def _d_torque(data: bytes, p: ModelProfile, strict: bool) -> MotorTorque:
-    lt, rt, w2, w3 = _SSUU.unpack(data)
-    k = p.torque_counts_per_nm
-    return MotorTorque(lt / k, rt / k, (w2, w3))
-
-
-def _d_power(data: bytes, p: ModelProfile, strict: bool) -> Power:
-    mode, gain, ui, base = _U4.unpack(data)
-    try:
-        mode_name = MODES[mode]
-    except KeyError:
-        raise CodecError(f"0x406: unknown operational mode {mode}") from None
-    try:
-        gain_name = GAIN_SCHEDULES[gain]
-    except KeyError:
-        raise CodecError(f"0x406: unknown gain schedule {gain}") from None
-    return Power(mode_name, gain_name, p.ui_battery_offset_v + p.ui_battery_v_per_count * ui,
-                 base * p.base_battery_v_per_count)
-
-
-def _d_echo(data: bytes, p: ModelProfile, strict: bool) -> CommandEcho:
-    v, t, w2, w3 = _SSUU.unpack(data)
-    return CommandEcho(v, t, (w2, w3))
-
-
-def _d_cu(data: bytes, p: ModelProfile, strict: bool) -> CUStatus:
-    return CUStatus(*_U4.unpack(data))
-
-
-def _d_ui(data: bytes, p: ModelProfile, strict: bool) -> UIHeartbeat:
-    return UIHeartbeat(_U4.unpack(data))
-
-
-def _d_shutdown(data: bytes, p: ModelProfile, strict: bool) -> Shutdown:
-    return Shutdown(_U4.unpack(data))
-
-
-def _d_command(data: bytes, p: ModelProfile, strict: bool) -> Command:
-    v, t, cid, param = _SSUU.unpack(data)
-    cmd = Command(v, t, cid, param)
-    if strict:
-        check_command(cmd, p)
-    return cmd
-
-
-_DECODERS: dict[int, Callable[[bytes, ModelProfile, bool], Message]] = {
-    ids.HEADER: _d_header,
-    ids.ATTITUDE: _d_attitude,
-    ids.WHEEL_SPEEDS: _d_wheel_speeds,
-    ids.WHEEL_DISPLACEMENT: _d_wheel_disp,
-    ids.BODY_DISPLACEMENT: _d_body_disp,
-    ids.MOTOR_TORQUE: _d_torque,
-    ids.POWER: _d_power,
-    ids.COMMAND_ECHO: _d_echo,
-    ids.CU_STATUS: _d_cu,
-    ids.UI_HEARTBEAT: _d_ui,
-    ids.SHUTDOWN: _d_shutdown,
-    ids.COMMAND: _d_command,
-}
+_DECODERS: dict[int, Any] = _codec_gen.DECODERS
+_ENCODERS: dict[type, Any] = _codec_gen.ENCODERS
+#: Status packers by CAN id, each ``(profile, *fields in message order) -> payload``.
+_PACKERS: dict[int, Callable[..., bytes]] = {
+    i: fn for i, fn in _codec_gen.PACKERS.items() if LAYOUT_BY_ID[i].sender == "RMP"}
 
 KNOWN_IDS: frozenset[int] = frozenset(_DECODERS)
 
+
+def generated_source() -> str:
+    """The Python source of every generated decoder (``_d``), packer (``_p``), encoder
+    (``_e``) and cycle packer, for reading and debugging (``rmp_can/_codec_gen.py``)."""
+    return Path(_codec_gen.__file__).read_text(encoding="utf-8")
+
+
+# --- decoding --------------------------------------------------------------------------------
 
 def decode(can_id: int, data: bytes | bytearray | memoryview,
            profile: ModelProfile = DEFAULT_PROFILE, *, strict: bool = True) -> Message:
@@ -143,7 +72,7 @@ def decode(can_id: int, data: bytes | bytearray | memoryview,
     if len(data) != FRAME_LEN:
         raise FrameLengthError(
             f"0x{can_id:03X}: payload is {len(data)} bytes, the RMP always sends {FRAME_LEN}")
-    return decoder(bytes(data), profile, strict)
+    return decoder(bytes(data), profile, strict)  # type: ignore[no-any-return]
 
 
 def decode_message(msg: Any, profile: ModelProfile = DEFAULT_PROFILE, *,
@@ -157,166 +86,7 @@ def decode_message(msg: Any, profile: ModelProfile = DEFAULT_PROFILE, *,
     return decode(msg.arbitration_id, msg.data, profile, strict=strict)
 
 
-# --- encoders ------------------------------------------------------------------------------
-
-def _q(value: float, scale: float, lo: int, hi: int, what: str) -> int:
-    """Quantise an SI value to counts, refusing non-finite or out-of-field values."""
-    if not math.isfinite(value):
-        raise CodecError(f"{what}: {value!r} is not a finite number")
-    counts = round(value * scale)
-    if not lo <= counts <= hi:
-        raise CodecError(f"{what}: {value!r} is {counts} counts, outside [{lo}, {hi}]")
-    return counts
-
-
-def _s16(v: float, k: float, what: str) -> int:
-    return _q(v, k, -0x8000, 0x7FFF, what)
-
-
-def _i32_words(v: float, k: float, what: str) -> tuple[int, int]:
-    c = _q(v, k, -(1 << 31), (1 << 31) - 1, what)
-    u = c & 0xFFFFFFFF
-    return u & 0xFFFF, u >> 16
-
-
-def _u16(v: int, what: str) -> int:
-    if not isinstance(v, int) or not 0 <= v <= 0xFFFF:
-        raise CodecError(f"{what}: {v!r} is not an unsigned 16-bit integer")
-    return v
-
-
-def _words(ws: tuple[int, ...], n: int, what: str) -> tuple[int, ...]:
-    if len(ws) != n:
-        raise CodecError(f"{what}: expected {n} words, got {len(ws)}")
-    return tuple(_u16(w, what) for w in ws)
-
-
-# Fast status packers: SI fields in message-field order -> payload, without building a message.
-# Each tries one unchecked struct call (struct itself refuses out-of-field integers; round()
-# refuses NaN/inf) and only on failure re-runs the checked path, which raises the precise
-# CodecError. So the accepted set and the bytes are exactly those of the checked encoders.
-
-_PACK_ERRORS = (struct.error, ValueError, OverflowError, TypeError)
-
-
-def _pack_attitude(p: ModelProfile, pitch_rad: float, pitch_rate_radps: float,
-                   roll_rad: float, roll_rate_radps: float) -> bytes:
-    k = p.angle_counts_per_rad
-    try:
-        return _S4.pack(round(pitch_rad * k), round(pitch_rate_radps * k), round(roll_rad * k),
-                        round(roll_rate_radps * k))
-    except _PACK_ERRORS:
-        return _S4.pack(_s16(pitch_rad, k, "pitch_rad"),
-                        _s16(pitch_rate_radps, k, "pitch_rate_radps"),
-                        _s16(roll_rad, k, "roll_rad"),
-                        _s16(roll_rate_radps, k, "roll_rate_radps"))
-
-
-def _pack_wheel_speeds(p: ModelProfile, left_wheel_mps: float, right_wheel_mps: float,
-                       yaw_rate_radps: float, servo_frames: int) -> bytes:
-    k = p.wheel_speed_counts_per_mps
-    try:
-        return _SSSU.pack(round(left_wheel_mps * k), round(right_wheel_mps * k),
-                          round(-yaw_rate_radps * p.angle_counts_per_rad), servo_frames)
-    except _PACK_ERRORS:
-        return _SSSU.pack(_s16(left_wheel_mps, k, "left_wheel_mps"),
-                          _s16(right_wheel_mps, k, "right_wheel_mps"),
-                          _s16(-yaw_rate_radps, p.angle_counts_per_rad, "yaw_rate_radps"),
-                          _u16(servo_frames, "servo_frames"))
-
-
-def _pack_wheel_disp(p: ModelProfile, left_wheel_m: float, right_wheel_m: float) -> bytes:
-    k = p.displacement_counts_per_m
-    try:
-        lc, rc = round(left_wheel_m * k), round(right_wheel_m * k)
-        # the signed high word's struct range check is exactly the int32 range check
-        return _I32X2.pack(lc & 0xFFFF, lc >> 16, rc & 0xFFFF, rc >> 16)
-    except _PACK_ERRORS:
-        return _U4.pack(*_i32_words(left_wheel_m, k, "left_wheel_m"),
-                        *_i32_words(right_wheel_m, k, "right_wheel_m"))
-
-
-def _pack_body_disp(p: ModelProfile, fore_aft_m: float, yaw_rad: float) -> bytes:
-    try:
-        fc = round(fore_aft_m * p.displacement_counts_per_m)
-        yc = round(yaw_rad * p.yaw_counts_per_rad)
-        return _I32X2.pack(fc & 0xFFFF, fc >> 16, yc & 0xFFFF, yc >> 16)
-    except _PACK_ERRORS:
-        return _U4.pack(*_i32_words(fore_aft_m, p.displacement_counts_per_m, "fore_aft_m"),
-                        *_i32_words(yaw_rad, p.yaw_counts_per_rad, "yaw_rad"))
-
-
-def _pack_torque(p: ModelProfile, left_torque_nm: float, right_torque_nm: float,
-                 words: tuple[int, int] = (0x0080, 0)) -> bytes:
-    k = p.torque_counts_per_nm
-    try:
-        w2, w3 = words
-        return _SSUU.pack(round(left_torque_nm * k), round(right_torque_nm * k), w2, w3)
-    except _PACK_ERRORS:
-        return _SSUU.pack(_s16(left_torque_nm, k, "left_torque_nm"),
-                          _s16(right_torque_nm, k, "right_torque_nm"),
-                          *_words(words, 2, "motor_torque.words"))
-
-
-def _pack_power(p: ModelProfile, mode: str, gain_schedule: str, ui_battery_v: float,
-                base_battery_v: float) -> bytes:
-    try:
-        m = MODE_VALUES[mode]
-        g = GAIN_VALUES[gain_schedule]
-    except KeyError as exc:
-        raise CodecError(f"power: unknown mode or gain schedule {exc.args[0]!r}") from None
-    ui_k, base_k = 1.0 / p.ui_battery_v_per_count, 1.0 / p.base_battery_v_per_count
-    try:
-        return _U4.pack(m, g, round((ui_battery_v - p.ui_battery_offset_v) * ui_k),
-                        round(base_battery_v * base_k))
-    except _PACK_ERRORS:
-        return _U4.pack(m, g, _q(ui_battery_v - p.ui_battery_offset_v, ui_k, 0, 0xFFFF,
-                                 "ui_battery_v"),
-                        _q(base_battery_v, base_k, 0, 0xFFFF, "base_battery_v"))
-
-
-def _pack_echo(p: ModelProfile, velocity_counts: int, turn_counts: int,
-               words: tuple[int, int] = (0, 0)) -> bytes:
-    _s16(velocity_counts, 1, "velocity_counts")
-    _s16(turn_counts, 1, "turn_counts")
-    return _SSUU.pack(velocity_counts, turn_counts, *_words(words, 2, "command_echo.words"))
-
-
-def _pack_header(p: ModelProfile, build_id: int, words: tuple[int, int, int] = (0, 0, 0)) -> bytes:
-    try:
-        w1, w2, w3 = words
-        return _U4.pack(build_id, w1, w2, w3)
-    except _PACK_ERRORS:
-        return _U4.pack(_u16(build_id, "build_id"), *_words(words, 3, "header.words"))
-
-
-def _pack_cu(p: ModelProfile, mode_word: int, status_word_1: int, status_word_2: int,
-             word3: int = 0) -> bytes:
-    try:
-        return _U4.pack(mode_word, status_word_1, status_word_2, word3)
-    except _PACK_ERRORS:
-        return _U4.pack(_u16(mode_word, "mode_word"), _u16(status_word_1, "status_word_1"),
-                        _u16(status_word_2, "status_word_2"), _u16(word3, "word3"))
-
-
-def _pack_ui(p: ModelProfile, words: tuple[int, int, int, int]) -> bytes:
-    return _U4.pack(*_words(words, 4, "ui_heartbeat.words"))
-
-
-#: Status packers by CAN id, each ``(profile, *fields in message order) -> payload``.
-_PACKERS: dict[int, Callable[..., bytes]] = {
-    ids.HEADER: _pack_header,
-    ids.ATTITUDE: _pack_attitude,
-    ids.WHEEL_SPEEDS: _pack_wheel_speeds,
-    ids.WHEEL_DISPLACEMENT: _pack_wheel_disp,
-    ids.BODY_DISPLACEMENT: _pack_body_disp,
-    ids.MOTOR_TORQUE: _pack_torque,
-    ids.POWER: _pack_power,
-    ids.COMMAND_ECHO: _pack_echo,
-    ids.CU_STATUS: _pack_cu,
-    ids.UI_HEARTBEAT: _pack_ui,
-}
-
+# --- encoding --------------------------------------------------------------------------------
 
 def packer(can_id: int) -> Callable[..., bytes]:
     """The fast encoder of one status message: ``packer(0x401)(profile, pitch_rad, ...)``
@@ -338,34 +108,10 @@ def encode_fields(can_id: int, fields: tuple[Any, ...],
 
 def encode(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> bytes:
     """Encode a message to its 8-byte payload (its ID is ``type(msg).CAN_ID``)."""
-    p = profile
-    t = type(msg)
-    if t is Attitude:
-        return _pack_attitude(p, msg.pitch_rad, msg.pitch_rate_radps, msg.roll_rad,
-                              msg.roll_rate_radps)
-    if t is WheelSpeeds:
-        return _pack_wheel_speeds(p, msg.left_wheel_mps, msg.right_wheel_mps,
-                                  msg.yaw_rate_radps, msg.servo_frames)
-    if t is WheelDisplacement:
-        return _pack_wheel_disp(p, msg.left_wheel_m, msg.right_wheel_m)
-    if t is BodyDisplacement:
-        return _pack_body_disp(p, msg.fore_aft_m, msg.yaw_rad)
-    if t is MotorTorque:
-        return _pack_torque(p, msg.left_torque_nm, msg.right_torque_nm, msg.words)
-    if t is Power:
-        return _pack_power(p, msg.mode, msg.gain_schedule, msg.ui_battery_v, msg.base_battery_v)
-    if t is CommandEcho:
-        return _pack_echo(p, msg.velocity_counts, msg.turn_counts, msg.words)
-    if t is Command:
-        check_command(msg, p)
-        return _SSUU.pack(msg.velocity_counts, msg.turn_counts, msg.config_id, msg.config_param)
-    if t is Header:
-        return _pack_header(p, msg.build_id, msg.words)
-    if t is CUStatus:
-        return _pack_cu(p, msg.mode_word, msg.status_word_1, msg.status_word_2, msg.word3)
-    if t in (UIHeartbeat, Shutdown):
-        return _U4.pack(*_words(msg.words, 4, f"{msg.NAME}.words"))
-    raise CodecError(f"cannot encode {msg!r}: not an RMP message")
+    enc = _ENCODERS.get(type(msg))
+    if enc is None:
+        raise CodecError(f"cannot encode {msg!r}: not an RMP message")
+    return enc(msg, profile)  # type: ignore[no-any-return]
 
 
 def encode_frame(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> tuple[int, bytes]:
@@ -373,26 +119,57 @@ def encode_frame(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> tuple
     return type(msg).CAN_ID, encode(msg, profile)
 
 
+_CYCLE_PACKERS: dict[tuple[tuple[int, ...], int], tuple[ModelProfile, Any]] = {}
+
+
+def cycle_packer(can_ids: Sequence[int], profile: ModelProfile = DEFAULT_PROFILE
+                 ) -> Callable[..., list[tuple[int, bytes]]]:
+    """A packer of several status messages at once, e.g. one status cycle:
+    ``cycle_packer(ids, profile)(*values)`` takes every message's fields in order (as
+    :func:`packer` does, but with each ``words`` tuple given as its separate words) and
+    returns ``[(can_id, payload), ...]`` in ``can_ids`` order, the payloads exactly those of
+    :func:`packer` (same checks, same errors). For the two status-cycle orders (CAN and USB,
+    :data:`rmp_can.codegen.CYCLE_ORDERS`) one generated ``struct`` call with the profile's
+    constants bound; any other order composes the per-message packers. Cached per
+    (ids, profile)."""
+    key = (tuple(can_ids), id(profile))
+    hit = _CYCLE_PACKERS.get(key)
+    if hit is not None and hit[0] is profile:
+        return hit[1]  # type: ignore[no-any-return]
+    for i in key[0]:
+        if i not in _PACKERS:
+            raise UnknownMessageError(i if isinstance(i, int) else -1,
+                                      f"no status packer for id {i!r}")
+    factory = _codec_gen.CYCLE_PACKER_FACTORIES.get(key[0])
+    fn = factory(profile) if factory is not None else _composed_packer(key[0], profile)
+    _CYCLE_PACKERS[key] = (profile, fn)
+    return fn  # type: ignore[no-any-return]
+
+
+def _composed_packer(can_ids: tuple[int, ...], profile: ModelProfile
+                     ) -> Callable[..., list[tuple[int, bytes]]]:
+    plan = [(i, _PACKERS[i], tuple((f.kind == "words", f.n) for f in LAYOUT_BY_ID[i].fields))
+            for i in can_ids]
+
+    def pack_cycle(*values: Any) -> list[tuple[int, bytes]]:
+        out = []
+        k = 0
+        for can_id, pack, fields in plan:
+            args: list[Any] = []
+            for is_words, n in fields:
+                if is_words:
+                    args.append(tuple(values[k:k + n]))
+                    k += n
+                else:
+                    args.append(values[k])
+                    k += 1
+            out.append((can_id, pack(profile, *args)))
+        return out
+
+    return pack_cycle
+
+
 # --- commands ------------------------------------------------------------------------------
-
-def check_command(cmd: Command, profile: ModelProfile = DEFAULT_PROFILE) -> None:
-    """Raise :class:`CommandRangeError` unless every field of ``cmd`` is in range."""
-    mv, mt = profile.max_velocity_counts, profile.max_turn_counts
-    for name, value, lim in (("velocity_counts", cmd.velocity_counts, mv),
-                             ("turn_counts", cmd.turn_counts, mt)):
-        if not isinstance(value, int) or not -lim <= value <= lim:
-            raise CommandRangeError(f"command {name} {value!r} outside [-{lim}, {lim}]")
-    entry = CONFIG_COMMANDS.get(cmd.config_id)
-    if entry is None:
-        raise CommandRangeError(
-            f"unknown configuration command id {cmd.config_id!r}; known: "
-            + ", ".join(f"{k} ({v[0]})" for k, v in CONFIG_COMMANDS.items()))
-    name, lo, hi = entry
-    if not isinstance(cmd.config_param, int) or not lo <= cmd.config_param <= hi:
-        raise CommandRangeError(
-            f"configuration {name} (id {cmd.config_id}) parameter {cmd.config_param!r} "
-            f"outside [{lo}, {hi}]")
-
 
 def velocity_counts(linear_mps: float, profile: ModelProfile = DEFAULT_PROFILE) -> int:
     """Velocity command counts for ``linear_mps`` (strict: raises outside +-1176 counts)."""

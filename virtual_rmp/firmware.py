@@ -15,7 +15,9 @@ from dataclasses import dataclass
 
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError, ConfigurationError
-from rmp_can.messages import CONFIG_COMMANDS, MODES, Command
+from rmp_can.messages import (
+    CONFIG_COMMANDS, MODES, MOTOR_TORQUE_WORDS, Command, StatusWord1, StatusWord2, both_sides,
+)
 from rmp_can.units import ModelProfile
 from virtual_rmp.dynamics import Dynamics
 from virtual_rmp.params import RMPParams
@@ -47,19 +49,23 @@ DYNAMICS_FOR_MODE: dict[str, str] = {"disabled": "off", "tractor": "tractor",
 #: Modes in which the motors are powered (unless the E-stop is open).
 MOTOR_MODES = frozenset({"tractor", "balance"})
 
-#: 0x680 status word bits the emulator drives (docs/protocol.md §4, ACFR-DEFS).
-SW1_MOTORS_ENABLED = 0x0080
-SW1_BALANCE_MODE = 0x0100
-SW1_EMPTY_BATTERY = 0x0400
-SW1_LOW_BATTERY = 0x4000
-SW2_ESTOP = 0x0202          # E-stop switch open, sides A and B
-SW2_LOW_BUS_VOLTAGE = 0x8080
+#: 0x680 status word bits the emulator drives (docs/protocol.md §4, ACFR-DEFS; their one
+#: definition: rmp_can.messages;
+#: plain ints here because IntFlag arithmetic is slow for a 100 Hz status cycle)
+_SW1_MOTORS_ENABLED = int(StatusWord1.MOTORS_ENABLED)
+_SW1_BALANCE_MODE = int(StatusWord1.BALANCE_MODE)
+_SW1_EMPTY_BATTERY = int(StatusWord1.EMPTY_BATTERY_HAZARD)
+_SW1_LOW_BATTERY = int(StatusWord1.LOW_BATTERY_HAZARD)
+_SW2_ESTOP = both_sides(StatusWord2.ESTOP_OPEN)               # switch open, sides A and B
+_SW2_LOW_BUS_VOLTAGE = both_sides(StatusWord2.LOW_BUS_VOLTAGE)
 
 #: 0x400 contents: firmware build id of the capture and its undocumented slots, the last of
 #: which counts up by 2 per frame (ACFR-LOG).
 BUILD_ID = 0x07F0
 HEADER_WORDS = (0x0504, 0x0D35)
 HEADER_COUNTER_START = 0x0423
+
+_I31 = 1 << 31
 
 #: The command watchdog (FORUM, ACFR-DEFS RMP_COMMAND_TIMEOUT).
 COMMAND_TIMEOUT_S = 0.4
@@ -83,6 +89,28 @@ class FirmwareSettings:
     balance_lockout: bool = False
 
 
+@dataclass
+class SensorFaults:
+    """What the status frames report instead of the plant (the node sets these from its
+    :class:`~virtual_rmp.faults.FaultConfig` every cycle): ``frozen`` holds the integrators
+    and wheel speeds at their values when it was set; ``pitch_rad``, ``battery_v`` and
+    ``wheel_speed_mps`` replace the readings; ``integrator_jump_m`` is added to the wheel and
+    fore/aft integrators."""
+
+    frozen: bool = False
+    pitch_rad: float | None = None
+    battery_v: float | None = None
+    wheel_speed_mps: float | None = None
+    integrator_jump_m: float = 0.0
+    #: (left, right, fore_aft, yaw counts, left, right wheel m/s) when the freeze began
+    latch: tuple[int, int, int, int, float, float] | None = None
+
+    @property
+    def active(self) -> bool:
+        return (self.frozen or self.pitch_rad is not None or self.battery_v is not None
+                or self.wheel_speed_mps is not None or bool(self.integrator_jump_m))
+
+
 class Firmware:
     """Modes, command handling, watchdog, battery and status payloads of one emulated RMP."""
 
@@ -102,7 +130,9 @@ class Firmware:
         self.mode = mode
         # faults the node sets every cycle
         self.estop = False
+        self.motors_off = False
         self.low_battery_fault = False
+        self.sensor_faults = SensorFaults()
         # command state
         self.last_command: Command = Command(0, 0)
         self.last_command_s: float | None = None
@@ -152,7 +182,7 @@ class Firmware:
 
     @property
     def motors_enabled(self) -> bool:
-        return self.mode in MOTOR_MODES and not self.estop
+        return self.mode in MOTOR_MODES and not self.estop and not self.motors_off
 
     # --- frames in -------------------------------------------------------------------------
 
@@ -225,7 +255,7 @@ class Firmware:
                 log.info("command watchdog: no 0x413 for %.1f s, ramping to zero",
                          COMMAND_TIMEOUT_S)
             self.watchdog_tripped = True
-        key = (self.last_command, self.watchdog_tripped, self.estop, self.mode)
+        key = (self.last_command, self.watchdog_tripped, self.estop, self.motors_off, self.mode)
         if key == self._tick_key:       # nothing changed since the last tick: same targets
             return
         self._tick_key = key
@@ -270,39 +300,26 @@ class Firmware:
     # --- status out --------------------------------------------------------------------------
 
     def _bind_packers(self) -> None:
-        pk = codec.packer
-        self._p_header = pk(ids.HEADER)
-        self._p_att = pk(ids.ATTITUDE)
-        self._p_ui = pk(ids.UI_HEARTBEAT)
-        self._p_cu = pk(ids.CU_STATUS)
-        self._p_ws = pk(ids.WHEEL_SPEEDS)
-        self._p_wd = pk(ids.WHEEL_DISPLACEMENT)
-        self._p_bd = pk(ids.BODY_DISPLACEMENT)
-        self._p_tq = pk(ids.MOTOR_TORQUE)
-        self._p_pw = pk(ids.POWER)
-        self._p_echo = pk(ids.COMMAND_ECHO)
-        self._cache: dict[int, tuple[tuple, bytes]] = {}
-
-    def _cached(self, can_id: int, fn, key: tuple) -> bytes:
-        hit = self._cache.get(can_id)
-        if hit is not None and hit[0] == key:
-            return hit[1]
-        data = fn(self.profile, *key)
-        self._cache[can_id] = (key, data)
-        return data
+        order = ids.STATUS_CYCLE_ORDER if self.ui_heartbeat else \
+            tuple(i for i in ids.STATUS_CYCLE_ORDER if i != ids.UI_HEARTBEAT)
+        self._pack_cycle = codec.cycle_packer(order, self.profile)
+        self._k_disp = self.profile.displacement_counts_per_m
+        self._k_yaw = self.profile.yaw_counts_per_rad
+        self._ui_counts_of: float | None = None
+        self._ui_counts = 0
 
     def status_words(self) -> tuple[int, int, int]:
         """(0x680 mode word, status word 1, status word 2) for the current state."""
         p = self.params
-        sw1 = SW1_MOTORS_ENABLED if self.motors_enabled else 0
+        sw1 = _SW1_MOTORS_ENABLED if self.motors_enabled else 0
         if self.mode == "balance":
-            sw1 |= SW1_BALANCE_MODE
-        sw2 = SW2_ESTOP if self.estop else 0
+            sw1 |= _SW1_BALANCE_MODE
+        sw2 = _SW2_ESTOP if self.estop else 0
         if self.base_battery_v < p.battery_low_v:
-            sw1 |= SW1_LOW_BATTERY
-            sw2 |= SW2_LOW_BUS_VOLTAGE
+            sw1 |= _SW1_LOW_BATTERY
+            sw2 |= _SW2_LOW_BUS_VOLTAGE
         if self.base_battery_v <= p.battery_empty_v:
-            sw1 |= SW1_EMPTY_BATTERY
+            sw1 |= _SW1_EMPTY_BATTERY
         return 0x0004 | _HW_MODE[self.mode], sw1, sw2
 
     def status_frames(self) -> list[tuple[int, bytes]]:
@@ -312,40 +329,56 @@ class Firmware:
         self._header_counter = hc = (self._header_counter + 2) & 0xFFFF
         prof = self.profile
         d = self.dyn
-        kd = prof.displacement_counts_per_m
+        kd = self._k_disp
         cl, cr, cf, cy = d.encoder_counts()   # exact ints: counts / k * k survives float64
         mode_word, sw1, sw2 = self.status_words()
         ui_v = self.ui_battery_v
         cmd = self.last_command
-        out = [
-            (ids.HEADER, self._p_header(prof, BUILD_ID, (HEADER_WORDS[0], HEADER_WORDS[1], hc))),
-            (ids.ATTITUDE, self._p_att(prof, _clip(d.th, 73.0), _clip(d.om, 73.0), 0.0, 0.0)),
-        ]
+        th, om = d.th, d.om
+        lw, rw = d.left_wheel_mps, d.right_wheel_mps
+        wz = d.wz if d.realism is None else d.gyro_yaw_rate_radps     # the body's gyro
+        base_v = self.base_battery_v
+        sens = self.sensor_faults
+        if sens.active:
+            if sens.frozen:
+                if sens.latch is None:
+                    sens.latch = (cl, cr, cf, cy, lw, rw)
+                cl, cr, cf, cy, lw, rw = sens.latch
+            else:
+                sens.latch = None
+            jump = sens.integrator_jump_m
+            if jump:
+                j = round(jump * kd)
+                cl, cr, cf = (((c + j + _I31) & 0xFFFFFFFF) - _I31 for c in (cl, cr, cf))
+            if sens.pitch_rad is not None:
+                th = sens.pitch_rad
+            if sens.wheel_speed_mps is not None:
+                lw = rw = sens.wheel_speed_mps
+            if sens.battery_v is not None:
+                base_v = sens.battery_v
+        elif sens.latch is not None:
+            sens.latch = None
+        # clipped to what the int16 fields hold (73 rad, 98 m/s): a saturated reading
+        head = (BUILD_ID, HEADER_WORDS[0], HEADER_WORDS[1], hc,
+                73.0 if th > 73.0 else (-73.0 if th < -73.0 else th),
+                73.0 if om > 73.0 else (-73.0 if om < -73.0 else om), 0.0, 0.0)
         if self.ui_heartbeat:
-            ui_counts = round((ui_v - prof.ui_battery_offset_v) / prof.ui_battery_v_per_count)
-            out.append((ids.UI_HEARTBEAT, self._cached(ids.UI_HEARTBEAT, self._p_ui,
-                                                       ((0, 0, ui_counts, 0),))))
-        out.append((ids.CU_STATUS, self._cached(ids.CU_STATUS, self._p_cu,
-                                                (mode_word, sw1, sw2, 0))))
-        out.append((ids.WHEEL_SPEEDS, self._p_ws(prof, _clip(d.left_wheel_mps, 98.0),
-                                                 _clip(d.right_wheel_mps, 98.0),
-                                                 _clip(d.wz, 73.0), sf)))
-        out.append((ids.WHEEL_DISPLACEMENT, self._p_wd(prof, cl / kd, cr / kd)))
-        out.append((ids.BODY_DISPLACEMENT, self._p_bd(prof, cf / kd,
-                                                      cy / prof.yaw_counts_per_rad)))
-        out.append((ids.MOTOR_TORQUE, self._p_tq(prof, d.left_torque_nm, d.right_torque_nm,
-                                                 (0x0080, 0))))
-        out.append((ids.POWER, self._p_pw(prof, self.mode, self.settings.gain_schedule, ui_v,
-                                          self.base_battery_v)))
-        out.append((ids.COMMAND_ECHO, self._cached(ids.COMMAND_ECHO, self._p_echo,
-                                                   (cmd.velocity_counts, cmd.turn_counts,
-                                                    (0, 0)))))
-        return out
+            if ui_v != self._ui_counts_of:           # the reading changes at 10 Hz at most
+                self._ui_counts_of = ui_v
+                self._ui_counts = round((ui_v - prof.ui_battery_offset_v)
+                                        / prof.ui_battery_v_per_count)
+            head += (0, 0, self._ui_counts, 0)
+        return self._pack_cycle(
+            *head, mode_word, sw1, sw2, 0,
+            98.0 if lw > 98.0 else (-98.0 if lw < -98.0 else lw),
+            98.0 if rw > 98.0 else (-98.0 if rw < -98.0 else rw),
+            73.0 if wz > 73.0 else (-73.0 if wz < -73.0 else wz), sf,
+            cl / kd, cr / kd, cf / kd, cy / self._k_yaw,
+            d.left_torque_nm, d.right_torque_nm, *MOTOR_TORQUE_WORDS,
+            self.mode, self.settings.gain_schedule, ui_v, base_v,
+            cmd.velocity_counts, cmd.turn_counts, 0, 0)
 
 
 #: 0x680 mode word low bits per mode (IRI: the "hardware" mode; capture 0x0005 = tractor).
 _HW_MODE = {"disabled": 0, "tractor": 1, "balance": 2, "power_down": 3}
 
-
-def _clip(v: float, lim: float) -> float:
-    return lim if v > lim else (-lim if v < -lim else v)

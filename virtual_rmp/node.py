@@ -22,11 +22,14 @@ import can
 
 from rmp_can import ids
 from rmp_can.clock import Clock, MonotonicClock
+from rmp_can.link import LinkBus
 from rmp_can.units import ModelProfile, get_profile
 from virtual_rmp.dynamics import Dynamics, GroundTruth
-from virtual_rmp.faults import FaultConfig, FaultInjector
+from virtual_rmp.faults import (
+    BURST_KINDS, STATE_BURSTS, FaultConfig, FaultInjector, Outgoing, burst,
+)
 from virtual_rmp.firmware import Firmware
-from virtual_rmp.params import RMPParams, params_for
+from virtual_rmp.params import Realism, RMPParams, params_for
 
 log = logging.getLogger(__name__)
 
@@ -38,7 +41,8 @@ CAN_ERR_BUSOFF = 0x00000040
 
 @runtime_checkable
 class Port(Protocol):
-    """The transport seam: non-blocking frame I/O in CAN terms."""
+    """The transport seam: non-blocking frame I/O in CAN terms. A port whose frames always
+    carry 8 data bytes (the RMP's USB) says so with ``fixed_length = True`` (optional)."""
 
     #: whether the transport carries 0x688 (CAN does; the RMP's USB does not)
     carries_ui_heartbeat: bool
@@ -59,7 +63,9 @@ class Port(Protocol):
 class CanPort:
     """A python-can bus as a :class:`Port`. Frames are standard 11-bit, DLC 8; a corrupted
     frame has its last byte cut off, so the codec refuses it (a real CAN controller would
-    drop a frame whose CRC fails; a truncated one is what reaches a host to be counted)."""
+    drop a frame whose CRC fails; a truncated one is what reaches a host to be counted).
+    On an ``rmp_can.link`` end a status cycle goes over as one batch (no ``can.Message``
+    per frame; the link builds them for a receiver that asks)."""
 
     carries_ui_heartbeat = True
 
@@ -69,10 +75,21 @@ class CanPort:
         self._closed = False
         self._send = bus.send
         self._recv = bus.recv
+        self._batch = bus.send_frames if isinstance(bus, LinkBus) else None
         self.sent = 0
 
     def poll(self) -> list[tuple[int, bytes]]:
+        host_ids = ids.HOST_IDS
         out = []
+        if self._batch is not None:           # a link end: take what waits in one call
+            for item in self.bus.drain():     # type: ignore[attr-defined]
+                if type(item) is tuple:
+                    if item[0] in host_ids:
+                        out.append((item[0], item[1]))
+                elif not (item.is_error_frame or item.is_remote_frame or item.is_extended_id) \
+                        and item.arbitration_id in host_ids:
+                    out.append((item.arbitration_id, bytes(item.data)))
+            return out
         recv = self._recv
         while True:
             msg = recv(0.0)
@@ -81,26 +98,32 @@ class CanPort:
             if msg.is_error_frame or msg.is_remote_frame or msg.is_extended_id:
                 continue
             can_id = msg.arbitration_id
-            if can_id in ids.HOST_IDS:
+            if can_id in host_ids:
                 out.append((can_id, bytes(msg.data)))
 
     def send_frame(self, can_id: int, data: bytes, t_s: float, corrupt: bool = False) -> None:
         if corrupt:
             data = data[:7]
-        # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
-        # is_error_frame, channel, dlc, data (keywords cost ~0.5 us more per frame)
         try:
-            self._send(can.Message(t_s, can_id, False, False, False, None, len(data), data))
+            if self._batch is not None:
+                self._batch(((can_id, data),), t_s)
+            else:
+                # positional: timestamp, arbitration_id, is_extended_id, is_remote_frame,
+                # is_error_frame, channel, dlc, data (keywords cost ~0.5 us more per frame)
+                self._send(can.Message(t_s, can_id, False, False, False, None, len(data), data))
             self.sent += 1
         except can.CanError as exc:
             log.debug("send 0x%03X failed: %s", can_id, exc)
 
     def send_frames(self, frames: list[tuple[int, bytes]], t_s: float) -> None:
         """A whole clean status cycle (the hot path: one call, no per-frame method)."""
-        send, message = self._send, can.Message
         try:
-            for can_id, data in frames:
-                send(message(t_s, can_id, False, False, False, None, 8, data))
+            if self._batch is not None:
+                self._batch(frames, t_s)
+            else:
+                send, message = self._send, can.Message
+                for can_id, data in frames:
+                    send(message(t_s, can_id, False, False, False, None, 8, data))
         except can.CanError as exc:
             log.debug("status send failed: %s", exc)
         self.sent += len(frames)
@@ -137,12 +160,14 @@ class VirtualRMP:
     ``params``: physical parameters (default: :func:`~virtual_rmp.params.params_for` the
     profile); ``faults``: a :class:`~virtual_rmp.faults.FaultConfig` you may keep and mutate;
     ``t0_s``: the emulator's start time (s). ``close_port``: close the port on :meth:`close`.
+    ``realism``: how the true motion departs from the wheels' (wheel slip, heading drift;
+    :class:`~virtual_rmp.params.Realism`); None (the default) = not at all.
     """
 
     def __init__(self, port_or_bus: Any, *, profile: str | ModelProfile = "rmp200",
                  seed: int = 0, mode: str = "balance", params: RMPParams | None = None,
                  faults: FaultConfig | None = None, t0_s: float = 0.0,
-                 close_port: bool = False) -> None:
+                 close_port: bool = False, realism: Realism | None = None) -> None:
         self.profile = get_profile(profile)
         self.params = params if params is not None else params_for(self.profile)
         self.port = as_port(port_or_bus)
@@ -150,8 +175,11 @@ class VirtualRMP:
         self.seed = seed
         self.faults = faults if faults is not None else FaultConfig()
         self.injector = FaultInjector(self.faults, seed)
+        if realism is not None and not isinstance(realism, Realism):
+            raise TypeError(f"realism must be a virtual_rmp.Realism, got {realism!r}")
+        self.realism = realism
         self.dynamics = Dynamics(self.params, self.profile, seed=seed, mode="off",
-                                 dt_s=STEP_S, block_steps=CYCLE_STEPS)
+                                 dt_s=STEP_S, block_steps=CYCLE_STEPS, realism=realism)
         self.firmware = Firmware(self.dynamics, self.profile, self.params, mode=mode,
                                  ui_heartbeat=self.port.carries_ui_heartbeat)
         self.t0_s = float(t0_s)
@@ -159,6 +187,11 @@ class VirtualRMP:
         self._next_cycle_k = CYCLE_STEPS
         self.cycles = 0
         self.frames_sent = 0
+        self._faults_seen = -1            # FaultConfig.version last applied
+        self._timed_faults = False
+        self._frame_faults = False
+        self._missing: frozenset[int] = frozenset()
+        self._undecodable: frozenset[int] = frozenset()
         self._closed = False
 
     # --- time ------------------------------------------------------------------------------
@@ -176,14 +209,17 @@ class VirtualRMP:
         target_k = math.floor((until_s - self.t0_s) / STEP_S + 1e-6)
         self._read()
         k = self._k
-        fw, dyn = self.firmware, self.dynamics
+        fw, dyn, f = self.firmware, self.dynamics, self.faults
+        # a stretch between two cycles is at most one dynamics block (block_steps >= 10)
+        advance = dyn._block if dyn.block_steps >= CYCLE_STEPS else dyn.advance
         while k < target_k:
             nk = self._next_cycle_k
             n = (nk if nk < target_k else target_k) - k
             t = self.t0_s + k * STEP_S
-            self._sync_faults()
+            if f.version != self._faults_seen or self._timed_faults:
+                self._sync_faults(t)
             fw.tick(t)
-            dyn.advance(n)
+            advance(n)
             fw.account(n * STEP_S)
             k += n
             self._k = k
@@ -202,12 +238,31 @@ class VirtualRMP:
             for can_id, data in frames:
                 handle(can_id, data, t)
 
-    def _sync_faults(self) -> None:
-        """State faults (E-stop, low battery, stuck encoder) take effect at once."""
-        f, fw = self.faults, self.firmware
-        if f.estop != fw.estop or f.low_battery != fw.low_battery_fault:
-            fw.estop, fw.low_battery_fault = f.estop, f.low_battery
+    def _sync_faults(self, t_s: float) -> None:
+        """State faults (E-stop, motors off, low battery, stuck or frozen encoders, implausible
+        readings, missing or undecodable IDs) take effect at once; re-judged only when the
+        faults changed or while any of their time windows exist."""
+        f = self.faults
+        if f.version == self._faults_seen and not self._timed_faults:
+            return
+        self._faults_seen = f.version
+        self._timed_faults = any(getattr(f, b) for b in STATE_BURSTS)
+        self._frame_faults = f.frame_faults_active()
+        fw = self.firmware
+        fw.estop = f.active("estop", t_s)
+        fw.motors_off = f.active("motors_off", t_s)
+        fw.low_battery_fault = f.low_battery
         self.dynamics.stuck_wheel = f.stuck_encoder
+        sens = fw.sensor_faults
+        sens.frozen = f.active("frozen_encoders", t_s)
+        implausible = f.active("implausible", t_s)
+        sens.pitch_rad = f.report_pitch_rad if implausible else None
+        sens.battery_v = f.report_battery_v if implausible else None
+        sens.wheel_speed_mps = f.report_wheel_speed_mps if implausible else None
+        sens.integrator_jump_m = f.integrator_jump_m if implausible else 0.0
+        self._missing = frozenset(f.missing_ids) if f.active("missing", t_s) else frozenset()
+        self._undecodable = frozenset(f.undecodable_ids) if f.active("undecodable", t_s) \
+            else frozenset()
 
     def _cycle(self, t_s: float) -> None:
         f = self.faults
@@ -219,17 +274,35 @@ class VirtualRMP:
         if f.bus_off or f.bus_off_bursts and f.is_bus_off(t_s):
             self.port.send_error(t_s)
             return
-        if f.frame_faults_active() or self.injector._delayed or self.injector._held:
-            self._send(self.injector.process(frames, t_s))
-            return
-        batch = getattr(self.port, "send_frames", None)
-        if batch is not None:
-            batch(frames, t_s)
+        missing, undecodable = self._missing, self._undecodable
+        if missing:
+            frames = [fr for fr in frames if fr[0] not in missing]
+        if self._frame_faults or self.injector._delayed or self.injector._held:
+            outgoing = self.injector.process(frames, t_s)
+        elif undecodable:
+            outgoing = [Outgoing(i, d, t_s) for i, d in frames]
         else:
-            send = self.port.send_frame
-            for can_id, data in frames:
-                send(can_id, data, t_s)
-        self.frames_sent += len(frames)
+            batch = getattr(self.port, "send_frames", None)
+            if batch is not None:
+                batch(frames, t_s)
+            else:
+                send = self.port.send_frame
+                for can_id, data in frames:
+                    send(can_id, data, t_s)
+            self.frames_sent += len(frames)
+            return
+        if undecodable:
+            outgoing = [self._undecodable_form(o) if o.can_id in undecodable else o
+                        for o in outgoing]
+        self._send(outgoing)
+
+    def _undecodable_form(self, o: Outgoing) -> Outgoing:
+        """A frame the host's codec refuses: the transport's own damage (one byte short on
+        CAN, a failing checksum on USB), except 0x406 on USB, whose packets always carry 8
+        bytes: there it gets an operational mode no firmware defines."""
+        if o.can_id == ids.POWER and getattr(self.port, "fixed_length", False):
+            return o._replace(data=b"\xff\xff" + o.data[2:])
+        return o._replace(corrupt=True)
 
     def _send(self, outgoing: list) -> None:
         send = self.port.send_frame
@@ -250,8 +323,23 @@ class VirtualRMP:
         return self.firmware.mode
 
     def update_faults(self, changes: dict[str, Any]) -> None:
-        """Change fault settings (validated; see :class:`~virtual_rmp.faults.FaultConfig`)."""
-        self.faults.update(changes)
+        """Change fault settings (validated; see :class:`~virtual_rmp.faults.FaultConfig`).
+        ``"<kind>_for_s": d`` adds a window of ``d`` s of that fault starting now, e.g.
+        ``{"estop_for_s": 1.0}``; the changes apply all or none."""
+        plain: dict[str, Any] = {}
+        now = self.now_s
+        for key, value in changes.items():
+            if key.endswith("_for_s"):
+                kind = key[:-len("_for_s")]
+                if kind not in BURST_KINDS:
+                    raise KeyError(f"unknown fault window {key!r}; known: "
+                                   + ", ".join(f"{k}_for_s" for k in BURST_KINDS))
+                name = f"{kind}_bursts"
+                plain[name] = list(plain.get(name, getattr(self.faults, name))) + \
+                    [burst(now, value)]
+            else:
+                plain[key] = value
+        self.faults.update(plain)
 
     # --- lifetime --------------------------------------------------------------------------
 
