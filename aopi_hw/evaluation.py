@@ -1,7 +1,9 @@
 """Policy derivation from a dataset, and the paper's test protocol (section IV-C).
 
 - :func:`derive_policy`: D = demonstrations + advice not retracted; Sigma^-1 tuned by
-  leave-one-execution-out cross-validation (:mod:`aopi_hw.tuning`), then the LWL policy.
+  leave-one-execution-out cross-validation on the *demonstrations only*, within physical
+  width bounds (:data:`aopi_hw.tuning.DEFAULT_SCHEME`: advice never moves the bandwidths),
+  then the LWL policy over all of D.
 - :func:`evaluate_policy`: execute the policy to each test goal from the start pose, and
   score each execution: ``e_xy = |(xg - xr, yg - yr)|``, ``e_theta = |wrap(thg - thr)|``;
   success (strict) when the execution *ended at rest* by the policy (or the goal was
@@ -29,7 +31,7 @@ from aopi_hw.loop import TerminationRules
 from aopi_hw.observation import sample_goals
 from aopi_hw.policy import LWLPolicy
 from aopi_hw.sources import PolicySource
-from aopi_hw.tuning import TuningResult, tune_sigma_inv
+from aopi_hw.tuning import DEFAULT_SCHEME, TuningResult, TuningScheme, tune_dataset, widths
 
 log = logging.getLogger(__name__)
 
@@ -64,21 +66,77 @@ def test_session_seed(seed: int, i: int) -> int:
     return seed * 1000 + 500 + i
 
 
+# --- the emulated robot of the experiment ---------------------------------------------------
+
+@dataclass(frozen=True)
+class SimRealism:
+    """Dead reckoning that drifts, as on the real robot (the paper blames "rotational dead
+    reckoning error accumulation" for its heading errors).
+
+    ``wheel_slip_std``: std of the multiplicative error on each wheel's encoder increment
+    (per 10 ms block: a tyre that slips and scrubs a little, mostly while turning and
+    accelerating). ``yaw_drift_sd_radps``: each emulated session draws a constant drift of
+    the odometric heading from N(0, this) (a track width a little off, an uneven floor),
+    seeded by the session seed. The ground truth is kept apart: successes are judged on it,
+    the policy and the recorded observations see the odometry.
+    """
+
+    wheel_slip_std: float = 0.02
+    yaw_drift_sd_radps: float = 0.006
+
+    @property
+    def ideal(self) -> bool:
+        return self.wheel_slip_std == 0.0 and self.yaw_drift_sd_radps == 0.0
+
+    def yaw_drift_radps(self, session_seed: int) -> float:
+        """The constant heading drift of one emulated session (rad/s)."""
+        if self.yaw_drift_sd_radps == 0.0:
+            return 0.0
+        return float(np.random.default_rng([int(session_seed), 0xD81F]).normal(
+            0.0, self.yaw_drift_sd_radps))
+
+
+#: The experiment's emulator (and ``aopi demo``'s: its baseline is the experiment's).
+EXPERIMENT_REALISM = SimRealism()
+#: An emulator whose odometry is exact (to the encoders' resolution).
+IDEAL_REALISM = SimRealism(0.0, 0.0)
+
+
+def open_experiment_sim(seed: int, model: str = "rmp200",
+                        realism: SimRealism = EXPERIMENT_REALISM) -> Any:
+    """An emulated session (:func:`aopi_hw.session.open_sim`, lockstep) with ``realism``.
+
+    The one place that wires realism into the emulator: through ``open_sim(realism=...)``
+    where the emulator offers it (``virtual_rmp`` ``Realism``), else through its physical
+    parameters (``RMPParams.wheel_slip_std`` / ``yaw_drift_radps``)."""
+    from aopi_hw.session import open_sim
+
+    if realism.ideal:
+        return open_sim(seed=seed, model=model)
+    from virtual_rmp.params import params_for
+
+    params = params_for(model, wheel_slip_std=realism.wheel_slip_std,
+                        yaw_drift_radps=realism.yaw_drift_radps(seed))
+    return open_sim(seed=seed, model=model, params=params)
+
+
 def record_synthetic_demonstrations(dataset: Any, goals: np.ndarray, seed: int, *,
                                     model: str = "rmp200", meta: dict[str, Any] | None = None,
-                                    progress: Callable[[int, EpisodeResult], None] | None = None
-                                    ) -> list[EpisodeResult]:
-    """The synthetic teacher drives a fresh emulated robot to each goal; each run is stored."""
-    from aopi_hw.session import open_sim
+                                    progress: Callable[[int, EpisodeResult], None] | None = None,
+                                    realism: SimRealism = EXPERIMENT_REALISM,
+                                    limits: Any = None) -> list[EpisodeResult]:
+    """The synthetic teacher drives a fresh emulated robot to each goal; each run is stored.
+    ``limits``: the session's limits (teacher and safety layer; default SafetyLimits())."""
     from aopi_hw.sources import SyntheticTeacher
 
     episodes = []
     for i, goal in enumerate(goals):
         sseed = demo_session_seed(seed, i)
-        with open_sim(seed=sseed, model=model) as s:
-            teacher = SyntheticTeacher(seed=sseed, pose_provider=s.ground_truth)
+        with open_experiment_sim(sseed, model, realism) as s:
+            teacher = SyntheticTeacher(seed=sseed, pose_provider=s.ground_truth, limits=limits)
             ep = run_episode(s, teacher, tuple(goal), dataset=dataset, teacher="synthetic",
-                             rules=TEACH_RULES, meta={"seed": seed, "index": i, **(meta or {})})
+                             rules=TEACH_RULES, limits=limits,
+                             meta={"seed": seed, "index": i, **(meta or {})})
         episodes.append(ep)
         if progress is not None:
             progress(i, ep)
@@ -91,12 +149,18 @@ class DerivedPolicy:
     tuning: TuningResult | None
     n_points: int
     n_groups: int
+    scheme: TuningScheme | None = None
 
     def describe(self) -> dict[str, Any]:
+        """JSON-able: sizes, Sigma^-1 (1/m^4, 1/rad^2, 1/rad^2) and the kernel widths
+        h = 1/sqrt(Sigma^-1) (m^2, rad, rad), and how they were tuned."""
         d: dict[str, Any] = {"n_points": self.n_points, "n_groups": self.n_groups,
-                             "sigma_inv": [float(s) for s in self.policy.sigma_inv]}
+                             "sigma_inv": [float(s) for s in self.policy.sigma_inv],
+                             "widths": [float(h) for h in widths(self.policy.sigma_inv)]}
         if self.tuning is not None:
             d.update(cv_error=float(self.tuning.cv_error), cv_scheme=self.tuning.scheme)
+        if self.scheme is not None:
+            d["tuning"] = self.scheme.describe()
         return d
 
 
@@ -109,8 +173,11 @@ EXECUTION_FALLBACK = "kernel"
 
 
 def derive_policy(dataset: Any, *, sigma_inv: Sequence[float] | None = None,
-                  scheme: str = "loeo", fallback: str = EXECUTION_FALLBACK) -> DerivedPolicy:
-    """The LWL policy of the dataset's current D (tuning Sigma^-1 unless given)."""
+                  scheme: TuningScheme = DEFAULT_SCHEME,
+                  fallback: str = EXECUTION_FALLBACK) -> DerivedPolicy:
+    """The LWL policy of the dataset's current D. Sigma^-1 is ``sigma_inv`` when given, else
+    tuned by ``scheme`` (default: LOEO CV on the demonstration points only, bounded widths;
+    cached per process by the content of the demonstrations)."""
     z, a, g = dataset.training_set()
     if len(z) == 0:
         raise DatasetError("the dataset holds no demonstration or advice points yet: record "
@@ -118,13 +185,14 @@ def derive_policy(dataset: Any, *, sigma_inv: Sequence[float] | None = None,
     n_groups = len(set(g.tolist()))
     tuning = None
     if sigma_inv is None:
-        if scheme == "loeo" and n_groups < 2:
-            scheme = "loo"
-        tuning = tune_sigma_inv(z, a, g, scheme=scheme)
+        if scheme.targets == "demonstrations" and not np.any(g > 0):
+            scheme = TuningScheme("all", scheme.width_bounds, scheme.max_targets, scheme.cv)
+        tuning = tune_dataset(z, a, g, scheme)
         sigma_inv = tuning.sigma_inv
         log.info("tuned sigma_inv=%s (CV error %.4f, %s)", np.round(sigma_inv, 4),
                  tuning.cv_error, tuning.scheme)
-    return DerivedPolicy(LWLPolicy(z, a, sigma_inv, fallback=fallback), tuning, len(z), n_groups)
+    return DerivedPolicy(LWLPolicy(z, a, sigma_inv, fallback=fallback), tuning, len(z), n_groups,
+                         scheme if tuning is not None else None)
 
 
 def read_goals_csv(path: str) -> np.ndarray:

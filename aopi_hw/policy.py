@@ -353,6 +353,12 @@ class LWLPolicy:
         assert isinstance(p, Prediction)
         return p
 
+    def predict_flagged(self, z: ArrayLike) -> tuple[np.ndarray, bool]:
+        """(action (2,), out_of_support) for one observation: the control tick's fast path
+        (no diagnostics; the fallback applied, never raises out of support)."""
+        action, oos = self._predict_one(z, False)  # type: ignore[misc]
+        return action, bool(oos)
+
     def predict(self, z: ArrayLike) -> np.ndarray:
         """The action (2,) ``[translational_mps, rotational_radps]`` for one observation (3,).
 

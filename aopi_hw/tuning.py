@@ -22,12 +22,14 @@ while they fit in :data:`CACHE_BYTES`, so one evaluation at N = 3000 is a few te
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import math
 import os
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
 from typing import Literal, Sequence
 
 import numpy as np
@@ -37,7 +39,9 @@ from scipy.optimize import minimize
 from aopi_hw.errors import TuningError
 from aopi_hw.policy import ANGLE_DIMS, per_dim_sq_diffs
 
-__all__ = ["CACHE_BYTES", "TuningResult", "cv_error", "heuristic_sigma_inv", "tune_sigma_inv"]
+__all__ = ["CACHE_BYTES", "DEFAULT_SCHEME", "LEGACY_SCHEME", "WIDTH_BOUNDS", "TuningResult",
+           "TuningScheme", "cv_error", "heuristic_sigma_inv", "sigma_inv_from_widths",
+           "tune_dataset", "tune_sigma_inv", "widths"]
 
 log = logging.getLogger(__name__)
 
@@ -128,7 +132,8 @@ class _CVProblem:
     and float64 for the reported values.
     """
 
-    def __init__(self, z: np.ndarray, a: np.ndarray, g: np.ndarray, wrap_angles: bool, dtype: type) -> None:
+    def __init__(self, z: np.ndarray, a: np.ndarray, g: np.ndarray, wrap_angles: bool, dtype: type,
+                 stride: int = 1) -> None:
         order = np.argsort(g, kind="stable")
         self.z, self.a, self.g = z[order], a[order], g[order]
         self.wrap, self.dtype = wrap_angles, np.dtype(dtype)
@@ -140,9 +145,13 @@ class _CVProblem:
         _, first, counts = np.unique(self.g, return_index=True, return_counts=True)
         pos = np.searchsorted(first, np.arange(n), side="right") - 1
         self.g_start, self.g_end = first[pos], first[pos] + counts[pos]
+        # Held-out targets: every ``stride``-th point in group order (each run contributes in
+        # proportion to its length); each is predicted from all points outside its group.
+        self.t = np.arange(0, n, max(1, int(stride)))
+        m = self.t.size
         rows = max(1, _BLOCK_ELEMS // n)
-        self.blocks = [(i, min(i + rows, n)) for i in range(0, n, rows)]
-        fits = 3 * n * n * self.dtype.itemsize <= CACHE_BYTES
+        self.blocks = [(i, min(i + rows, m)) for i in range(0, m, rows)]
+        fits = 3 * m * n * self.dtype.itemsize <= CACHE_BYTES
         self.cache: dict[int, np.ndarray] | None = {} if fits else None
         self.min_log_w = _MIN_LOG_WEIGHT if self.dtype == np.float64 else _MIN_LOG_WEIGHT_F32
         self.n_evals = 0
@@ -151,7 +160,7 @@ class _CVProblem:
         if self.cache is not None and bi in self.cache:
             return self.cache[bi]
         lo, hi = self.blocks[bi]
-        d = per_dim_sq_diffs(self.z[lo:hi], self.z, self.wrap, self.dtype)
+        d = per_dim_sq_diffs(self.z[self.t[lo:hi]], self.z, self.wrap, self.dtype)
         if self.cache is not None:
             self.cache[bi] = d
         return d
@@ -159,12 +168,15 @@ class _CVProblem:
     def _held_out(self, lo: int, hi: int) -> list[tuple[slice, slice]]:
         """(row slice within the block, column slice) pairs covering the held-out entries."""
         out = []
-        i = lo
-        while i < hi:
-            gs, ge = int(self.g_start[i]), int(self.g_end[i])
-            j = min(ge, hi)
-            out.append((slice(i - lo, j - lo), slice(gs, ge)))
-            i = j
+        p = lo
+        while p < hi:
+            r = int(self.t[p])
+            gs, ge = int(self.g_start[r]), int(self.g_end[r])
+            q = p + 1
+            while q < hi and int(self.t[q]) < ge:  # targets are sorted: same group = a run
+                q += 1
+            out.append((slice(p - lo, q - lo), slice(gs, ge)))
+            p = q
         return out
 
     def _block(self, bi: int, s: np.ndarray, with_grad: bool) -> tuple[np.ndarray, np.ndarray]:
@@ -185,7 +197,7 @@ class _CVProblem:
             w[rs, cs] = 0.0
         num = (w @ self.a1).astype(float)
         pred = num[:, :2] / num[:, 2:3]
-        err = pred - self.a[lo:hi]
+        err = pred - self.a[self.t[lo:hi]]
         grad = np.zeros(3)
         if with_grad:
             le = err * self.lam  # (b, 2)
@@ -200,7 +212,7 @@ class _CVProblem:
     ) -> tuple[float, np.ndarray, np.ndarray]:
         """(E, dE/dlog(s) (3,), raw per-component MSE (2,)); blocks run on ``pool`` if given."""
         self.n_evals += 1
-        n = self.z.shape[0]
+        n = self.t.size
         ids = range(len(self.blocks))
         if pool is None:
             parts = [self._block(bi, s, with_grad) for bi in ids]
@@ -213,6 +225,13 @@ class _CVProblem:
         return float((mse * self.lam).sum()), grad / n, mse
 
 
+def _prior(theta: np.ndarray, log_h0: np.ndarray, weight: float) -> tuple[float, np.ndarray]:
+    """Value and gradient (w.r.t. theta = log s) of ``weight * sum (ln h - ln h0)**2``,
+    ``ln h = -theta / 2``."""
+    dev = -0.5 * np.asarray(theta, dtype=float) - log_h0
+    return float(weight * np.sum(dev * dev)), -weight * dev
+
+
 def cv_error(
     observations: ArrayLike,
     actions: ArrayLike,
@@ -221,13 +240,16 @@ def cv_error(
     *,
     scheme: Scheme = "loeo",
     wrap_angles: bool = True,
+    max_targets: int | None = None,
 ) -> float:
-    """The normalised CV error E (see the module doc) of one bandwidth vector."""
+    """The normalised CV error E (see the module doc) of one bandwidth vector
+    (``max_targets`` as in :func:`tune_sigma_inv`)."""
     z, a, g = _prepare(observations, actions, groups, scheme, wrap_angles)
     s = np.asarray(sigma_inv, dtype=float)
     if s.shape != (3,) or np.any(~np.isfinite(s)) or np.any(s <= 0):
         raise TuningError(f"sigma_inv must be 3 positive finite numbers, got {sigma_inv!r}")
-    return _CVProblem(z, a, g, wrap_angles, np.float64).evaluate(s, with_grad=False)[0]
+    stride = 1 if max_targets is None else max(1, math.ceil(z.shape[0] / max(1, int(max_targets))))
+    return _CVProblem(z, a, g, wrap_angles, np.float64, stride).evaluate(s, with_grad=False)[0]
 
 
 def tune_sigma_inv(
@@ -243,6 +265,9 @@ def tune_sigma_inv(
     max_evals: int = 60,
     ftol: float = 1e-5,
     workers: int | None = None,
+    max_targets: int | None = None,
+    prior_widths: ArrayLike | None = None,
+    prior_weight: float = 0.0,
 ) -> TuningResult:
     """Choose Sigma^-1 by minimising the CV error over log-scales (L-BFGS-B, analytic gradient).
 
@@ -250,10 +275,26 @@ def tune_sigma_inv(
     to :func:`heuristic_sigma_inv`. ``bounds`` are (low, high) per dimension on sigma_inv itself
     (positive); by default ``initial * exp(+-log_span)``. ``max_evals`` caps the objective
     evaluations (each one is O(N**2)); ``ftol`` is the relative change of E at which the
-    search stops (1e-5: differences that small are far below CV's own noise). ``workers`` threads share the row blocks (default:
-    the CPU count; 1 = no threads).
+    search stops (1e-5: differences that small are far below CV's own noise). ``workers``
+    threads share the row blocks (default: the CPU count; 1 = no threads). ``max_targets``:
+    hold out at most about this many points as CV targets (every k-th point in group order,
+    each still predicted from *all* points outside its group), so the cost grows as
+    N * max_targets instead of N**2; None = every point. ``prior_widths`` (3,) and
+    ``prior_weight`` (>= 0): minimise ``E(s) + prior_weight * sum_k ln(h_k / prior_k)**2``
+    instead of E, with ``h_k = 1/sqrt(s_k)`` the kernel widths -- a log-normal prior that
+    decides where the CV error is flat; the reported ``cv_error`` is E alone.
     """
     z, a, g = _prepare(observations, actions, groups, scheme, wrap_angles)
+    if not (math.isfinite(prior_weight) and prior_weight >= 0):
+        raise TuningError(f"prior_weight must be >= 0, got {prior_weight!r}")
+    log_h0 = np.zeros(3)
+    if prior_weight:
+        if prior_widths is None:
+            raise TuningError("prior_weight > 0 needs prior_widths")
+        h0 = np.asarray(prior_widths, dtype=float)
+        if h0.shape != (3,) or not np.all(np.isfinite(h0)) or np.any(h0 <= 0):
+            raise TuningError(f"prior_widths must be 3 positive numbers, got {prior_widths!r}")
+        log_h0 = np.log(h0)
     s0 = heuristic_sigma_inv(z, wrap_angles) if initial is None else np.asarray(initial, dtype=float)
     if s0.shape != (3,) or np.any(~np.isfinite(s0)) or np.any(s0 <= 0):
         raise TuningError(f"initial sigma_inv must be 3 positive finite numbers, got {initial!r}")
@@ -265,13 +306,17 @@ def tune_sigma_inv(
             raise TuningError(f"bounds must be three positive (low, high) pairs, got {bounds!r}")
         log_bounds = [(math.log(lo), math.log(hi)) for lo, hi in b]
         s0 = np.clip(s0, b[:, 0], b[:, 1])
-    problem = _CVProblem(z, a, g, wrap_angles, np.float32)
+    stride = 1 if max_targets is None else max(1, math.ceil(z.shape[0] / max(1, int(max_targets))))
+    problem = _CVProblem(z, a, g, wrap_angles, np.float32, stride)
 
     n_workers = max(1, min(workers if workers is not None else (os.cpu_count() or 1), len(problem.blocks)))
     with ThreadPoolExecutor(max_workers=n_workers) if n_workers > 1 else nullcontext() as pool:
 
         def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:
             e, grad, _ = problem.evaluate(np.exp(theta), with_grad=True, pool=pool)
+            if prior_weight:
+                pe, pg = _prior(theta, log_h0, prior_weight)
+                e, grad = e + pe, grad + pg
             return e, grad
 
         res = minimize(
@@ -284,7 +329,7 @@ def tune_sigma_inv(
         )
         s_best = np.exp(res.x)
         problem.cache = None  # free the float32 differences before the float64 pass
-        final = _CVProblem(z, a, g, wrap_angles, np.float64)
+        final = _CVProblem(z, a, g, wrap_angles, np.float64, stride)
         final.cache = None  # one evaluation: nothing to reuse
         e_best, _, mse = final.evaluate(s_best, with_grad=False, pool=pool)
     log.info(
@@ -301,3 +346,177 @@ def tune_sigma_inv(
         success=bool(res.success),
         message=str(res.message),
     )
+
+
+# ----------------------------------------------------------------------------- the scheme
+#: Bounds on the tuned kernel widths ``h_k = 1 / sqrt(sigma_inv_k)`` (the difference in
+#: dimension k at which a point's weight has fallen to 1/e), per observation dimension:
+#:
+#: - z0, squared distance (m^2): 0.05 .. 4. A width of 4 m^2 still tells 1 m from 2.2 m
+#:   from the goal; CV alone has chosen ~90 m^2 (more than the whole range of z0 in the
+#:   paper's workspace, ~40 m^2), i.e. a policy that ignores how far the goal is.
+#: - z1, bearing of the goal (rad): 0.05 .. 1.0. Wider than ~1 rad (57 deg) the kernel
+#:   cannot tell "goal ahead" from "goal to the side", the policy's main steering cue.
+#: - z2, heading error (rad): 0.05 .. 1.5. Wider than ~pi/2 it cannot tell "facing the goal
+#:   heading" from "perpendicular to it", which is what the success rule judges; CV alone has
+#:   chosen 7 rad (heading ignored).
+#:
+#: The lower bounds (0.05 m^2, ~3 deg) are below the teacher's repeatability: narrower
+#: kernels only fit one demonstration's noise.
+WIDTH_BOUNDS: tuple[tuple[float, float], ...] = ((0.05, 2.0), (0.05, 0.75), (0.05, 1.0))
+#: The widths a person would name for "about the same situation" (m^2, rad, rad): half a
+#: square metre of squared distance (0.5 m vs 0.85 m from the goal, 3 m vs 3.08 m), 0.3 rad
+#: (17 deg) of bearing, 0.5 rad (29 deg) of heading error. With 9 demonstrations the CV error
+#: is flat over large regions (differences of a few percent between widths 10x apart) and
+#: its minimum jumps between seeds; a weak log-normal prior around these widths decides in
+#: the flat regions and nowhere else (:data:`DEFAULT_SCHEME`: weight 0.01, i.e. a width
+#: e times off nominal costs 0.01 of normalised CV error).
+PRIOR_WIDTHS: tuple[float, float, float] = (0.5, 0.3, 0.5)
+
+
+def widths(sigma_inv: ArrayLike) -> np.ndarray:
+    """Kernel widths ``h_k = 1 / sqrt(sigma_inv_k)`` (m^2, rad, rad) of bandwidths (3,)."""
+    return 1.0 / np.sqrt(np.asarray(sigma_inv, dtype=float))
+
+
+def sigma_inv_from_widths(h: ArrayLike) -> np.ndarray:
+    """The inverse of :func:`widths`: ``sigma_inv_k = 1 / h_k**2``."""
+    return 1.0 / np.square(np.asarray(h, dtype=float))
+
+
+@dataclass(frozen=True)
+class TuningScheme:
+    """How Sigma^-1 is chosen from a dataset's D (:func:`tune_dataset`).
+
+    ``targets``: ``"demonstrations"`` tunes on the demonstration points only (groups > 0):
+    advice points are in the policy but never CV targets nor CV training data, so advice
+    can never move the bandwidths (corrected points disagree with their neighbours *by
+    design*; counted as CV error they widen every kernel); ``"all"`` tunes on every point of
+    D, each advice record its own group (the scheme before issue 13). ``width_bounds``:
+    per-dimension (low, high) kernel widths (:data:`WIDTH_BOUNDS`), or None for +-7 in log
+    around the heuristic start. ``max_targets``: CV targets at most (see
+    :func:`tune_sigma_inv`). ``cv``: ``"loeo"`` or ``"loo"``. ``grid``: start L-BFGS-B from
+    the best point of a grid x grid x grid search within the bounds (1: from the heuristic).
+    ``prior_widths`` / ``prior_weight``: the weak log-normal prior (:data:`PRIOR_WIDTHS`).
+    """
+
+    targets: str = "demonstrations"
+    width_bounds: tuple[tuple[float, float], ...] | None = WIDTH_BOUNDS
+    max_targets: int | None = 2000
+    cv: str = "loeo"
+    grid: int = 3
+    prior_widths: tuple[float, float, float] | None = PRIOR_WIDTHS
+    prior_weight: float = 0.01
+
+    def __post_init__(self) -> None:
+        if self.targets not in ("demonstrations", "all"):
+            raise TuningError(f"targets must be 'demonstrations' or 'all', got {self.targets!r}")
+        if self.cv not in ("loeo", "loo"):
+            raise TuningError(f"cv must be 'loeo' or 'loo', got {self.cv!r}")
+        if self.width_bounds is not None:
+            b = np.asarray(self.width_bounds, dtype=float)
+            if b.shape != (3, 2) or np.any(b <= 0) or np.any(b[:, 1] < b[:, 0]):
+                raise TuningError(f"width_bounds must be three positive (low, high) pairs, got "
+                                  f"{self.width_bounds!r}")
+        if self.prior_widths is not None and (len(self.prior_widths) != 3
+                                              or any(not h > 0 for h in self.prior_widths)):
+            raise TuningError(f"prior_widths must be 3 positive widths, got {self.prior_widths!r}")
+        if not (math.isfinite(self.prior_weight) and self.prior_weight >= 0):
+            raise TuningError(f"prior_weight must be >= 0, got {self.prior_weight!r}")
+        if self.max_targets is not None and self.max_targets < 3:
+            raise TuningError(f"max_targets must be >= 3 or None, got {self.max_targets!r}")
+
+    @property
+    def sigma_inv_bounds(self) -> list[tuple[float, float]] | None:
+        """The width bounds as bounds on sigma_inv (1/m^4, 1/rad^2, 1/rad^2)."""
+        if self.width_bounds is None:
+            return None
+        return [(1.0 / (hi * hi), 1.0 / (lo * lo)) for lo, hi in self.width_bounds]
+
+    def describe(self) -> dict[str, object]:
+        return asdict(self)
+
+
+#: The default: CV on demonstrations only, bounded widths.
+DEFAULT_SCHEME = TuningScheme()
+#: The scheme before issue 13 (every point of D a CV target, no bounds), for comparison.
+LEGACY_SCHEME = TuningScheme(targets="all", width_bounds=None, max_targets=None, grid=1,
+                             prior_widths=None, prior_weight=0.0)
+
+_CACHE: OrderedDict[bytes, TuningResult] = OrderedDict()
+_CACHE_SIZE = 32
+
+
+def _key(z: np.ndarray, a: np.ndarray, g: np.ndarray, scheme: TuningScheme) -> bytes:
+    h = hashlib.blake2b(digest_size=20)
+    for arr in (z, a, g):
+        h.update(np.ascontiguousarray(arr).tobytes())
+    h.update(repr(sorted(scheme.describe().items())).encode())
+    return h.digest()
+
+
+def _grid_start(z: np.ndarray, a: np.ndarray, g: np.ndarray, cv: str,
+                bounds: list[tuple[float, float]], k: int, max_targets: int | None,
+                prior_widths: ArrayLike | None = None, prior_weight: float = 0.0) -> np.ndarray:
+    """The best point of a k x k x k grid (log-spaced, cell centres) within ``bounds``: the CV
+    error has several local minima over 9 demonstrations, and L-BFGS-B from a heuristic start
+    lands in whichever basin is nearest."""
+    zz, aa, gg = _prepare(z, a, g, cv, True)
+    stride = 1 if max_targets is None else max(1, math.ceil(zz.shape[0] / max(1, int(max_targets))))
+    problem = _CVProblem(zz, aa, gg, True, np.float32, stride)
+    q = (np.arange(k) + 0.5) / k
+    axes = [np.exp(math.log(lo) + q * (math.log(hi) - math.log(lo))) for lo, hi in bounds]
+    best, best_e = None, math.inf
+    for s0 in axes[0]:
+        for s1 in axes[1]:
+            for s2 in axes[2]:
+                s = np.array([s0, s1, s2])
+                e = problem.evaluate(s, with_grad=False)[0]
+                if prior_weight:
+                    e += _prior(np.log(s), np.log(np.asarray(prior_widths, dtype=float)),
+                                prior_weight)[0]
+                if e < best_e:
+                    best, best_e = s, e
+    assert best is not None
+    return best
+
+
+def tune_dataset(observations: ArrayLike, actions: ArrayLike, groups: ArrayLike,
+                 scheme: TuningScheme = DEFAULT_SCHEME, *, use_cache: bool = True) -> TuningResult:
+    """Sigma^-1 for a training set ``(Z, A, groups)`` as a dataset gives it (demonstration
+    points have groups > 0, advice points < 0), chosen by ``scheme``.
+
+    Results are cached in this process by the content of the points tuned on (so an
+    unchanged set of demonstrations is never tuned twice, whatever advice was added).
+    Raises :class:`TuningError` when nothing is left to tune on.
+    """
+    z = np.asarray(observations, dtype=float)
+    a = np.asarray(actions, dtype=float)
+    g = np.asarray(groups)
+    if scheme.targets == "demonstrations":
+        keep = g > 0
+        z, a, g = z[keep], a[keep], g[keep]
+        if z.shape[0] == 0:
+            raise TuningError("there are no demonstration points to tune on")
+    # groups relabelled by first appearance: the same content gives the same problem
+    _, first, inv = np.unique(g, return_index=True, return_inverse=True)
+    g = np.argsort(np.argsort(first))[inv].astype(np.int64)
+    cv = scheme.cv if np.unique(g).size >= 2 else "loo"
+    key = _key(z, a, g, scheme)
+    if use_cache and key in _CACHE:
+        _CACHE.move_to_end(key)
+        return _CACHE[key]
+    bounds = scheme.sigma_inv_bounds
+    initial = None
+    prior = (scheme.prior_widths, scheme.prior_weight) if scheme.prior_widths is not None \
+        and scheme.prior_weight > 0 else (None, 0.0)
+    if bounds is not None and scheme.grid > 1:
+        initial = _grid_start(z, a, g, cv, bounds, scheme.grid, scheme.max_targets, *prior)
+    res = tune_sigma_inv(z, a, g, scheme=cv, bounds=bounds, initial=initial,  # type: ignore[arg-type]
+                         max_targets=scheme.max_targets, prior_widths=prior[0],
+                         prior_weight=prior[1])
+    if use_cache:
+        _CACHE[key] = res
+        while len(_CACHE) > _CACHE_SIZE:
+            _CACHE.popitem(last=False)
+    return res

@@ -1,33 +1,46 @@
-"""``aopi experiment``: the paper's comparison on the emulated robot, over several seeds.
+"""``aopi experiment``: the paper's comparison on the emulated robot, over paired seeds.
 
-    aopi experiment --quick                              # one seed, short budgets (< 3 min)
-    aopi experiment --n-seeds 5 --jobs 2 --out out/experiment
+    aopi experiment --quick                              # one seed, short budgets (a few minutes)
+    aopi experiment --n-seeds 20 --jobs 2 --out out/experiment   # the pre-registered run
     aopi experiment --seeds 1,2,3 --budget 30 --json
 
 Per seed: the baseline from 9 synthetic demonstrations, then three improvement strategies
-(A-OPI advised, A-OPI hybrid, more teleoperation) on practice goals, with intermediate
-test-set evaluations, until test performance stops improving or the budget of practice
-runs is spent (see docs/experiment.md). Writes results.json (every number), run.json,
+(A-OPI advised, A-OPI hybrid, more teleoperation) with the same practice budget, checkpointed
+on the same schedule on validation and test goals; the final policy of each is chosen on the
+validation goals only (see docs/experiment.md). Success is strict (ended at rest inside the
+bounds); the end-pose rule is reported beside it. Writes preregistration.json (seeds,
+protocol and claims, *before* anything runs), results.json (every number), run.json,
 report.md and fig5..fig8 PNGs into --out, and each strategy's dataset under --out/seedN/.
 
 Seeds run in parallel with joblib (``--jobs``); any joblib backend works, e.g. a dask or
-ray cluster through ``joblib.parallel_config(backend=...)`` around :func:`run`.
+ray cluster through ``joblib.parallel_config(backend=...)`` around :func:`execute`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import shlex
+import subprocess
 import sys
 import time
+from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
 
-#: --quick: one seed and short budgets, so ``make demo`` can show it in under 3 minutes.
-QUICK = {"budget": 10, "eval_every": 5, "patience": 1, "min_improvements": 5, "hybrid_demos": 5}
+#: --quick: one seed and short budgets, so ``make demo`` can show it in a few minutes.
+QUICK: dict[str, int] = {"budget": 12, "eval_every": 6, "hybrid_demos": 4,
+                         "n_validation_goals": 10}
+#: Seeds of the default run (``--n-seeds`` N: 1..N), fixed before it is run.
+DEFAULT_N_SEEDS = 20
+
+
+def quick_description() -> str:
+    """--quick's settings as docs/experiment.md states them (a test holds the two equal)."""
+    return "`--quick` = 1 seed, " + ", ".join(f"{k}={v}" for k, v in QUICK.items())
 
 
 def _seeds(text: str) -> list[int]:
@@ -46,16 +59,21 @@ def add_parser(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     g = p.add_mutually_exclusive_group()
     g.add_argument("--seeds", type=_seeds, help="comma-separated seeds, e.g. 1,2,3,4,5")
-    g.add_argument("--n-seeds", type=int, help="seeds 1..N (default 5; --quick: 1)")
+    g.add_argument("--n-seeds", type=int,
+                   help=f"seeds 1..N (default {DEFAULT_N_SEEDS}; --quick: 1)")
     p.add_argument("--jobs", type=int, default=1, help="parallel workers (joblib n_jobs; -1: all CPUs)")
     p.add_argument("--out", default="out/experiment", help="output directory (must be empty or new)")
     p.add_argument("--quick", action="store_true", help="one seed, short budgets (a few minutes)")
-    p.add_argument("--budget", type=int, help="practice runs per strategy (default 40; quick 6)")
-    p.add_argument("--eval-every", type=int, help="test-set evaluation every N improvements")
-    p.add_argument("--patience", type=int, help="evaluations without a new best before stopping")
+    p.add_argument("--budget", type=int, help="practice executions per strategy (default 60)")
+    p.add_argument("--eval-every", type=int, help="checkpoint every N practice executions (10)")
+    p.add_argument("--patience", type=int, help="stop a strategy after N checkpoints without a "
+                   "new best validation score (default 0: spend the whole budget)")
     p.add_argument("--hybrid-demos", type=int, help="demonstrations before the hybrid advises (14)")
     p.add_argument("--test-goals", type=int, help="test-set size (default 25)")
+    p.add_argument("--validation-goals", type=int, help="validation-set size (default 15)")
     p.add_argument("--demos", type=int, help="baseline demonstrations (default 9)")
+    p.add_argument("--ideal", action="store_true",
+                   help="an emulator without wheel slip and yaw drift (exact odometry)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
     p.add_argument("--json", action="store_true", help="print the summary as JSON")
     p.set_defaults(func=run)
@@ -67,24 +85,44 @@ def config_for(args: argparse.Namespace) -> Any:
     kw: dict[str, Any] = dict(QUICK) if args.quick else {}
     for opt, key in (("budget", "budget"), ("eval_every", "eval_every"), ("patience", "patience"),
                      ("hybrid_demos", "hybrid_demos"), ("test_goals", "n_test_goals"),
-                     ("demos", "n_demos")):
+                     ("validation_goals", "n_validation_goals"), ("demos", "n_demos")):
         v = getattr(args, opt, None)
         if v is not None:
             kw[key] = v
-    if "hybrid_demos" in kw and not args.quick:
-        kw.setdefault("min_improvements", kw["hybrid_demos"])
-    if "budget" in kw and kw.get("min_improvements", 14) > kw["budget"]:
-        kw["min_improvements"] = kw["budget"]
+    if getattr(args, "ideal", False):
+        kw.update(wheel_slip_std=0.0, yaw_drift_sd_radps=0.0)
     return ProtocolConfig(**kw)
 
 
 def seeds_for(args: argparse.Namespace) -> list[int]:
     if args.seeds:
         return list(args.seeds)
-    n = args.n_seeds if args.n_seeds is not None else (1 if args.quick else 5)
+    n = args.n_seeds if args.n_seeds is not None else (1 if args.quick else DEFAULT_N_SEEDS)
     if n < 1:
         raise AopiError(f"--n-seeds must be >= 1, got {n}")
     return list(range(1, n + 1))
+
+
+def _code_version() -> str | None:
+    """``git describe`` of the source tree, when it is a git checkout."""
+    try:
+        res = subprocess.run(["git", "describe", "--always", "--dirty"], capture_output=True,
+                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return res.stdout.strip() or None if res.returncode == 0 else None
+
+
+def preregistration(seeds: list[int], cfg: Any) -> dict[str, Any]:
+    """What is fixed before anything runs: seeds, protocol, the claims and how they are
+    judged, the code."""
+    from aopi_hw.experiment.report import CLAIMS
+
+    return {"written_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+            "seeds": seeds, "config": cfg.to_dict(), "claims": [list(c) for c in CLAIMS],
+            "selection": "final policy = best validation checkpoint (strict success, then "
+                         "normalised error, then fewer points); test goals choose nothing",
+            "code": _code_version()}
 
 
 def _baseline_task(seed: int, cfg: Any, out: str) -> dict[str, Any]:
@@ -139,11 +177,15 @@ def run(args: argparse.Namespace) -> int:
     if out.exists() and any(out.iterdir()):
         raise AopiError(f"{out} is not empty; give a new or empty --out directory")
     out.mkdir(parents=True, exist_ok=True)
+    pre = preregistration(seeds, cfg)
+    (out / "preregistration.json").write_text(json.dumps(pre, indent=1, sort_keys=True) + "\n",
+                                              encoding="utf-8")
     t0 = time.perf_counter()
     per_seed = execute(seeds, cfg, out, args.jobs, progress=not args.no_progress)
     wall = time.perf_counter() - t0
     run_info = {"command": "aopi experiment " + " ".join(shlex.quote(a) for a in _argv()),
-                "machine": machine(), "jobs": args.jobs, "wall_s": wall, "seeds": seeds}
+                "machine": machine(), "jobs": args.jobs, "wall_s": wall, "seeds": seeds,
+                "started_utc": pre["written_utc"], "preregistration": pre}
     results = write_outputs(per_seed, cfg.to_dict(), run_info, out)
     summary = results["summary"]
     if args.json:
@@ -164,16 +206,19 @@ def _table(summary: dict[str, Any]) -> str:
     from aopi_hw.experiment.protocol import PAPER
     from aopi_hw.experiment.report import LABELS, POLICIES
 
-    lines = [f"{'policy':<15} {'paper':>6} {'success':>8} {'e_xy m':>7} {'e_th rad':>8} "
-             f"{'exec in D':>9} {'points':>7}"]
+    lines = [f"{'policy (final)':<15} {'paper':>6} {'strict':>7} {'pose':>6} {'e_xy m':>7} "
+             f"{'e_th rad':>8} {'exec in D':>9} {'points':>7} {'last: strict':>12}"]
+    fin, last = summary["policies"]["final"], summary["policies"]["last"]
     for p in POLICIES:
-        e = summary["policies"][p]
+        e, l = fin[p], last[p]
         lines.append(f"{LABELS[p]:<15} {100 * PAPER[p]['success']:>5.0f}% "
-                     f"{100 * e['success_rate']['mean']:>7.0f}% {e['mean_position_error_m']['mean']:>7.3f} "
+                     f"{100 * e['success_rate']['mean']:>6.0f}% "
+                     f"{100 * e['end_pose_success_rate']['mean']:>5.0f}% "
+                     f"{e['mean_position_error_m']['mean']:>7.3f} "
                      f"{e['mean_heading_error_rad']['mean']:>8.3f} {e['n_executions_in_D']['mean']:>9.1f} "
-                     f"{e['n_points']['mean']:>7.0f}")
-    for c in summary["claims"]:
-        lines.append(f"  [{'x' if c['holds'] else ' '}] {c['claim']}")
+                     f"{e['n_points']['mean']:>7.0f} {100 * l['success_rate']['mean']:>11.0f}%")
+    for c in summary["claims"]["final"]:
+        lines.append(f"  [{'x' if c['holds'] else ' '}] {c['id']} {c['claim']}")
     return "\n".join(lines)
 
 

@@ -3,38 +3,44 @@
 For one seed:
 
 1. **Baseline.** 9 synthetic demonstrations (the teleoperating teacher,
-   :class:`~aopi_hw.sources.SyntheticTeacher`) to goals drawn within the paper's bounds,
-   exactly as ``aopi demo --seed S`` records them; the LWL policy derived from them
-   (Sigma^-1 by leave-one-execution-out CV) is the Baseline Policy.
-2. **Goal sets.** A practice set drawn uniformly within the bounds of the demonstration set
-   (the paper's [-0.33, 4.5] m, [-4.0, 0.17] m, [-3.1, 1.1] rad) and used *without
-   replacement*; a separate test set of 25 goals (the ``aopi demo`` test set). The test set
-   lives only inside :class:`TestBench`: its executions are never recorded in a dataset, so
-   nothing can advise them, and every reviewed execution is checked not to be a test goal.
+   :class:`~aopi_hw.sources.SyntheticTeacher`, on the experiment's emulator with wheel slip
+   and yaw drift) to goals drawn within the paper's bounds, exactly as ``aopi demo --seed
+   S`` records them; the LWL policy derived from them is the Baseline Policy.
+2. **Goal sets**, each its own random stream, pairwise disjoint:
+
+   - a *practice* set of ``budget`` goals within the paper's bounds, practised in one order
+     by every strategy (cycle j of every strategy: the same goal, the same emulator seed);
+   - a *validation* set (``n_validation_goals``): the only goals used to choose anything --
+     which checkpoint is a strategy's final policy, and when to stop (``patience``);
+   - the *test* set of 25 goals (the ``aopi demo`` test set), which lives only inside
+     :class:`TestBench`: its executions are recorded in no dataset, nothing can advise them,
+     and nothing is chosen on them; they only measure.
 3. **Improvement strategies**, each in its own dataset file seeded with a copy of the
-   baseline. A practice cycle draws the next practice goal, re-derives the policy
-   (:class:`aopi_hw.advise.practice.PracticeLoop`), executes it on a fresh emulated robot and
-   shows the execution to the advisor (:mod:`aopi_hw.experiment.advisor`), who judges it:
+   baseline, each given the same practice budget (``budget`` = 60 executions, the paper's
+   60-69 less its 9 demonstrations). A practice cycle draws the next practice goal,
+   re-derives the policy (:class:`aopi_hw.advise.practice.PracticeLoop`), executes it on a
+   fresh emulated robot and shows the execution to the advisor
+   (:mod:`aopi_hw.experiment.advisor`), who judges it:
 
    - ``advised``: advice-operators only, committed through the advising core;
    - ``teleoperation``: when the execution is judged poor, the teacher demonstrates that
      goal (a new synthetic demonstration); no advice;
-   - ``hybrid``: seeded with the intermediate teleoperation dataset after
-     ``hybrid_demos`` more demonstrations (the paper's 23-demonstration Teleoperation
-     Policy), then advice only on the practice goals teleoperation had not used.
+   - ``hybrid``: a copy of the teleoperation strategy at the moment it has added
+     ``hybrid_demos`` demonstrations (9 + 14 = 23, the paper's intermediate Teleoperation
+     Policy), then advice only, for the rest of the same budget.
 
-   An *improvement* is a practice cycle that added data to D. Every ``eval_every``
-   improvements the policy is re-derived with Sigma^-1 re-tuned by CV and evaluated on the
-   test set (between evaluations Sigma^-1 is kept: the paper tunes at derivation and
-   "possibly" at re-derivations). A strategy stops when ``patience`` evaluations in a row
-   did not beat its best (after at least ``min_improvements``), or its practice budget is
-   spent. Its **final policy** is the best evaluated one -- the policy at which "performance
-   on the test set no longer improved" (section V) -- and its dataset size is counted there.
+4. **Checkpoints**, the same schedule for every strategy: after 0, ``eval_every``,
+   2 ``eval_every``, ... ``budget`` practice executions the policy is re-derived (Sigma^-1
+   re-tuned on the demonstrations: :data:`aopi_hw.tuning.DEFAULT_SCHEME`) and executed on
+   the validation and the test goals. Between checkpoints the practice policy is re-derived
+   every cycle with the last checkpoint's Sigma^-1. The **final policy** of a strategy is its
+   checkpoint with the best *validation* score; the **last policy** is its checkpoint at the
+   end of the budget (no selection at all). Both are reported on the test set.
 
-Metrics per evaluation: success rate (e_xy < 1 m and e_theta < pi/2), mean e_xy and
-e_theta, the per-goal errors; dataset size (points, executions contributing); teacher
-effort (operator applications and advised points, teleoperation demonstrations and seconds).
-"Better" compares success first, then the normalised error sum e_xy / 1 m + e_theta / (pi/2).
+"Better" (validation) compares strict success first, then the normalised error sum
+``e_xy / 1 m + e_theta / (pi/2)``, then fewer points. Success everywhere is the strict rule
+(:attr:`aopi_hw.episode.EpisodeResult.success`: ended at rest by the policy inside the
+bounds); the end-pose rule is recorded beside it.
 """
 
 from __future__ import annotations
@@ -53,24 +59,30 @@ from aopi_hw.advise.core import Advising
 from aopi_hw.advise.practice import ExecutionRequest, PracticeLoop
 from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
-from aopi_hw.evaluation import (EXECUTION_RULES, TEACH_RULES, demonstration_goals, derive_policy,
-                                evaluate_policy, record_synthetic_demonstrations,
+from aopi_hw.evaluation import (EXECUTION_RULES, TEACH_RULES, Evaluation, SimRealism,
+                                demonstration_goals, derive_policy, evaluate_policy,
+                                open_experiment_sim, record_synthetic_demonstrations,
                                 test_session_seed)
 from aopi_hw.evaluation import test_goals as seeded_test_goals
 from aopi_hw.experiment.advisor import AdvisorLike, ExecutionView, SyntheticAdvisor, commit_review
 from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals
+from aopi_hw.operators import ActionLimits
+from aopi_hw.safety import SafetyLimits
+from aopi_hw.tuning import widths
 
 __all__ = [
     "PAPER",
     "STRATEGIES",
     "ProtocolConfig",
     "TestBench",
+    "ValidationBench",
     "baseline_goals",
+    "evaluation_goals",
     "practice_goals",
     "run_baseline",
     "run_chain",
     "run_seed",
-    "evaluation_goals",
+    "validation_goals",
 ]
 
 log = logging.getLogger(__name__)
@@ -89,36 +101,48 @@ PAPER: dict[str, dict[str, Any]] = {
 
 @dataclass(frozen=True)
 class ProtocolConfig:
-    """Sizes and budgets of one experiment (per seed).
+    """Sizes, budgets and the emulator of one experiment (per seed).
 
-    ``budget``: practice cycles (executions) at most per strategy, the hybrid's
-    teleoperation phase included; ``practice_set``: goals drawn for practice (>= budget);
-    ``eval_every``: test-set evaluation every this many improvements; ``patience``:
-    evaluations without a new best before stopping; ``min_improvements``: no patience stop
-    before this many; ``hybrid_demos``: demonstrations added before the hybrid advises.
+    ``budget``: practice executions per strategy (the hybrid's teleoperation phase
+    included); ``eval_every``: checkpoint every this many practice executions (and at the
+    budget); ``patience``: stop a strategy after this many checkpoints in a row without a
+    new best *validation* score (0: always spend the whole budget); ``hybrid_demos``:
+    demonstrations the teleoperation strategy adds before the hybrid forks off it;
+    ``n_validation_goals``: the validation set; ``wheel_slip_std`` /
+    ``yaw_drift_sd_radps``: the emulator's dead-reckoning error
+    (:class:`aopi_hw.evaluation.SimRealism`).
     """
 
     n_demos: int = 9
     n_test_goals: int = 25
-    budget: int = 40
-    practice_set: int | None = None
-    eval_every: int = 5
-    patience: int = 3
-    min_improvements: int = 14
+    n_validation_goals: int = 15
+    budget: int = 60
+    eval_every: int = 10
+    patience: int = 0
     hybrid_demos: int = 14
     model: str = "rmp200"
     jitter_points: int = 2
+    wheel_slip_std: float = SimRealism().wheel_slip_std
+    yaw_drift_sd_radps: float = SimRealism().yaw_drift_sd_radps
 
     def __post_init__(self) -> None:
-        for name in ("n_demos", "n_test_goals", "budget", "eval_every", "patience", "hybrid_demos"):
+        for name in ("n_demos", "n_test_goals", "n_validation_goals", "budget", "eval_every",
+                     "hybrid_demos"):
             if getattr(self, name) < 1:
                 raise AopiError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.practice_set is not None and self.practice_set < self.budget:
-            raise AopiError(f"practice_set ({self.practice_set}) must hold >= budget ({self.budget}) goals")
+        if self.patience < 0:
+            raise AopiError(f"patience must be >= 0, got {self.patience}")
+        if not (self.wheel_slip_std >= 0 and self.yaw_drift_sd_radps >= 0):
+            raise AopiError("wheel_slip_std and yaw_drift_sd_radps must be >= 0")
 
     @property
-    def n_practice(self) -> int:
-        return self.practice_set if self.practice_set is not None else self.budget
+    def realism(self) -> SimRealism:
+        return SimRealism(self.wheel_slip_std, self.yaw_drift_sd_radps)
+
+    @property
+    def schedule(self) -> list[int]:
+        """Practice executions after which every strategy is checkpointed."""
+        return sorted(set(range(0, self.budget + 1, self.eval_every)) | {self.budget})
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)
@@ -130,15 +154,19 @@ class ProtocolConfig:
 baseline_goals = demonstration_goals
 evaluation_goals = seeded_test_goals
 
-
 #: Practice goals are drawn "within the bounds of the demonstration dataset"; the paper's
 #: demonstration set spans these bounds, and ours does too (its goals are drawn within them).
 PRACTICE_BOUNDS = PAPER_GOAL_BOUNDS
 
 
 def practice_goals(seed: int, n: int) -> np.ndarray:
-    """The practice set: its own random stream, disjoint from demonstration and test goals."""
+    """The practice set, in the order it is practised: its own random stream."""
     return sample_goals(np.random.default_rng([seed, 0x9AC7]), n, PRACTICE_BOUNDS)
+
+
+def validation_goals(seed: int, n: int) -> np.ndarray:
+    """The validation set (choices are made on it): its own random stream."""
+    return sample_goals(np.random.default_rng([seed, 0x7A11]), n, PAPER_GOAL_BOUNDS)
 
 
 def _practice_session_seed(seed: int, j: int) -> int:
@@ -149,56 +177,90 @@ def _teleop_session_seed(seed: int, j: int) -> int:
     return 20_000_000 + seed * 10_000 + j
 
 
-def _open_sim(seed: int, model: str) -> Any:
-    from aopi_hw.session import open_sim
-    return open_sim(seed=seed, model=model)
+def _validation_session_seed(seed: int, i: int) -> int:
+    return 30_000_000 + seed * 10_000 + i
 
 
-# ----------------------------------------------------------------------------- test bench
-class TestBench:
-    """The only holder of the test goals: evaluates policies on them, records nothing."""
+#: One limits object for the session: safety layer, teacher and operators.
+LIMITS = SafetyLimits()
+OPERATOR_LIMITS = ActionLimits(LIMITS.max_linear_mps, LIMITS.max_yaw_rate_radps)
 
-    __test__ = False  # not a pytest class
 
-    def __init__(self, seed: int, cfg: ProtocolConfig) -> None:
+# ----------------------------------------------------------------------------- goal benches
+def _record(ev: Evaluation) -> dict[str, Any]:
+    eps = ev.episodes
+    return {
+        "n_goals": len(eps),
+        "success_rate": ev.success_rate, "end_pose_success_rate": ev.end_pose_success_rate,
+        "mean_position_error_m": ev.mean_position_error_m,
+        "mean_heading_error_rad": ev.mean_heading_error_rad,
+        "position_error_m": [e.position_error_m for e in eps],
+        "heading_error_rad": [e.heading_error_rad for e in eps],
+        "success": [bool(e.success) for e in eps],
+        "end_pose_success": [bool(e.end_pose_success) for e in eps],
+        "end": [e.result.end.reason.value for e in eps],
+        "duration_s": [round(e.result.duration_s, 4) for e in eps],
+    }
+
+
+class _Bench:
+    """A goal set that policies are executed on; its executions are recorded nowhere."""
+
+    name = "bench"
+
+    def __init__(self, seed: int, cfg: ProtocolConfig, goals: np.ndarray,
+                 session_seed: Callable[[int, int], int]) -> None:
         self.seed, self.cfg = seed, cfg
-        self._goals = evaluation_goals(seed, cfg.n_test_goals)
+        self._goals = np.array(goals, dtype=float)
         self._goals.setflags(write=False)
+        self._session_seed = session_seed
 
-    def is_test_goal(self, goal: Any) -> bool:
+    def holds(self, goal: Any) -> bool:
         g = np.asarray(goal, dtype=float).reshape(1, 3)
         return bool(np.any(np.all(np.isclose(self._goals, g, rtol=0, atol=1e-9), axis=1)))
 
     def assert_disjoint(self, goals: np.ndarray) -> None:
         for g in np.asarray(goals, dtype=float).reshape(-1, 3):
-            if self.is_test_goal(g):
-                raise AopiError(f"goal {g.tolist()} is in the test set and may not be practised")
+            if self.holds(g):
+                raise AopiError(f"goal {g.tolist()} is in the {self.name} set and may not be "
+                                "practised")
 
-    def evaluate(self, ds_path: Path) -> tuple[dict[str, Any], tuple[float, ...]]:
-        """Re-derive (Sigma^-1 re-tuned by CV) and evaluate on the test set; the record and
-        the tuned Sigma^-1. Executions go to no dataset (``dataset=None``)."""
-        with Dataset.open(ds_path, create=False) as ds:
-            derived = derive_policy(ds)
-            size = _dataset_size(ds)
-        ev = evaluate_policy(derived.policy, self._goals,
-                             lambda i: _open_sim(test_session_seed(self.seed, i), self.cfg.model),
-                             dataset=None)
-        rec = {
-            "success_rate": ev.success_rate,
-            "mean_position_error_m": ev.mean_position_error_m,
-            "mean_heading_error_rad": ev.mean_heading_error_rad,
-            "position_error_m": [e.position_error_m for e in ev.episodes],
-            "heading_error_rad": [e.heading_error_rad for e in ev.episodes],
-            "success": [bool(e.success) for e in ev.episodes],
-            "end": [e.result.reason for e in ev.episodes],
-            "policy": derived.describe(), **size,
-        }
-        return rec, tuple(float(s) for s in derived.policy.sigma_inv)
+    def evaluate(self, policy: Any) -> dict[str, Any]:
+        """Execute ``policy`` on every goal (fresh emulated robot each); nothing recorded."""
+        cfg = self.cfg
+        ev = evaluate_policy(policy, self._goals,
+                             lambda i: open_experiment_sim(self._session_seed(self.seed, i),
+                                                           cfg.model, cfg.realism),
+                             dataset=None, limits=LIMITS)
+        return _record(ev)
+
+
+class TestBench(_Bench):
+    """The only holder of the test goals: measures policies on them, records nothing."""
+
+    __test__ = False  # not a pytest class
+    name = "test"
+
+    def __init__(self, seed: int, cfg: ProtocolConfig) -> None:
+        super().__init__(seed, cfg, evaluation_goals(seed, cfg.n_test_goals), test_session_seed)
+
+    def is_test_goal(self, goal: Any) -> bool:
+        return self.holds(goal)
+
+
+class ValidationBench(_Bench):
+    """The validation goals: the only scores any choice of the protocol reads."""
+
+    name = "validation"
+
+    def __init__(self, seed: int, cfg: ProtocolConfig) -> None:
+        super().__init__(seed, cfg, validation_goals(seed, cfg.n_validation_goals),
+                         _validation_session_seed)
 
 
 def _dataset_size(ds: Dataset) -> dict[str, Any]:
     z, _, groups = ds.training_set()
-    demos = [r for r in ds.runs(kind="demonstration", status="complete")]
+    demos = ds.runs(kind="demonstration", status="complete")
     advice = ds.advice_list(include_retracted=False)
     advised_runs = {a.run_id for a in advice}
     return {"n_points": int(len(z)), "n_demonstrations": len(demos),
@@ -207,10 +269,13 @@ def _dataset_size(ds: Dataset) -> dict[str, Any]:
             "demo_points": int(np.sum(groups > 0)), "advice_points": int(np.sum(groups < 0))}
 
 
-def _score(rec: dict[str, Any]) -> tuple[float, float]:
-    """Bigger is better: success, then minus the normalised error sum."""
-    return (round(rec["success_rate"], 9),
-            -(rec["mean_position_error_m"] / 1.0 + rec["mean_heading_error_rad"] / (math.pi / 2)))
+def validation_score(cp: dict[str, Any]) -> tuple[float, float, float]:
+    """Bigger is better: validation success, then minus the normalised error sum, then
+    fewer points."""
+    v = cp["validation"]
+    return (round(v["success_rate"], 9),
+            -round(v["mean_position_error_m"] / 1.0 + v["mean_heading_error_rad"] / (math.pi / 2), 9),
+            -float(cp["n_points"]))
 
 
 def _copy_db(src: Path, dst: Path) -> None:
@@ -226,9 +291,61 @@ def _copy_db(src: Path, dst: Path) -> None:
         s.close()
 
 
+# ----------------------------------------------------------------------------- effort
+@dataclass
+class _Effort:
+    reviews: int = 0
+    operator_applications: int = 0
+    advised_points: int = 0
+    advised_executions: int = 0
+    teleop_demos: int = 0
+    teleop_s: float = 0.0
+    ops: dict[str, int] = field(default_factory=dict)
+    rules: dict[str, int] = field(default_factory=dict)
+
+    def copy(self) -> "_Effort":
+        return replace(self, ops=dict(self.ops), rules=dict(self.rules))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"reviews": self.reviews, "operator_applications": self.operator_applications,
+                "advised_points": self.advised_points,
+                "advised_executions": self.advised_executions,
+                "teleop_demos": self.teleop_demos, "teleop_s": round(self.teleop_s, 4),
+                "ops": dict(sorted(self.ops.items())), "rules": dict(sorted(self.rules.items()))}
+
+
+# ----------------------------------------------------------------------------- checkpoints
+class _Benches:
+    """Validation and test sets of one seed, and the checkpoint derivation."""
+
+    def __init__(self, seed: int, cfg: ProtocolConfig) -> None:
+        self.test = TestBench(seed, cfg)
+        self.validation = ValidationBench(seed, cfg)
+
+    def assert_disjoint(self, goals: np.ndarray) -> None:
+        self.test.assert_disjoint(goals)
+        self.validation.assert_disjoint(goals)
+
+    def is_held_out(self, goal: Any) -> bool:
+        return self.test.is_test_goal(goal) or self.validation.holds(goal)
+
+    def checkpoint(self, ds_path: Path) -> tuple[dict[str, Any], tuple[float, ...]]:
+        """Re-derive (Sigma^-1 re-tuned on the demonstrations) and execute the policy on the
+        validation and test goals; the record and the Sigma^-1."""
+        with Dataset.open(ds_path, create=False) as ds:
+            derived = derive_policy(ds)
+            size = _dataset_size(ds)
+        d = derived.describe()
+        rec = {**size, "sigma_inv": d["sigma_inv"], "widths": d["widths"],
+               "cv_error": d.get("cv_error"),
+               "validation": self.validation.evaluate(derived.policy),
+               "test": self.test.evaluate(derived.policy)}
+        return rec, tuple(float(s) for s in derived.policy.sigma_inv)
+
+
 # ----------------------------------------------------------------------------- baseline
 def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, Any]:
-    """Record the 9 demonstrations into ``out/baseline.db`` and evaluate the baseline."""
+    """Record the demonstrations into ``out/baseline.db``; checkpoint 0 of every strategy."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "baseline.db"
     if path.exists():
@@ -236,36 +353,24 @@ def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, Any]:
     demos = []
     with Dataset.open(path) as ds:
         for ep in record_synthetic_demonstrations(ds, baseline_goals(seed, cfg.n_demos), seed,
-                                                  model=cfg.model, meta={"purpose": "baseline"}):
+                                                  model=cfg.model, meta={"purpose": "baseline"},
+                                                  realism=cfg.realism, limits=LIMITS):
             demos.append({"goal": [float(x) for x in ep.result.goal], "points": ep.result.ticks,
-                          "duration_s": ep.result.duration_s, "status": ep.status})
-    bench = TestBench(seed, cfg)
-    rec, sigma = bench.evaluate(path)
-    rec.update(improvements=0, practice_runs=0, effort=_Effort().to_dict(demos))
-    return {"seed": seed, "demonstrations": demos, "evaluation": rec, "sigma_inv": list(sigma),
-            "dataset": path.name}
+                          "duration_s": round(ep.result.duration_s, 4), "status": ep.status,
+                          "success": bool(ep.success),
+                          "position_error_m": ep.position_error_m,
+                          "heading_error_rad": ep.heading_error_rad,
+                          "odometry_error_m": float(np.hypot(
+                              ep.final_pose[0] - ep.odometry_pose[0],
+                              ep.final_pose[1] - ep.odometry_pose[1]))})
+    rec, sigma = _Benches(seed, cfg).checkpoint(path)
+    rec.update(practice_runs=0, improvements=0, effort=_Effort().to_dict())
+    return {"seed": seed, "demonstrations": demos, "checkpoint": rec, "sigma_inv": list(sigma),
+            "dataset": path.name,
+            "teleop_s": float(sum(x["duration_s"] for x in demos))}
 
 
 # ----------------------------------------------------------------------------- strategies
-@dataclass
-class _Effort:
-    operator_applications: int = 0
-    advised_points: int = 0
-    advised_executions: int = 0
-    teleop_demos: int = 0
-    teleop_s: float = 0.0
-    ops: dict[str, int] = field(default_factory=dict)
-
-    def to_dict(self, baseline_demos: list[dict[str, Any]] | None = None) -> dict[str, Any]:
-        d = {"operator_applications": self.operator_applications,
-             "advised_points": self.advised_points, "advised_executions": self.advised_executions,
-             "teleop_demos": self.teleop_demos, "teleop_s": self.teleop_s,
-             "ops": dict(sorted(self.ops.items()))}
-        if baseline_demos is not None:
-            d["baseline_teleop_s"] = float(sum(x["duration_s"] for x in baseline_demos))
-        return d
-
-
 @dataclass
 class _StrategyState:
     """Everything a strategy has done so far (copied when the hybrid forks)."""
@@ -273,100 +378,110 @@ class _StrategyState:
     name: str
     path: Path
     sigma_inv: tuple[float, ...]
-    curve: list[dict[str, Any]]
+    checkpoints: list[dict[str, Any]]
     improvements: int = 0
     practice_runs: int = 0
     effort: _Effort = field(default_factory=_Effort)
     log: list[dict[str, Any]] = field(default_factory=list)
-    best: int = 0                 # index into curve
+    best: int = 0                 # index into checkpoints (validation)
     since_best: int = 0
     stop_reason: str = ""
 
     def fork(self, name: str, path: Path) -> "_StrategyState":
-        return _StrategyState(name, path, self.sigma_inv, [dict(c) for c in self.curve],
-                              self.improvements, self.practice_runs,
-                              replace(self.effort, ops=dict(self.effort.ops)),
+        return _StrategyState(name, path, self.sigma_inv, [dict(c) for c in self.checkpoints],
+                              self.improvements, self.practice_runs, self.effort.copy(),
                               [dict(x) for x in self.log], self.best, self.since_best)
 
     def result(self) -> dict[str, Any]:
         return {"strategy": self.name, "dataset": self.path.name, "stop_reason": self.stop_reason,
                 "improvements": self.improvements, "practice_runs": self.practice_runs,
-                "final": self.curve[self.best], "last": self.curve[-1], "curve": self.curve,
+                "selected": self.best, "final": self.checkpoints[self.best],
+                "last": self.checkpoints[-1], "checkpoints": self.checkpoints,
                 "effort": self.effort.to_dict(), "practice": self.log}
+
+
+class _OrderedPracticeLoop(PracticeLoop):
+    """The advising core's practice loop over goals given in the order to practise them
+    (the protocol draws that order once, so every strategy meets the same goals in turn)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self.order = list(range(len(self.order)))
 
 
 class _Runner:
     """Runs practice cycles of one strategy over its dataset file."""
 
-    def __init__(self, seed: int, cfg: ProtocolConfig, bench: TestBench, advisor: AdvisorLike,
+    def __init__(self, seed: int, cfg: ProtocolConfig, benches: _Benches, advisor: AdvisorLike,
                  on_progress: Callable[[str], None] | None = None) -> None:
-        self.seed, self.cfg, self.bench, self.advisor = seed, cfg, bench, advisor
+        self.seed, self.cfg, self.benches, self.advisor = seed, cfg, benches, advisor
         self.on_progress = on_progress or (lambda msg: None)
+        self.goals = practice_goals(seed, cfg.budget)
+        benches.assert_disjoint(self.goals)
+        self._ends: dict[int, dict[str, Any]] = {}
 
-    def cycles(self, st: _StrategyState, goals: np.ndarray, mode: str, *, first_index: int,
-               until_demos: int | None = None) -> np.ndarray:
-        """Practice ``goals`` (in the loop's without-replacement order) with ``mode``
-        ('advice' or 'teleop') until the budget, patience, or ``until_demos`` demonstrations;
-        returns the goals not used, in order."""
-        self.bench.assert_disjoint(goals)
-        n_runs = min(len(goals), self.cfg.budget - st.practice_runs)
-        if n_runs <= 0:
+    def cycles(self, st: _StrategyState, mode: str, *, until_demos: int | None = None) -> None:
+        """Practice with ``mode`` ('advice' or 'teleop') from the strategy's next cycle until
+        the budget is spent, patience runs out, or ``until_demos`` demonstrations were added."""
+        first = st.practice_runs
+        if first >= self.cfg.budget:
             st.stop_reason = st.stop_reason or "budget"
-            return goals
-        index = [first_index]
-
-        def execute(req: ExecutionRequest) -> int:
-            return self._execute(st, req, index[0] + req.index)
-
-        loop = PracticeLoop(st.path, goals, execute, runs=n_runs,
-                            seed=self.seed * 7919 + first_index,
-                            derive=lambda ds: derive_policy(ds, sigma_inv=st.sigma_inv))
+            return
+        loop = _OrderedPracticeLoop(st.path, self.goals[first:], self._execute_for(st, first),
+                                    derive=lambda ds: derive_policy(ds, sigma_inv=st.sigma_inv))
         while loop.remaining:
             if until_demos is not None and st.effort.teleop_demos >= until_demos:
-                break
+                return
             step = loop.next_execution()
+            j = first + step.index
             st.practice_runs += 1
-            contributed = self._improve(st, step.run_id, step.goal, mode, index[0] + step.index)
-            if contributed:
+            if self._improve(st, step.run_id, step.goal, mode, j):
                 st.improvements += 1
-                if st.improvements % self.cfg.eval_every == 0:
-                    self.evaluate(st)
-                    if self._should_stop(st):
-                        st.stop_reason = "patience"
-                        break
-        else:
-            if st.practice_runs >= self.cfg.budget:
-                st.stop_reason = "budget"
-            elif until_demos is None:
-                st.stop_reason = "practice set exhausted"
-        used = set(loop.order[: len(loop.steps)])
-        return np.asarray([goals[i] for i in range(len(goals)) if i not in used], dtype=float)
+            if st.practice_runs in self.cfg.schedule:
+                self.checkpoint(st)
+                if self.cfg.patience and st.since_best >= self.cfg.patience:
+                    st.stop_reason = "patience"
+                    return
+        st.stop_reason = "budget"
+
+    def _execute_for(self, st: _StrategyState, first: int) -> Callable[[ExecutionRequest], int]:
+        def execute(req: ExecutionRequest) -> int:
+            return self._execute(st, req, first + req.index)
+        return execute
 
     def _execute(self, st: _StrategyState, req: ExecutionRequest, j: int) -> int:
         from aopi_hw.episode import run_episode
         from aopi_hw.sources import PolicySource
 
-        if self.bench.is_test_goal(req.goal):  # structurally impossible; kept as a guard
-            raise AopiError("a test goal reached the practice loop")
-        with _open_sim(_practice_session_seed(self.seed, j), self.cfg.model) as s:
+        if self.benches.is_held_out(req.goal):  # structurally impossible; kept as a guard
+            raise AopiError("a test or validation goal reached the practice loop")
+        with open_experiment_sim(_practice_session_seed(self.seed, j), self.cfg.model,
+                                 self.cfg.realism) as s:
             ep = run_episode(s, PolicySource(req.policy), req.goal, dataset=req.dataset,
-                             teacher="policy", rules=EXECUTION_RULES, on_loop=req.on_loop,
+                             teacher="policy", rules=EXECUTION_RULES, limits=LIMITS,
+                             on_loop=req.on_loop,
                              meta={"purpose": "practice", "strategy": st.name, "practice_index": j,
                                    "seed": self.seed})
         if ep.run_id is None:
             raise AopiError("the practice execution was not recorded")
+        self._ends[ep.run_id] = {"end": ep.result.end.reason.value, "success": bool(ep.success),
+                                 "end_pose_success": bool(ep.end_pose_success),
+                                 "duration_s": round(ep.result.duration_s, 4)}
         return ep.run_id
 
     def _improve(self, st: _StrategyState, run_id: int, goal: tuple[float, float, float],
                  mode: str, j: int) -> bool:
         """Show the execution to the advisor; advise it, or teleoperate its goal."""
         with Dataset.open(st.path, create=False) as ds:
-            advising = Advising(ds, advisor=self.advisor.name, sigma_inv=st.sigma_inv)
+            advising = Advising(ds, advisor=self.advisor.name, sigma_inv=st.sigma_inv,
+                                limits=OPERATOR_LIMITS)
             ex = advising.load(run_id)
-            if ex.info.meta.get("purpose") != "practice" or self.bench.is_test_goal(ex.info.goal):
+            if ex.info.meta.get("purpose") != "practice" or self.benches.is_held_out(ex.info.goal):
                 raise AopiError(f"run {run_id} is not a practice execution; it may not be advised")
             review = self.advisor.review(ExecutionView.from_execution(ex))
-            entry = {"index": j, "run_id": run_id, "goal": list(goal), **review.to_dict()}
+            st.effort.reviews += 1
+            entry = {"index": j, "run_id": run_id, "goal": list(goal), "mode": mode,
+                     **self._ends.pop(run_id, {}), **review.to_dict()}
             contributed = False
             if mode == "advice":
                 ids = commit_review(advising, ex, review)
@@ -374,6 +489,7 @@ class _Runner:
                     st.effort.operator_applications += 1
                     st.effort.advised_points += len(a.selection)
                     st.effort.ops[str(a.op)] = st.effort.ops.get(str(a.op), 0) + 1
+                    st.effort.rules[a.rule] = st.effort.rules.get(a.rule, 0) + 1
                 if ids:
                     st.effort.advised_executions += 1
                     contributed = True
@@ -400,41 +516,37 @@ class _Runner:
         from aopi_hw.sources import SyntheticTeacher
 
         sseed = _teleop_session_seed(self.seed, j)
-        with _open_sim(sseed, self.cfg.model) as s:
-            ep = run_episode(s, SyntheticTeacher(seed=sseed, pose_provider=s.ground_truth), goal,
-                             dataset=ds, teacher="synthetic", rules=TEACH_RULES,
+        with open_experiment_sim(sseed, self.cfg.model, self.cfg.realism) as s:
+            ep = run_episode(s, SyntheticTeacher(seed=sseed, pose_provider=s.ground_truth,
+                                                 limits=LIMITS), goal,
+                             dataset=ds, teacher="synthetic", rules=TEACH_RULES, limits=LIMITS,
                              meta={"purpose": "teleoperation", "strategy": strategy,
                                    "practice_index": j, "seed": self.seed})
         return {"run_id": ep.run_id, "status": ep.status, "points": ep.result.ticks,
-                "duration_s": ep.result.duration_s}
+                "duration_s": round(ep.result.duration_s, 4)}
 
-    def evaluate(self, st: _StrategyState) -> None:
-        rec, sigma = self.bench.evaluate(st.path)
+    def checkpoint(self, st: _StrategyState) -> None:
+        rec, sigma = self.benches.checkpoint(st.path)
         st.sigma_inv = sigma
-        rec.update(improvements=st.improvements, practice_runs=st.practice_runs,
+        rec.update(practice_runs=st.practice_runs, improvements=st.improvements,
                    effort=st.effort.to_dict())
-        st.curve.append(rec)
-        if _score(rec) > _score(st.curve[st.best]):
-            st.best, st.since_best = len(st.curve) - 1, 0
+        self._add_checkpoint(st, rec)
+        self.on_progress(f"{st.name} checkpoint @{st.practice_runs}: validation "
+                         f"{100 * rec['validation']['success_rate']:.0f}%")
+
+    @staticmethod
+    def _add_checkpoint(st: _StrategyState, rec: dict[str, Any]) -> None:
+        st.checkpoints.append(rec)
+        if validation_score(rec) > validation_score(st.checkpoints[st.best]):
+            st.best, st.since_best = len(st.checkpoints) - 1, 0
         else:
             st.since_best += 1
-        self.on_progress(f"{st.name} eval @{st.improvements}: {100 * rec['success_rate']:.0f}%")
-
-    def _should_stop(self, st: _StrategyState) -> bool:
-        return st.since_best >= self.cfg.patience and st.improvements >= self.cfg.min_improvements
-
-    def finish(self, st: _StrategyState) -> dict[str, Any]:
-        """Evaluate the last state if it was not, and return the strategy's result."""
-        if st.curve[-1]["improvements"] != st.improvements:
-            self.evaluate(st)
-        st.stop_reason = st.stop_reason or "budget"
-        return st.result()
 
 
 def _initial_state(name: str, baseline: dict[str, Any], out: Path) -> _StrategyState:
     path = out / f"{name}.db"
     _copy_db(out / baseline["dataset"], path)
-    return _StrategyState(name, path, tuple(baseline["sigma_inv"]), [dict(baseline["evaluation"])])
+    return _StrategyState(name, path, tuple(baseline["sigma_inv"]), [dict(baseline["checkpoint"])])
 
 
 def run_chain(seed: int, chain: str, cfg: ProtocolConfig, out: Path, baseline: dict[str, Any],
@@ -443,35 +555,33 @@ def run_chain(seed: int, chain: str, cfg: ProtocolConfig, out: Path, baseline: d
     """Run one chain of strategies for a seed: ``"advised"``, or ``"teleoperation"`` (which
     also forks and runs ``"hybrid"``). Returns {strategy: result}."""
     advisor = advisor or SyntheticAdvisor(seed=seed, jitter_points=cfg.jitter_points)
-    bench = TestBench(seed, cfg)
-    runner = _Runner(seed, cfg, bench, advisor, on_progress)
-    goals = practice_goals(seed, cfg.n_practice)
-    bench.assert_disjoint(goals)
+    runner = _Runner(seed, cfg, _Benches(seed, cfg), advisor, on_progress)
     if chain == "advised":
         st = _initial_state("advised", baseline, out)
-        runner.cycles(st, goals, "advice", first_index=0)
-        return {"advised": runner.finish(st)}
+        runner.cycles(st, "advice")
+        return {"advised": st.result()}
     if chain != "teleoperation":
         raise AopiError(f"unknown chain {chain!r}: advised or teleoperation")
     st = _initial_state("teleoperation", baseline, out)
-    # phase 1: teleoperation up to the hybrid's fork (no patience stop before it)
-    rest = runner.cycles(st, goals, "teleop", first_index=0, until_demos=cfg.hybrid_demos)
+    # phase 1: teleoperation until it has added hybrid_demos demonstrations
+    runner.cycles(st, "teleop", until_demos=cfg.hybrid_demos)
     hybrid_path = out / "hybrid.db"
     _copy_db(st.path, hybrid_path)
     hy = st.fork("hybrid", hybrid_path)
     hy.log = [dict(x, phase="teleoperation") for x in hy.log]
     fork = {"practice_runs": st.practice_runs, "demonstrations": st.effort.teleop_demos,
-            "executions_in_D": cfg.n_demos + st.effort.teleop_demos}
+            "executions_in_D": cfg.n_demos + st.effort.teleop_demos,
+            "checkpoints_shared": len(st.checkpoints)}
     if st.stop_reason != "patience":
         st.stop_reason = ""
-        runner.cycles(st, rest, "teleop", first_index=st.practice_runs)
-    teleop = runner.finish(st)
-    # the hybrid: re-tune and evaluate at the fork (its curve's turning point), then advise
-    if hy.curve[-1]["improvements"] != hy.improvements:
-        runner.evaluate(hy)
-    hy.since_best = 0
-    runner.cycles(hy, rest, "advice", first_index=hy.practice_runs)
-    hybrid = runner.finish(hy)
+        runner.cycles(st, "teleop")
+    teleop = st.result()
+    # the hybrid: advice from the fork to the end of the same budget (its checkpoints
+    # before the fork are the teleoperation strategy's: the same data, the same policy)
+    if hy.stop_reason != "patience":
+        hy.stop_reason = ""
+        runner.cycles(hy, "advice")
+    hybrid = hy.result()
     hybrid["fork"] = fork
     return {"teleoperation": teleop, "hybrid": hybrid}
 
@@ -489,3 +599,8 @@ def run_seed(seed: int, cfg: ProtocolConfig, out: Path,
 
 def seed_dir(out: Path, seed: int) -> Path:
     return Path(out) / f"seed{seed}"
+
+
+def kernel_widths(sigma_inv: Any) -> list[float]:
+    """Kernel widths (m^2, rad, rad) of a Sigma^-1, for reports."""
+    return [float(h) for h in widths(sigma_inv)]

@@ -44,18 +44,19 @@ def test_good_execution_is_left_as_is() -> None:
 def test_wrong_heading_at_the_goal_turns_towards_the_goal_heading() -> None:
     path, speeds = _drive((2.0, -1.0, 1.5))        # arrived pointing 2 rad off
     r = SyntheticAdvisor(jitter_points=0).review(_view(path, speeds))
-    assert r.rule == "wrong_heading" and r.poor
-    (a,) = r.advice
+    assert "wrong_heading" in r.rules and r.poor
+    (a,) = [a for a in r.advice if a.rule == "wrong_heading"]
     assert a.op == 2 and a.param == "cw"            # goal heading -0.5 < 1.5: clockwise
     assert a.selection.end == len(path)
 
 
-def test_went_elsewhere_resets_the_goal_to_the_final_pose() -> None:
-    path, speeds = _drive((0.0, -3.0, -1.5))        # a smooth drive somewhere else
+def test_went_elsewhere_resets_the_goal_on_the_final_approach_only() -> None:
+    path, speeds = _drive((0.0, -3.0, -1.5), n=200)  # a smooth drive somewhere else
     r = SyntheticAdvisor(jitter_points=0).review(_view(path, speeds))
-    assert r.rule == "went_elsewhere"
-    (a,) = r.advice
-    assert a.op == 0 and a.param is None and (a.selection.start, a.selection.end) == (0, len(path))
+    assert "went_elsewhere" in r.rules
+    (a,) = [a for a in r.advice if a.op == 0]
+    # the 3 s before the stop and the stop itself: not the whole run
+    assert a.param is None and (a.selection.start, a.selection.end) == (200 - 90, len(path))
 
 
 def test_stopped_short_accelerates_the_last_moving_stretch() -> None:
@@ -69,8 +70,8 @@ def test_stopped_short_accelerates_the_last_moving_stretch() -> None:
 def test_passing_a_good_pose_says_stop_there() -> None:
     path, speeds = _drive((3.0, -1.5, -0.6), n=150)  # passes (2, -1, -0.4) and goes on
     r = SyntheticAdvisor(jitter_points=0).review(_view(path, speeds))
-    assert r.rule == "passed_good_pose"
-    (a,) = r.advice
+    assert r.rules[0] == "passed_good_pose"
+    a = r.advice[0]
     assert a.op == 8
     assert np.hypot(*(path[a.selection.start, :2] - GOAL[:2])) < 0.3
 
@@ -81,10 +82,17 @@ def test_advice_outside_the_nine_is_refused() -> None:
         Advice(9, None, Selection(0, 1), "x")
 
 
-def test_rules_table_names_are_unique_and_last_rule_always_applies() -> None:
+def test_rules_table_names_are_unique() -> None:
     assert len({r.name for r in RULES}) == len(RULES)
-    path, speeds = _drive((2.0, -1.0, 1.5))
-    assert RULES[-1].advise(_view(path, speeds), None, None) == []  # type: ignore[arg-type]
+
+
+def test_a_run_no_operator_can_describe_is_poor_without_advice() -> None:
+    # wandered far from the goal, never stopped, nothing in the table describes it
+    n = 300
+    path = np.column_stack([np.linspace(-3, -3.5, n), np.full(n, 3.0), np.full(n, 0.0)])
+    speeds = np.column_stack([np.full(n, 0.05), np.zeros(n)])
+    r = SyntheticAdvisor().review(_view(path, speeds))
+    assert r.poor and r.rule == "no_operator_fits" and r.advice == ()
 
 
 paths = st.integers(min_value=2, max_value=80).flatmap(lambda n: st.tuples(
@@ -146,3 +154,100 @@ def test_advice_is_committed_through_the_advising_core(tmp_path, end) -> None:
 def test_view_holds_no_observations_or_policy() -> None:
     fields = set(ExecutionView.__dataclass_fields__)
     assert fields == {"run_id", "goal", "times_s", "path", "speeds"}
+
+
+# --- every operator, on an execution that calls for it ----------------------------------------
+
+def _integrate(speeds: np.ndarray, start=(0.0, 0.0, 0.0)) -> np.ndarray:
+    """The path a unicycle takes under ``speeds`` at 30 Hz (as the odometry records it)."""
+    dt = 1.0 / 30.0
+    x, y, th = start
+    out = []
+    for v, w in speeds:
+        out.append((x, y, th))
+        x += v * math.cos(th) * dt
+        y += v * math.sin(th) * dt
+        th = math.remainder(th + w * dt, 2 * math.pi)
+    return np.array(out)
+
+
+def _seq(*parts: tuple[int, float, float]) -> np.ndarray:
+    """Concatenated stretches of (points, v, w)."""
+    return np.vstack([np.tile([v, w], (n, 1)) for n, v, w in parts])
+
+
+def _case(op: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(path, speeds, goal) of an execution that calls for operator ``op``."""
+    if op == 0:    # a smooth drive to somewhere else, and a stop there
+        sp = _seq((60, 0.4, 0.5), (120, 0.4, 0.0), (20, 0.0, 0.0))
+        return _integrate(sp), sp, np.array([-1.0, -2.0, 0.0])
+    if op == 1:    # the goal straight ahead, far; turns hard off the line, then comes back
+        sp = _seq((20, 0.4, 0.0), (25, 0.4, 0.9), (25, 0.4, -0.9), (150, 0.4, 0.0), (20, 0.0, 0.0))
+        return _integrate(sp), sp, np.array([4.5, 0.0, 0.0])
+    if op == 2:    # arrives and stops pointing the wrong way
+        sp = _seq((150, 0.4, 0.0), (20, 0.0, 0.0))
+        return _integrate(sp), sp, np.array([2.0, 0.0, 1.4])
+    if op == 3:    # rotational speed see-sawing on the way
+        w = np.tile([0.25, 0.25, -0.25, -0.25], 15)
+        sp = np.vstack([_seq((30, 0.4, 0.0)), np.column_stack([np.full(60, 0.4), w]),
+                        _seq((100, 0.4, 0.0), (20, 0.0, 0.0))])
+        return _integrate(sp), sp, np.array([2.4, 0.0, 0.0])
+    if op == 4:    # a wide turn: the goal stays to the side
+        sp = _seq((150, 0.4, 0.1))                   # (and the time limit ends it)
+        return _integrate(sp), sp, np.array([2.0, 4.0, 1.5])
+    if op == 5:    # reaches the goal, then circles near it without settling
+        sp = _seq((100, 0.3, 0.0), (300, 0.2, 0.8))
+        return _integrate(sp), sp, np.array([1.0, 0.1, -2.0])
+    if op == 6:    # translational speed see-sawing on the way
+        v = np.tile([0.45, 0.45, 0.3, 0.3], 15)
+        sp = np.vstack([_seq((30, 0.4, 0.0)), np.column_stack([v, np.zeros(60)]),
+                        _seq((100, 0.4, 0.0), (20, 0.0, 0.0))])
+        return _integrate(sp), sp, np.array([2.4, 0.0, 0.0])
+    if op == 7:    # stops halfway along the line to the goal
+        sp = _seq((90, 0.4, 0.0), (20, 0.0, 0.0))
+        return _integrate(sp), sp, np.array([3.5, 0.0, 0.0])
+    if op == 8:    # passes through the goal pose and goes on
+        sp = _seq((240, 0.4, 0.0), (20, 0.0, 0.0))
+        return _integrate(sp), sp, np.array([2.0, 0.0, 0.0])
+    raise ValueError(op)
+
+
+@pytest.mark.parametrize("op", range(9))
+def test_the_advisor_uses_each_operator_where_its_situation_occurs(op) -> None:
+    path, speeds, goal = _case(op)
+    r = SyntheticAdvisor(jitter_points=0).review(_view(path, speeds, goal))
+    assert r.poor
+    assert op in [a.op for a in r.advice], r.to_dict()
+
+
+def test_all_nine_are_used_over_the_cases_and_some_runs_get_several() -> None:
+    used, counts = set(), []
+    for op in range(9):
+        path, speeds, goal = _case(op)
+        r = SyntheticAdvisor(jitter_points=0).review(_view(path, speeds, goal))
+        used |= {a.op for a in r.advice}
+        counts.append(len(r.advice))
+        sel = [(a.selection.start, a.selection.end) for a in r.advice]
+        assert all(e1 <= s2 or e2 <= s1 for i, (s1, e1) in enumerate(sel)
+                   for (s2, e2) in sel[i + 1:]), "advice segments overlap"
+    assert used == set(range(9))
+    assert max(counts) >= 2
+
+
+def test_more_tightly_and_less_tightly_both_occur() -> None:
+    sp = _seq((360, 0.2, 1.0), (20, 0.0, 0.0))      # loops on the spot, far from the goal
+    r = SyntheticAdvisor(jitter_points=0).review(_view(_integrate(sp), sp, np.array([3.0, -3.0, 0.0])))
+    assert (4, "less") in [(a.op, a.param) for a in r.advice], r.to_dict()
+    path, speeds, goal = _case(4)
+    r = SyntheticAdvisor(jitter_points=0).review(_view(path, speeds, goal))
+    assert (4, "more") in [(a.op, a.param) for a in r.advice]
+
+
+def test_hesitation_and_wrong_turn_direction() -> None:
+    sp = _seq((30, 0.4, 0.0), (45, 0.06, 0.0), (60, 0.4, 0.0), (20, 0.0, 0.0))
+    r = SyntheticAdvisor(jitter_points=0).review(_view(_integrate(sp), sp, np.array([4.0, 0.0, 0.0])))
+    assert ("hesitation", 7, "ac") in [(a.rule, a.op, a.param) for a in r.advice], r.to_dict()
+    # the goal behind on the left, and the robot turns right, the long way round
+    sp = _seq((60, 0.1, -0.6), (20, 0.0, 0.0))
+    r = SyntheticAdvisor(jitter_points=0).review(_view(_integrate(sp), sp, np.array([-2.0, 3.0, 0.0])))
+    assert ("wrong_turn_direction", 2, "ccw") in [(a.rule, a.op, a.param) for a in r.advice], r.to_dict()
