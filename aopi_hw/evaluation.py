@@ -71,22 +71,29 @@ def test_session_seed(seed: int, i: int) -> int:
 @dataclass(frozen=True)
 class SimRealism:
     """Dead reckoning that drifts, as on the real robot (the paper blames "rotational dead
-    reckoning error accumulation" for its heading errors).
+    reckoning error accumulation" for its heading errors): how the true motion of the
+    emulated robot departs from what its wheels (and so its odometry) report.
 
-    ``wheel_slip_std``: std of the multiplicative error on each wheel's encoder increment
-    (per 10 ms block: a tyre that slips and scrubs a little, mostly while turning and
-    accelerating). ``yaw_drift_sd_radps``: each emulated session draws a constant drift of
-    the odometric heading from N(0, this) (a track width a little off, an uneven floor),
-    seeded by the session seed. The ground truth is kept apart: successes are judged on it,
-    the policy and the recorded observations see the odometry.
+    ``slip_fraction``: mean longitudinal slip (the odometry over-reads distance by that
+    fraction). ``slip_noise``: std of an extra random slip of each wheel every 10 ms (unequal
+    slip turns the robot: heading error grows as a random walk with distance). ``turn_slip_fraction``:
+    the fraction of the wheels' differential rotation the body does not make (tyre scrub).
+    ``yaw_drift_sd_radps``: each emulated session draws a constant heading drift while
+    driving from N(0, this) (a sloping floor, unequal tyres), seeded by the session seed.
+    The ground truth is kept apart: successes are judged on it; the policy, the recorded
+    observations and the advisor see the odometry. Defaults: the emulator's indoor
+    magnitudes (``virtual_rmp.Realism.indoor``), the drift drawn per session.
     """
 
-    wheel_slip_std: float = 0.02
-    yaw_drift_sd_radps: float = 0.006
+    slip_fraction: float = 0.01
+    slip_noise: float = 0.02
+    turn_slip_fraction: float = 0.05
+    yaw_drift_sd_radps: float = 0.004
 
     @property
     def ideal(self) -> bool:
-        return self.wheel_slip_std == 0.0 and self.yaw_drift_sd_radps == 0.0
+        return not (self.slip_fraction or self.slip_noise or self.turn_slip_fraction
+                    or self.yaw_drift_sd_radps)
 
     def yaw_drift_radps(self, session_seed: int) -> float:
         """The constant heading drift of one emulated session (rad/s)."""
@@ -99,25 +106,32 @@ class SimRealism:
 #: The experiment's emulator (and ``aopi demo``'s: its baseline is the experiment's).
 EXPERIMENT_REALISM = SimRealism()
 #: An emulator whose odometry is exact (to the encoders' resolution).
-IDEAL_REALISM = SimRealism(0.0, 0.0)
+IDEAL_REALISM = SimRealism(0.0, 0.0, 0.0, 0.0)
 
 
 def open_experiment_sim(seed: int, model: str = "rmp200",
                         realism: SimRealism = EXPERIMENT_REALISM) -> Any:
     """An emulated session (:func:`aopi_hw.session.open_sim`, lockstep) with ``realism``.
 
-    The one place that wires realism into the emulator: through ``open_sim(realism=...)``
-    where the emulator offers it (``virtual_rmp`` ``Realism``), else through its physical
-    parameters (``RMPParams.wheel_slip_std`` / ``yaw_drift_radps``)."""
+    The one place that wires realism into the emulator: ``open_sim(realism=...)`` with a
+    ``virtual_rmp.Realism`` where the emulator has it; otherwise (an emulator without it)
+    through its encoder-noise parameters, which make odometry and truth part the same way."""
     from aopi_hw.session import open_sim
 
     if realism.ideal:
         return open_sim(seed=seed, model=model)
-    from virtual_rmp.params import params_for
+    drift = realism.yaw_drift_radps(seed)
+    try:
+        from virtual_rmp import Realism  # type: ignore[attr-defined]
+    except ImportError:
+        from virtual_rmp.params import params_for
 
-    params = params_for(model, wheel_slip_std=realism.wheel_slip_std,
-                        yaw_drift_radps=realism.yaw_drift_radps(seed))
-    return open_sim(seed=seed, model=model, params=params)
+        params = params_for(model, wheel_slip_std=realism.slip_noise, yaw_drift_radps=drift)
+        return open_sim(seed=seed, model=model, params=params)
+    real = Realism(slip_fraction=realism.slip_fraction, slip_noise=realism.slip_noise,
+                   turn_slip_fraction=realism.turn_slip_fraction,
+                   yaw_drift_radps=max(-0.5, min(0.5, drift)))
+    return open_sim(seed=seed, model=model, realism=real)
 
 
 def record_synthetic_demonstrations(dataset: Any, goals: np.ndarray, seed: int, *,

@@ -51,6 +51,7 @@ __all__ = [
     "LWLPolicy",
     "PolicyCache",
     "Prediction",
+    "TrajectoryQueries",
     "TrainingSource",
     "per_dim_sq_diffs",
 ]
@@ -69,6 +70,9 @@ DEFAULT_TREE_TOL = 1e-9
 #: 111 us vs tree 105 us at 10,000 points, 225 vs 158 us at 20,000, 248 vs 126 us at 30,000.
 #: The crossover moves up when kernels are wider than CV would choose.
 AUTO_TREE_MIN_POINTS = 20_000
+#: :class:`TrajectoryQueries` builds its own tree for brute-force policies from this size on
+#: (below it one brute-force query costs ~30 us, as little as the cached path).
+TRAJECTORY_TREE_MIN_POINTS = 4_000
 #: Rows per block in batch brute-force prediction (bounds temporary memory to ~8 MB).
 _BLOCK_ELEMS = 1 << 20
 #: Lowest relative log-weight evaluated: exp(-250) ~ 3e-109, so weights, their squares and
@@ -280,8 +284,9 @@ class LWLPolicy:
             return q0 * r[0], q1, q2
         return q0 * r[0], q1 * r[1], q2 * r[2]
 
-    def _sq_dists(self, q: tuple[float, float, float], idx: np.ndarray | None) -> np.ndarray:
-        c0, c1, c2 = self._cols
+    def _sq_dists(self, q: tuple[float, float, float], idx: np.ndarray | None,
+                  cols: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None) -> np.ndarray:
+        c0, c1, c2 = self._cols if cols is None else cols
         if idx is not None:
             c0, c1, c2 = np.take(c0, idx), np.take(c1, idx), np.take(c2, idx)
         d2 = c0 - q[0]
@@ -295,14 +300,16 @@ class LWLPolicy:
             d2 += t
         return d2
 
-    def _kernel(self, d2: np.ndarray, idx: np.ndarray | None, full: bool) -> Prediction | tuple[np.ndarray, bool]:
+    def _kernel(self, d2: np.ndarray, idx: np.ndarray | None, full: bool,
+                a1: np.ndarray | None = None) -> Prediction | tuple[np.ndarray, bool]:
         """Log-sum-exp weighted mean over squared distances ``d2`` (overwritten).
 
         ``full``: build a :class:`Prediction`; else only (action, out_of_support), the
-        control-loop fast path.
+        control-loop fast path. ``a1``: the [a, 1] rows already gathered.
         """
         # np.take is several times faster than fancy indexing for row gathers
-        a1 = self._A1 if idx is None else np.take(self._A1, idx, axis=0)
+        if a1 is None:
+            a1 = self._A1 if idx is None else np.take(self._A1, idx, axis=0)
         i_min = int(d2.argmin())
         d2_min = float(d2[i_min])
         np.subtract(d2_min, d2, out=d2)
@@ -352,6 +359,12 @@ class LWLPolicy:
         p = self._predict_one(z, True)
         assert isinstance(p, Prediction)
         return p
+
+    def along_trajectory(self, margin: float = 1.0) -> "TrajectoryQueries":
+        """A query session for consecutive, nearby observations (one execution): the same
+        answers as :meth:`predict_flagged` within the tree path's tolerance, cheaper on large
+        data sets (see :class:`TrajectoryQueries`). Not thread-safe; make one per run."""
+        return TrajectoryQueries(self, margin)
 
     def predict_flagged(self, z: ArrayLike) -> tuple[np.ndarray, bool]:
         """(action (2,), out_of_support) for one observation: the control tick's fast path
@@ -421,6 +434,82 @@ class LWLPolicy:
             f"LWLPolicy(n_points={self.n_points}, sigma_inv={self.sigma_inv.tolist()}, "
             f"method={self.method!r}, wrap_angles={self.wrap_angles}, fallback={self.fallback!r})"
         )
+
+
+class TrajectoryQueries:
+    """Answers a run's consecutive queries from a cached candidate set.
+
+    The tree path sums over the ball ``B(q) = {i : d_i(q) <= r(q)}``,
+    ``r(q)**2 = d_min(q)**2 + ln(N / tree_tol)``. Around a centre ``c`` (the query that
+    filled the cache) this keeps ``C = {i : d_i(c) <= R}`` with
+    ``R = sqrt((d_min(c) + margin)**2 + ln(N / tree_tol)) + margin``. For every later query
+    ``q`` within ``margin`` (Mahalanobis units, periodic metric) of ``c``, the triangle
+    inequality gives ``d_min(q) <= d_min(c) + margin``, so ``q``'s nearest point and its whole
+    ball ``B(q)`` lie in ``C``: the nearest distance (and so the out-of-support flag) is
+    exact, and the sum over ``C`` contains every point the tree path sums (and a few more, so
+    it is at least as close to brute force). A query farther than ``margin`` from ``c``
+    refills the cache around itself. A robot moves ~0.1-0.2 units per 30 Hz tick, so one
+    ball query serves several ticks; a query more than ``margin / 3`` from the previous one
+    (kernels so narrow that each tick jumps) is answered by the policy's own path instead. A brute-force policy of at least
+    :data:`TRAJECTORY_TREE_MIN_POINTS` points gets its own tree here (built once per
+    session, ~10 ms at 10,000 points); smaller ones are queried directly.
+    """
+
+    def __init__(self, policy: LWLPolicy, margin: float = 1.0) -> None:
+        if not (math.isfinite(margin) and margin > 0):
+            raise PolicyError(f"margin must be > 0, got {margin!r}")
+        self.policy = policy
+        self.margin = float(margin)
+        self._tree = policy._tree
+        if self._tree is None and policy.n_points >= TRAJECTORY_TREE_MIN_POINTS:
+            u = np.column_stack(policy._cols)
+            self._tree = cKDTree(u, leafsize=16,
+                                 boxsize=policy._period if policy.wrap_angles else None)
+        self._centre: tuple[float, float, float] | None = None
+        self._last: tuple[float, float, float] | None = None
+        self._cols: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        self._a1: np.ndarray | None = None
+        self.refills = 0
+        self.queries = 0
+
+    def _distance(self, q: tuple[float, float, float], c: tuple[float, float, float]) -> float:
+        p = self.policy
+        d0 = q[0] - c[0]
+        d1, d2 = abs(q[1] - c[1]), abs(q[2] - c[2])
+        if p._periodic:
+            d1, d2 = min(d1, p._L1 - d1), min(d2, p._L2 - d2)
+        return math.sqrt(d0 * d0 + d1 * d1 + d2 * d2)
+
+    def _refill(self, q: tuple[float, float, float]) -> None:
+        p = self.policy
+        assert self._tree is not None
+        d_min, _ = self._tree.query(q, k=1)
+        radius = math.sqrt((d_min + self.margin) ** 2 + p._ln_trunc) + self.margin
+        probe = cKDTree(np.array([q]), balanced_tree=False, compact_nodes=False)
+        idx = self._tree.sparse_distance_matrix(probe, radius, output_type="ndarray")["i"]
+        idx = np.sort(idx)
+        self._cols = tuple(np.take(c, idx) for c in p._cols)  # type: ignore[assignment]
+        self._a1 = np.take(p._A1, idx, axis=0)
+        self._centre = q
+        self.refills += 1
+
+    def predict_flagged(self, z: ArrayLike) -> tuple[np.ndarray, bool]:
+        """(action (2,), out_of_support) for one observation; see the class doc."""
+        p = self.policy
+        if self._tree is None:
+            return p.predict_flagged(z)
+        q = p._scale_query(z)
+        self.queries += 1
+        last, self._last = self._last, q
+        if last is not None and self._distance(q, last) > self.margin / 3:
+            # moving too fast through the data for a cache to pay: ask the policy itself
+            return p.predict_flagged(z)
+        if self._centre is None or self._distance(q, self._centre) > self.margin:
+            self._refill(q)
+        assert self._cols is not None and self._a1 is not None
+        d2 = p._sq_dists(q, None, self._cols)
+        action, oos = p._kernel(d2, None, False, self._a1)  # type: ignore[misc]
+        return action, bool(oos)
 
 
 class TrainingSource(Protocol):

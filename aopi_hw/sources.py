@@ -75,11 +75,11 @@ class TeacherParams:
     k: float = 1.4              # 1/s, heading gain
     h: float = 1.2              # approach-heading weight
     speed_fraction: float = 0.6     # cruising: of limits.max_linear_mps (0.6 of 1.0 m/s)
-    yaw_fraction: float = 2 / 3     # of limits.max_yaw_rate_radps (1.0 of 1.5 rad/s)
+    yaw_fraction: float = 0.9       # of limits.max_yaw_rate_radps (0.9 of 1.0 rad/s)
     accel_fraction: float = 0.55    # of both acceleration limits (0.8 m/s^2, 2.2 rad/s^2)
     lag_s: float = 0.2          # reaction delay, nominal
     lag_spread_s: float = 0.1   # per demonstration: delay uniform in lag_s +- this
-    gain_spread: float = 0.2    # per demonstration: log-normal spread of the gains
+    gain_spread: float = 0.15   # per demonstration: log-normal spread of the gains
     turn_first_prob: float = 0.5    # per demonstration: has the turn-then-drive habit
     turn_first_rad: float = 1.2     # goal farther off the nose than this: turn first
     turn_done_rad: float = 0.35     # ... until it is within this
@@ -247,13 +247,22 @@ class PolicySource:
     def __init__(self, policy: Any) -> None:
         self._policy = policy
         self.out_of_support_ticks = 0
+        self._queries: Any = None
+        self._queries_of: Any = None
 
     def start(self, goal: tuple[float, float, float], t_s: float) -> None:
         self.out_of_support_ticks = 0
+        self._queries = self._queries_of = None
 
     def act(self, tick: TickInput) -> SourceAction:
         pol = self._policy.get() if hasattr(self._policy, "get") else self._policy
-        fast = getattr(pol, "predict_flagged", None)
+        if hasattr(pol, "along_trajectory"):
+            # one run's observations follow each other: answer from a cached neighbourhood
+            if self._queries_of is not pol:
+                self._queries, self._queries_of = pol.along_trajectory(), pol
+            fast = self._queries.predict_flagged
+        else:
+            fast = getattr(pol, "predict_flagged", None)
         if fast is not None:
             a, oos = fast(tick.observation)
         else:

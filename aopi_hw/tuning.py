@@ -47,7 +47,7 @@ log = logging.getLogger(__name__)
 
 Scheme = Literal["loeo", "loo"]
 #: Memory budget (bytes) for cached per-dimension squared differences.
-CACHE_BYTES = 320 * 1024 * 1024
+CACHE_BYTES = 1024 * 1024 * 1024
 #: Rows per kernel block (bounds the temporaries to a few MB each).
 _BLOCK_ELEMS = 1 << 16
 _MIN_LOG_WEIGHT = -700.0
@@ -268,6 +268,7 @@ def tune_sigma_inv(
     max_targets: int | None = None,
     prior_widths: ArrayLike | None = None,
     prior_weight: float = 0.0,
+    grid: int = 1,
 ) -> TuningResult:
     """Choose Sigma^-1 by minimising the CV error over log-scales (L-BFGS-B, analytic gradient).
 
@@ -282,7 +283,10 @@ def tune_sigma_inv(
     N * max_targets instead of N**2; None = every point. ``prior_widths`` (3,) and
     ``prior_weight`` (>= 0): minimise ``E(s) + prior_weight * sum_k ln(h_k / prior_k)**2``
     instead of E, with ``h_k = 1/sqrt(s_k)`` the kernel widths -- a log-normal prior that
-    decides where the CV error is flat; the reported ``cv_error`` is E alone.
+    decides where the CV error is flat; the reported ``cv_error`` is E alone. ``grid`` > 1
+    (with ``bounds``): start from the best point of a grid x grid x grid search (log-spaced
+    cell centres) within the bounds -- over few demonstrations the CV error has several
+    local minima, and L-BFGS-B from a heuristic start lands in whichever basin is nearest.
     """
     z, a, g = _prepare(observations, actions, groups, scheme, wrap_angles)
     if not (math.isfinite(prior_weight) and prior_weight >= 0):
@@ -311,6 +315,21 @@ def tune_sigma_inv(
 
     n_workers = max(1, min(workers if workers is not None else (os.cpu_count() or 1), len(problem.blocks)))
     with ThreadPoolExecutor(max_workers=n_workers) if n_workers > 1 else nullcontext() as pool:
+        if grid > 1:
+            if bounds is None:
+                raise TuningError("a grid start needs bounds")
+            q = (np.arange(grid) + 0.5) / grid
+            axes = [lo + q * (hi - lo) for lo, hi in log_bounds]
+            best_e = math.inf
+            for t0 in axes[0]:
+                for t1 in axes[1]:
+                    for t2 in axes[2]:
+                        theta = np.array([t0, t1, t2])
+                        e = problem.evaluate(np.exp(theta), with_grad=False, pool=pool)[0]
+                        if prior_weight:
+                            e += _prior(theta, log_h0, prior_weight)[0]
+                        if e < best_e:
+                            best_e, s0 = e, np.exp(theta)
 
         def fun(theta: np.ndarray) -> tuple[float, np.ndarray]:
             e, grad, _ = problem.evaluate(np.exp(theta), with_grad=True, pool=pool)
@@ -402,7 +421,7 @@ class TuningScheme:
 
     targets: str = "demonstrations"
     width_bounds: tuple[tuple[float, float], ...] | None = WIDTH_BOUNDS
-    max_targets: int | None = 2000
+    max_targets: int | None = 1500
     cv: str = "loeo"
     grid: int = 3
     prior_widths: tuple[float, float, float] | None = PRIOR_WIDTHS
@@ -455,32 +474,6 @@ def _key(z: np.ndarray, a: np.ndarray, g: np.ndarray, scheme: TuningScheme) -> b
     return h.digest()
 
 
-def _grid_start(z: np.ndarray, a: np.ndarray, g: np.ndarray, cv: str,
-                bounds: list[tuple[float, float]], k: int, max_targets: int | None,
-                prior_widths: ArrayLike | None = None, prior_weight: float = 0.0) -> np.ndarray:
-    """The best point of a k x k x k grid (log-spaced, cell centres) within ``bounds``: the CV
-    error has several local minima over 9 demonstrations, and L-BFGS-B from a heuristic start
-    lands in whichever basin is nearest."""
-    zz, aa, gg = _prepare(z, a, g, cv, True)
-    stride = 1 if max_targets is None else max(1, math.ceil(zz.shape[0] / max(1, int(max_targets))))
-    problem = _CVProblem(zz, aa, gg, True, np.float32, stride)
-    q = (np.arange(k) + 0.5) / k
-    axes = [np.exp(math.log(lo) + q * (math.log(hi) - math.log(lo))) for lo, hi in bounds]
-    best, best_e = None, math.inf
-    for s0 in axes[0]:
-        for s1 in axes[1]:
-            for s2 in axes[2]:
-                s = np.array([s0, s1, s2])
-                e = problem.evaluate(s, with_grad=False)[0]
-                if prior_weight:
-                    e += _prior(np.log(s), np.log(np.asarray(prior_widths, dtype=float)),
-                                prior_weight)[0]
-                if e < best_e:
-                    best, best_e = s, e
-    assert best is not None
-    return best
-
-
 def tune_dataset(observations: ArrayLike, actions: ArrayLike, groups: ArrayLike,
                  scheme: TuningScheme = DEFAULT_SCHEME, *, use_cache: bool = True) -> TuningResult:
     """Sigma^-1 for a training set ``(Z, A, groups)`` as a dataset gives it (demonstration
@@ -507,14 +500,11 @@ def tune_dataset(observations: ArrayLike, actions: ArrayLike, groups: ArrayLike,
         _CACHE.move_to_end(key)
         return _CACHE[key]
     bounds = scheme.sigma_inv_bounds
-    initial = None
     prior = (scheme.prior_widths, scheme.prior_weight) if scheme.prior_widths is not None \
         and scheme.prior_weight > 0 else (None, 0.0)
-    if bounds is not None and scheme.grid > 1:
-        initial = _grid_start(z, a, g, cv, bounds, scheme.grid, scheme.max_targets, *prior)
-    res = tune_sigma_inv(z, a, g, scheme=cv, bounds=bounds, initial=initial,  # type: ignore[arg-type]
+    res = tune_sigma_inv(z, a, g, scheme=cv, bounds=bounds,  # type: ignore[arg-type]
                          max_targets=scheme.max_targets, prior_widths=prior[0],
-                         prior_weight=prior[1])
+                         prior_weight=prior[1], grid=scheme.grid if bounds is not None else 1)
     if use_cache:
         _CACHE[key] = res
         while len(_CACHE) > _CACHE_SIZE:

@@ -6,9 +6,10 @@ tuned by leave-one-execution-out CV at N = 3,000; for larger N they are narrowed
 standard kernel-regression rate (bandwidth ~ N**(-1/7), so sigma_inv ~ N**(2/7)), which is
 what re-tuning on more data of the same kind does.
 
-Measures per-query latency of ``LWLPolicy.predict`` (single query, the control-loop path)
-for N = 900, 3,000, 30,000, 300,000 with method "brute" and "tree", the time of one CV
-evaluation and of a whole tuning at N = 3,000.
+Measures per-query latency of ``LWLPolicy.predict`` (single query) for N = 900, 3,000,
+30,000, 300,000 with method "brute" and "tree", of consecutive queries along runs through
+``LWLPolicy.along_trajectory`` (the control loop's path, ``trajectory_us``), the time of one
+CV evaluation and of a whole tuning at N = 3,000.
 
 Usage: ``python tools/bench_policy.py [--quick] [--out FILE] [--strict]`` (``--strict``: exit 1
 when a target is missed; timings on a shared machine are noisy, so it is off by default).
@@ -78,6 +79,21 @@ def time_queries(policy: LWLPolicy, queries: np.ndarray, repeats: int) -> float:
     return best
 
 
+def time_trajectories(policy: LWLPolicy, queries: np.ndarray, repeats: int) -> float:
+    """Seconds per query through :meth:`LWLPolicy.along_trajectory`, one session per run of
+    ``POINTS_PER_RUN`` consecutive queries (as the control loop asks along an execution),
+    session set-up included."""
+    best = math.inf
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for start in range(0, len(queries), POINTS_PER_RUN):
+            tq = policy.along_trajectory()
+            for q in queries[start:start + POINTS_PER_RUN]:
+                tq.predict_flagged(q)
+        best = min(best, (time.perf_counter() - t0) / len(queries))
+    return best
+
+
 def run(quick: bool, seed: int = 0) -> dict[str, Any]:
     rng = np.random.default_rng(seed)
     z3, a3, g3 = synthetic_demonstrations(rng, 3000)
@@ -117,6 +133,8 @@ def run(quick: bool, seed: int = 0) -> dict[str, Any]:
                 infos = [pol.predict_with_info(q) for q in qz[:20]]
                 row["tree_mean_points_evaluated"] = float(np.mean([i.n_evaluated for i in infos]))
                 row["out_of_support_fraction"] = float(np.mean([i.out_of_support for i in infos]))
+                # consecutive queries of one run from a cached neighbourhood (the loop's path)
+                row["trajectory_us"] = 1e6 * time_trajectories(pol, qz, repeats)
         row["tree_speedup"] = row["brute_us"] / row["tree_us"]
         predict.append(row)
 

@@ -1,9 +1,13 @@
 """``aopi demo``: the main job on the embedded default, the emulated RMP 200.
 
 Seeds a dataset with 9 synthetic demonstrations to goals drawn within the paper's bounds,
-derives the baseline LWL policy (Sigma^-1 by leave-one-execution-out CV), and evaluates it
-on 25 separate test goals with the paper's success rule, printing the per-goal table.
-Everything runs lockstep with the emulator, so the same seed gives the same numbers.
+derives the baseline LWL policy (Sigma^-1 by leave-one-demonstration-out CV on the
+demonstrations, bounded widths), and evaluates it on 25 separate test goals, printing the
+per-goal table. Success is strict (the policy brought the robot to rest with e_xy < 1 m and
+e_theta < pi/2); the end-pose rule is printed beside it. The emulator is the experiment's:
+wheel slip and yaw drift make the odometry drift from the ground truth (``--ideal``: exact
+odometry), so this is the experiment's baseline (``aopi experiment --seeds S``). Everything
+runs lockstep with the emulator, so the same seed gives the same numbers.
 """
 
 from __future__ import annotations
@@ -29,16 +33,18 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--demos", type=int, default=9)
     p.add_argument("--test-goals", type=int, default=25)
     p.add_argument("--model", default="rmp200")
+    p.add_argument("--ideal", action="store_true",
+                   help="an emulator without wheel slip and yaw drift (exact odometry)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=run)
 
 
 def run(args: argparse.Namespace) -> int:
     from aopi_hw.dataset import Dataset
-    from aopi_hw.evaluation import (demonstration_goals, derive_policy, evaluate_policy,
+    from aopi_hw.evaluation import (EXPERIMENT_REALISM, IDEAL_REALISM, demonstration_goals,
+                                    derive_policy, evaluate_policy, open_experiment_sim,
                                     record_synthetic_demonstrations, test_goals,
                                     test_session_seed)
-    from aopi_hw.session import open_sim
 
     if args.demos < 1 or args.test_goals < 1:
         raise AopiError("--demos and --test-goals must be >= 1")
@@ -62,18 +68,21 @@ def run(args: argparse.Namespace) -> int:
                 say(f"   demo {i + 1}: goal ({g[0]:5.2f}, {g[1]:5.2f}, {g[2]:5.2f})  "
                     f"{ep.result.ticks:4d} points  teacher e_xy {ep.position_error_m:.2f} m  "
                     f"e_theta {ep.heading_error_rad:.2f} rad")
+            realism = IDEAL_REALISM if args.ideal else EXPERIMENT_REALISM
             demos = record_synthetic_demonstrations(
                 ds, demonstration_goals(args.seed, args.demos), args.seed, model=args.model,
-                progress=show)
+                progress=show, realism=realism)
             derived = derive_policy(ds)
             d = derived.describe()
-            say(f"2. baseline policy: {d['n_points']} points, sigma_inv "
-                f"{[round(x, 3) for x in d['sigma_inv']]} (LOEO CV error {d.get('cv_error', 0):.3f})")
+            say(f"2. baseline policy: {d['n_points']} points, kernel widths "
+                f"{[round(x, 3) for x in d['widths']]} (m^2, rad, rad; LOEO CV error "
+                f"{d.get('cv_error', 0):.3f})")
             test = test_goals(args.seed, args.test_goals)
-            say(f"3. evaluating on {args.test_goals} test goals (success: e_xy < 1 m, e_theta < pi/2)")
+            say(f"3. evaluating on {args.test_goals} test goals (success: came to rest with "
+                "e_xy < 1 m, e_theta < pi/2)")
             ev = evaluate_policy(derived.policy, test,
-                                 lambda i: open_sim(seed=test_session_seed(args.seed, i),
-                                                    model=args.model))
+                                 lambda i: open_experiment_sim(test_session_seed(args.seed, i),
+                                                               args.model, realism))
     finally:
         if tmp is not None:
             tmp.cleanup()
@@ -81,6 +90,9 @@ def run(args: argparse.Namespace) -> int:
     teacher_ok = sum(e.success for e in demos)
     if args.json:
         emit_json({"seed": args.seed, "model": args.model, "wall_s": wall,
+                   "ideal": bool(args.ideal),
+                   "success_rate": ev.success_rate,
+                   "end_pose_success_rate": ev.end_pose_success_rate,
                    "demonstrations": [e.to_dict() for e in demos], "policy": derived.describe(),
                    "evaluation": ev.to_dict()})
     else:

@@ -1,6 +1,9 @@
 """``aopi evaluate``: the paper's test protocol on a set of goals.
 
-Success is e_xy < 1.0 m and e_theta < pi/2 (section IV-C). Test goals never receive advice.
+Success is strict: the execution ended with the policy bringing the robot to rest, with
+e_xy < 1.0 m and e_theta < pi/2 (section IV-C); a run still moving at the time limit failed.
+The end-pose rule (bounds only) is reported beside it: ``success_rate`` and
+``end_pose_success_rate`` in the JSON, both in the table. Test goals never receive advice.
 
     aopi evaluate --sim --dataset D.db --random 25 --seed 7 [--json]
     aopi evaluate --sim --dataset D.db --goals goals.csv

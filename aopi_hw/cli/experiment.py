@@ -33,7 +33,7 @@ from aopi_hw.errors import AopiError
 
 #: --quick: one seed and short budgets, so ``make demo`` can show it in a few minutes.
 QUICK: dict[str, int] = {"budget": 12, "eval_every": 6, "hybrid_demos": 4,
-                         "n_validation_goals": 10}
+                         "n_validation_goals": 5}
 #: Seeds of the default run (``--n-seeds`` N: 1..N), fixed before it is run.
 DEFAULT_N_SEEDS = 20
 
@@ -65,12 +65,12 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--out", default="out/experiment", help="output directory (must be empty or new)")
     p.add_argument("--quick", action="store_true", help="one seed, short budgets (a few minutes)")
     p.add_argument("--budget", type=int, help="practice executions per strategy (default 60)")
-    p.add_argument("--eval-every", type=int, help="checkpoint every N practice executions (10)")
+    p.add_argument("--eval-every", type=int, help="checkpoint every N practice executions (15)")
     p.add_argument("--patience", type=int, help="stop a strategy after N checkpoints without a "
                    "new best validation score (default 0: spend the whole budget)")
     p.add_argument("--hybrid-demos", type=int, help="demonstrations before the hybrid advises (14)")
     p.add_argument("--test-goals", type=int, help="test-set size (default 25)")
-    p.add_argument("--validation-goals", type=int, help="validation-set size (default 15)")
+    p.add_argument("--validation-goals", type=int, help="validation-set size (default 10)")
     p.add_argument("--demos", type=int, help="baseline demonstrations (default 9)")
     p.add_argument("--ideal", action="store_true",
                    help="an emulator without wheel slip and yaw drift (exact odometry)")
@@ -90,7 +90,8 @@ def config_for(args: argparse.Namespace) -> Any:
         if v is not None:
             kw[key] = v
     if getattr(args, "ideal", False):
-        kw.update(wheel_slip_std=0.0, yaw_drift_sd_radps=0.0)
+        kw.update(slip_fraction=0.0, slip_noise=0.0, turn_slip_fraction=0.0,
+                  yaw_drift_sd_radps=0.0)
     return ProtocolConfig(**kw)
 
 
@@ -125,14 +126,20 @@ def preregistration(seeds: list[int], cfg: Any) -> dict[str, Any]:
             "code": _code_version()}
 
 
-def _baseline_task(seed: int, cfg: Any, out: str) -> dict[str, Any]:
+def _baseline_task(seed: int, cfg: Any, out: str) -> tuple[dict[str, Any], float]:
+    """The baseline of one seed, and the CPU seconds it took (all threads of the worker)."""
     from aopi_hw.experiment.protocol import run_baseline, seed_dir
-    return run_baseline(seed, cfg, seed_dir(Path(out), seed))
+    t0 = time.process_time()
+    res = run_baseline(seed, cfg, seed_dir(Path(out), seed))
+    return res, time.process_time() - t0
 
 
-def _chain_task(seed: int, chain: str, cfg: Any, out: str, baseline: dict[str, Any]) -> tuple[int, dict[str, Any]]:
+def _chain_task(seed: int, chain: str, cfg: Any, out: str,
+                baseline: dict[str, Any]) -> tuple[int, str, dict[str, Any], float]:
     from aopi_hw.experiment.protocol import run_chain, seed_dir
-    return seed, run_chain(seed, chain, cfg, seed_dir(Path(out), seed), baseline)
+    t0 = time.process_time()
+    res = run_chain(seed, chain, cfg, seed_dir(Path(out), seed), baseline)
+    return seed, chain, res, time.process_time() - t0
 
 
 def _parallel(tasks: list[Any], jobs: int, bar: Any) -> list[Any]:
@@ -146,9 +153,11 @@ def _parallel(tasks: list[Any], jobs: int, bar: Any) -> list[Any]:
     return results
 
 
-def execute(seeds: list[int], cfg: Any, out: Path, jobs: int, progress: bool = True) -> list[dict[str, Any]]:
+def execute(seeds: list[int], cfg: Any, out: Path, jobs: int, progress: bool = True,
+            cpu_s: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """Baselines in parallel, then the two chains of every seed in parallel (teleoperation
-    with its hybrid fork first: it takes longest). Per-seed results, by seed."""
+    with its hybrid fork first: it takes longest). Per-seed results, by seed. ``cpu_s``
+    collects the CPU seconds of each task (``"seed:task"``)."""
     from joblib import delayed
     from tqdm import tqdm
 
@@ -157,12 +166,16 @@ def execute(seeds: list[int], cfg: Any, out: Path, jobs: int, progress: bool = T
               file=sys.stderr, dynamic_ncols=True) as bar:
         bar.set_postfix_str("baselines")
         bases = _parallel([delayed(_baseline_task)(s, cfg, str(out)) for s in seeds], jobs, bar)
-        by_seed = {b["seed"]: {"seed": b["seed"], "baseline": b} for b in bases}
+        by_seed = {b["seed"]: {"seed": b["seed"], "baseline": b} for b, _ in bases}
+        if cpu_s is not None:
+            cpu_s.update({f"{b['seed']}:baseline": round(c, 3) for b, c in bases})
         bar.set_postfix_str("strategies")
         tasks = [delayed(_chain_task)(s, c, cfg, str(out), by_seed[s]["baseline"])
                  for c in ("teleoperation", "advised") for s in seeds]
-        for seed, res in _parallel(tasks, jobs, bar):
+        for seed, chain, res, cpu in _parallel(tasks, jobs, bar):
             by_seed[seed].update(res)
+            if cpu_s is not None:
+                cpu_s[f"{seed}:{chain}"] = round(cpu, 3)
     return [by_seed[s] for s in sorted(by_seed)]
 
 
@@ -181,11 +194,14 @@ def run(args: argparse.Namespace) -> int:
     (out / "preregistration.json").write_text(json.dumps(pre, indent=1, sort_keys=True) + "\n",
                                               encoding="utf-8")
     t0 = time.perf_counter()
-    per_seed = execute(seeds, cfg, out, args.jobs, progress=not args.no_progress)
+    cpu: dict[str, float] = {}
+    per_seed = execute(seeds, cfg, out, args.jobs, progress=not args.no_progress, cpu_s=cpu)
     wall = time.perf_counter() - t0
     run_info = {"command": "aopi experiment " + " ".join(shlex.quote(a) for a in _argv()),
                 "machine": machine(), "jobs": args.jobs, "wall_s": wall, "seeds": seeds,
-                "started_utc": pre["written_utc"], "preregistration": pre}
+                "started_utc": pre["written_utc"], "preregistration": pre,
+                "cpu_s": round(sum(cpu.values()), 1), "cpu_s_per_task": cpu,
+                "load_average": _loadavg()}
     results = write_outputs(per_seed, cfg.to_dict(), run_info, out)
     summary = results["summary"]
     if args.json:
@@ -195,6 +211,16 @@ def run(args: argparse.Namespace) -> int:
     print(_table(summary))
     print(f"{len(seeds)} seed(s) in {wall:.0f} s with {args.jobs} job(s); report: {out / 'report.md'}")
     return 0
+
+
+def _loadavg() -> list[float] | None:
+    """The machine's 1/5/15-minute load averages at the end (other work sharing the CPUs
+    stretches the wall time; the CPU seconds above do not depend on it much)."""
+    try:
+        import os
+        return [round(x, 2) for x in os.getloadavg()]
+    except OSError:
+        return None
 
 
 def _argv() -> list[str]:

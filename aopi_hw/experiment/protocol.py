@@ -108,21 +108,23 @@ class ProtocolConfig:
     budget); ``patience``: stop a strategy after this many checkpoints in a row without a
     new best *validation* score (0: always spend the whole budget); ``hybrid_demos``:
     demonstrations the teleoperation strategy adds before the hybrid forks off it;
-    ``n_validation_goals``: the validation set; ``wheel_slip_std`` /
-    ``yaw_drift_sd_radps``: the emulator's dead-reckoning error
+    ``n_validation_goals``: the validation set; ``slip_fraction``, ``slip_noise``,
+    ``turn_slip_fraction``, ``yaw_drift_sd_radps``: the emulator's dead-reckoning error
     (:class:`aopi_hw.evaluation.SimRealism`).
     """
 
     n_demos: int = 9
     n_test_goals: int = 25
-    n_validation_goals: int = 15
+    n_validation_goals: int = 10
     budget: int = 60
-    eval_every: int = 10
+    eval_every: int = 15
     patience: int = 0
     hybrid_demos: int = 14
     model: str = "rmp200"
     jitter_points: int = 2
-    wheel_slip_std: float = SimRealism().wheel_slip_std
+    slip_fraction: float = SimRealism().slip_fraction
+    slip_noise: float = SimRealism().slip_noise
+    turn_slip_fraction: float = SimRealism().turn_slip_fraction
     yaw_drift_sd_radps: float = SimRealism().yaw_drift_sd_radps
 
     def __post_init__(self) -> None:
@@ -132,12 +134,15 @@ class ProtocolConfig:
                 raise AopiError(f"{name} must be >= 1, got {getattr(self, name)}")
         if self.patience < 0:
             raise AopiError(f"patience must be >= 0, got {self.patience}")
-        if not (self.wheel_slip_std >= 0 and self.yaw_drift_sd_radps >= 0):
-            raise AopiError("wheel_slip_std and yaw_drift_sd_radps must be >= 0")
+        if not (0 <= self.slip_fraction <= 0.5 and 0 <= self.slip_noise <= 0.5
+                and -0.5 <= self.turn_slip_fraction <= 0.5 and self.yaw_drift_sd_radps >= 0):
+            raise AopiError("realism out of range: slip_fraction and slip_noise in [0, 0.5], "
+                            "turn_slip_fraction in [-0.5, 0.5], yaw_drift_sd_radps >= 0")
 
     @property
     def realism(self) -> SimRealism:
-        return SimRealism(self.wheel_slip_std, self.yaw_drift_sd_radps)
+        return SimRealism(self.slip_fraction, self.slip_noise, self.turn_slip_fraction,
+                          self.yaw_drift_sd_radps)
 
     @property
     def schedule(self) -> list[int]:
@@ -291,6 +296,47 @@ def _copy_db(src: Path, dst: Path) -> None:
         s.close()
 
 
+# ----------------------------------------------------------------------------- recording
+class _BatchedRecorder:
+    """A run recorder that commits the run's ticks in one transaction when the run ends.
+
+    The dataset's own recorder commits every tick (a crash loses nothing on a robot); the
+    experiment re-creates every dataset from its seeds, and one commit per tick was ~8% of
+    its CPU time. The points and the run record are the same either way."""
+
+    def __init__(self, recorder: Any) -> None:
+        self._rec = recorder
+        self.run_id = recorder.run_id
+        self._ticks: list[tuple[Any, ...]] = []
+
+    @property
+    def n_points(self) -> int:
+        return self._rec.n_points + len(self._ticks)
+
+    def append(self, *tick: Any) -> int:
+        self._ticks.append(tick)
+        return self.n_points - 1
+
+    def finish(self, status: str = "complete") -> None:
+        if self._ticks:
+            ticks, self._ticks = self._ticks, []
+            self._rec.append_many(ticks)
+        self._rec.finish(status)
+
+
+class _BatchedDataset:
+    """A dataset whose runs are recorded by :class:`_BatchedRecorder`; all else as is."""
+
+    def __init__(self, dataset: Dataset) -> None:
+        self._ds = dataset
+
+    def begin_run(self, *args: Any, **kwargs: Any) -> _BatchedRecorder:
+        return _BatchedRecorder(self._ds.begin_run(*args, **kwargs))
+
+    def __getattr__(self, name: str) -> Any:
+        return getattr(self._ds, name)
+
+
 # ----------------------------------------------------------------------------- effort
 @dataclass
 class _Effort:
@@ -352,7 +398,8 @@ def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, Any]:
         raise AopiError(f"{path} exists; give an empty output directory")
     demos = []
     with Dataset.open(path) as ds:
-        for ep in record_synthetic_demonstrations(ds, baseline_goals(seed, cfg.n_demos), seed,
+        for ep in record_synthetic_demonstrations(_BatchedDataset(ds),
+                                                  baseline_goals(seed, cfg.n_demos), seed,
                                                   model=cfg.model, meta={"purpose": "baseline"},
                                                   realism=cfg.realism, limits=LIMITS):
             demos.append({"goal": [float(x) for x in ep.result.goal], "points": ep.result.ticks,
@@ -457,7 +504,8 @@ class _Runner:
             raise AopiError("a test or validation goal reached the practice loop")
         with open_experiment_sim(_practice_session_seed(self.seed, j), self.cfg.model,
                                  self.cfg.realism) as s:
-            ep = run_episode(s, PolicySource(req.policy), req.goal, dataset=req.dataset,
+            ep = run_episode(s, PolicySource(req.policy), req.goal,
+                             dataset=_BatchedDataset(req.dataset),
                              teacher="policy", rules=EXECUTION_RULES, limits=LIMITS,
                              on_loop=req.on_loop,
                              meta={"purpose": "practice", "strategy": st.name, "practice_index": j,
@@ -519,7 +567,8 @@ class _Runner:
         with open_experiment_sim(sseed, self.cfg.model, self.cfg.realism) as s:
             ep = run_episode(s, SyntheticTeacher(seed=sseed, pose_provider=s.ground_truth,
                                                  limits=LIMITS), goal,
-                             dataset=ds, teacher="synthetic", rules=TEACH_RULES, limits=LIMITS,
+                             dataset=_BatchedDataset(ds), teacher="synthetic", rules=TEACH_RULES,
+                             limits=LIMITS,
                              meta={"purpose": "teleoperation", "strategy": strategy,
                                    "practice_index": j, "seed": self.seed})
         return {"run_id": ep.run_id, "status": ep.status, "points": ep.result.ticks,

@@ -224,3 +224,52 @@ def test_tree_equals_brute_at_the_angle_seam():
     Q = np.column_stack([rng.uniform(0, 10, 100), rng.choice(seam, 100), rng.choice(seam, 100)])
     bound = tree.tree_tol * (A.max(axis=0) - A.min(axis=0)) + 1e-12
     assert np.all(np.abs(brute.predict_batch(Q) - tree.predict_batch(Q)) <= bound)
+
+
+@pytest.mark.parametrize("margin", [0.3, 1.0, 3.0])
+def test_trajectory_queries_equal_brute_force_within_the_tree_bound(margin):
+    """A run's consecutive queries from a cached neighbourhood: nearest distance and
+    out-of-support flag exact, actions within the tree path's bound of brute force, and
+    far fewer ball queries than ticks."""
+    Z, A = data(6000, seed=5)
+    s = [3.0, 12.0, 1.5]
+    tree = LWLPolicy(Z, A, s, method="tree", fallback="zero", support_radius=1.0)
+    brute = LWLPolicy(Z, A, s, method="brute", fallback="zero", support_radius=1.0)
+    rng = np.random.default_rng(1)
+    # a wandering trajectory through and out of the data (angles cross the seam)
+    steps = rng.normal(0, [0.03, 0.03, 0.03], size=(1500, 3))
+    steps[700:760, 0] += 0.4                     # a jump far out of support and back
+    steps[760:820, 0] -= 0.4
+    traj = np.array([5.0, 3.0, -3.0]) + np.cumsum(steps, axis=0)
+    tq = tree.along_trajectory(margin)
+    bound = tree.tree_tol * (A.max(axis=0) - A.min(axis=0)) + 1e-12
+    n_oos = 0
+    for z in traj:
+        a, oos = tq.predict_flagged(z)
+        b, oos_b = brute.predict_flagged(z)
+        assert oos == oos_b
+        n_oos += oos
+        assert np.all(np.abs(a - b) <= bound)
+    assert 0 < n_oos < len(traj)
+    assert tq.queries == len(traj) and tq.refills < len(traj) / 3
+
+
+def test_policy_source_uses_one_trajectory_session_per_run():
+    from aopi_hw.sources import PolicySource
+
+    Z, A = data(25_000, seed=2)
+    pol = LWLPolicy(Z, A, [1.0, 4.0, 1.0], fallback="kernel")
+    assert pol.method == "tree"
+    src = PolicySource(pol)
+    src.start((0.0, 0.0, 0.0), 0.0)
+
+    class Tick:
+        observation = np.array([3.0, 0.5, 0.2])
+
+    src.act(Tick())
+    first = src._queries
+    src.act(Tick())
+    assert src._queries is first and first.queries == 2
+    src.start((0.0, 0.0, 0.0), 0.0)
+    src.act(Tick())
+    assert src._queries is not first

@@ -53,9 +53,11 @@ def test_evaluate_table_and_json(demo_db, tmp_path, capsys):
     assert main(["evaluate", "--sim", "--dataset", str(demo_db), "--random", "2", "--seed", "3",
                  "--json"]) == 0
     ev = json.loads(capsys.readouterr().out)
-    assert ev["n_goals"] == 2 and 0 <= ev["success_rate"] <= 1
-    for g in ev["goals"]:
-        assert g["success"] == (g["position_error_m"] < 1.0 and g["heading_error_rad"] < math.pi / 2)
+    assert ev["n_goals"] == 2 and 0 <= ev["success_rate"] <= ev["end_pose_success_rate"] <= 1
+    for g in ev["goals"]:  # strict: ended at rest by the policy inside the bounds
+        inside = g["position_error_m"] < 1.0 and g["heading_error_rad"] < math.pi / 2
+        assert g["end_pose_success"] == inside
+        assert g["success"] == (inside and g["end_reason"] in ("stopped", "goal_reached"))
 
 
 def test_same_seed_same_result(demo_db, capsys):
@@ -72,6 +74,8 @@ def test_demo_json(capsys):
     assert main(["demo", "--demos", "2", "--test-goals", "2", "--seed", "2", "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert len(out["demonstrations"]) == 2 and out["evaluation"]["n_goals"] == 2
+    assert out["success_rate"] == out["evaluation"]["success_rate"]
+    assert out["end_pose_success_rate"] == out["evaluation"]["end_pose_success_rate"]
 
 
 @pytest.mark.parametrize("argv,msg", [
@@ -128,4 +132,7 @@ def test_out_of_support_zero_parks_the_robot_far_from_the_data(demo_db, capsys):
     assert abs(parked["final_pose"][0]) < 0.05 and parked["reason"] == "stopped"
     assert main(args) == 0
     moved = json.loads(capsys.readouterr().out)
-    assert abs(moved["final_pose"][0]) + abs(moved["final_pose"][1]) > 0.1
+    # the kernel fallback commands motion (with bounded kernel widths the nearest data far
+    # out are demonstration starts, where the teacher turns on the spot first: it may spin)
+    assert (abs(moved["final_pose"][0]) + abs(moved["final_pose"][1]) > 0.1
+            or abs(moved["final_pose"][2]) > 0.1)

@@ -1,4 +1,5 @@
-"""The protocol keeps test and practice goals apart; a tiny run of all three strategies."""
+"""The protocol keeps test, validation and practice goals apart, gives every strategy the
+same budget and checkpoint schedule, chooses on validation only; a tiny run of all three."""
 
 from __future__ import annotations
 
@@ -9,12 +10,14 @@ from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment import protocol
 from aopi_hw.experiment.advisor import SyntheticAdvisor
-from aopi_hw.experiment.protocol import (ProtocolConfig, TestBench, baseline_goals, practice_goals,
-                                         run_baseline, run_chain, evaluation_goals)
+from aopi_hw.experiment.protocol import (ProtocolConfig, TestBench, ValidationBench, _Runner,
+                                         _StrategyState, baseline_goals, evaluation_goals,
+                                         practice_goals, run_baseline, run_chain,
+                                         validation_goals, validation_score)
 from aopi_hw.observation import PAPER_GOAL_BOUNDS
 
-TINY = ProtocolConfig(n_demos=3, n_test_goals=3, budget=2, eval_every=1, patience=1,
-                      min_improvements=1, hybrid_demos=1)
+TINY = ProtocolConfig(n_demos=3, n_test_goals=2, n_validation_goals=2, budget=4, eval_every=2,
+                      hybrid_demos=1)
 
 
 def _rows(a: np.ndarray) -> set[tuple[float, ...]]:
@@ -23,16 +26,44 @@ def _rows(a: np.ndarray) -> set[tuple[float, ...]]:
 
 @pytest.mark.parametrize("seed", [1, 2, 7])
 def test_goal_sets_are_disjoint_and_within_the_bounds(seed: int) -> None:
-    demo, test, prac = baseline_goals(seed, 9), evaluation_goals(seed, 25), practice_goals(seed, 60)
-    assert not (_rows(test) & _rows(prac)) and not (_rows(test) & _rows(demo))
-    assert not (_rows(prac) & _rows(demo))
+    sets = {"demo": baseline_goals(seed, 9), "test": evaluation_goals(seed, 25),
+            "validation": validation_goals(seed, 15), "practice": practice_goals(seed, 60)}
+    names = list(sets)
+    for i, a in enumerate(names):
+        for b in names[i + 1:]:
+            assert not (_rows(sets[a]) & _rows(sets[b])), (a, b)
     lo, hi = np.array(PAPER_GOAL_BOUNDS).T
-    for g in (test, prac):
+    for g in sets.values():
         assert np.all(g >= lo) and np.all(g <= hi)
-    bench = TestBench(seed, ProtocolConfig())
-    bench.assert_disjoint(prac)
-    with pytest.raises(AopiError):
-        bench.assert_disjoint(test[3:4])
+    cfg = ProtocolConfig()
+    for bench, held in ((TestBench(seed, cfg), sets["test"]), (ValidationBench(seed, cfg), sets["validation"])):
+        bench.assert_disjoint(sets["practice"])
+        with pytest.raises(AopiError):
+            bench.assert_disjoint(held[3:4])
+
+
+def test_the_default_protocol_is_the_papers_size() -> None:
+    cfg = ProtocolConfig()
+    assert cfg.n_demos == 9 and cfg.n_test_goals == 25 and cfg.hybrid_demos == 14
+    assert cfg.budget == 60 and cfg.patience == 0                  # equal budgets, all spent
+    assert cfg.schedule == [0, 15, 30, 45, 60]
+    assert cfg.slip_noise > 0 and cfg.yaw_drift_sd_radps > 0       # odometry drifts
+    assert not cfg.realism.ideal
+    assert ProtocolConfig(budget=25, eval_every=10).schedule == [0, 10, 20, 25]
+
+
+def _cp(val: float, test: float, points: int = 100) -> dict:
+    rec = {"success_rate": val, "mean_position_error_m": 0.5, "mean_heading_error_rad": 0.5}
+    return {"validation": rec, "test": dict(rec, success_rate=test), "n_points": points}
+
+
+def test_the_final_policy_is_chosen_on_validation_never_on_test() -> None:
+    st = _StrategyState("x", None, (1.0, 1.0, 1.0), [_cp(0.2, 0.9)])  # type: ignore[arg-type]
+    for cp in (_cp(0.6, 0.1), _cp(0.4, 1.0), _cp(0.6, 0.0, points=200)):
+        _Runner._add_checkpoint(st, cp)
+    assert st.best == 1                     # best validation (ties: fewer points), not best test
+    assert st.since_best == 2
+    assert validation_score(_cp(0.5, 0.0)) > validation_score(_cp(0.4, 1.0))
 
 
 class SpyAdvisor:
@@ -48,37 +79,65 @@ class SpyAdvisor:
         return self.inner.review(view)
 
 
-def test_tiny_run_keeps_test_goals_out_of_practice_and_advice(tmp_path) -> None:
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("tiny")
     seed = 1
-    base = run_baseline(seed, TINY, tmp_path)
+    base = run_baseline(seed, TINY, out)
     spy = SpyAdvisor()
     res = {}
     for chain in ("advised", "teleoperation"):
-        res.update(run_chain(seed, chain, TINY, tmp_path, base, advisor=spy))
+        res.update(run_chain(seed, chain, TINY, out, base, advisor=spy))
+    return out, base, spy, res
+
+
+def test_tiny_run_keeps_held_out_goals_out_of_practice_and_advice(tiny_run) -> None:
+    out, _, spy, res = tiny_run
+    seed = 1
     assert set(res) == {"advised", "hybrid", "teleoperation"}
-    bench = TestBench(seed, TINY)
-    assert spy.goals and not any(bench.is_test_goal(g) for g in spy.goals)
-    assert _rows(np.array(spy.goals)) <= _rows(practice_goals(seed, TINY.n_practice))
+    test, val = TestBench(seed, TINY), ValidationBench(seed, TINY)
+    assert spy.goals and not any(test.is_test_goal(g) or val.holds(g) for g in spy.goals)
+    assert _rows(np.array(spy.goals)) <= _rows(practice_goals(seed, TINY.budget))
     for name in ("baseline", "advised", "hybrid", "teleoperation"):
-        with Dataset.open(tmp_path / f"{name}.db", create=False) as ds:
+        with Dataset.open(out / f"{name}.db", create=False) as ds:
             for run in ds.runs():
-                assert not bench.is_test_goal(run.goal), "a test-goal execution was recorded"
+                assert not test.is_test_goal(run.goal) and not val.holds(run.goal)
                 if run.kind == "execution":
                     assert run.meta["purpose"] == "practice"
             for rec in ds.advice_list():
                 assert 0 <= rec.op_number <= 8 and rec.advisor == "spy"
                 assert ds.run(rec.run_id).meta["purpose"] == "practice"
+
+
+def test_tiny_run_same_budget_same_schedule_validation_selection(tiny_run) -> None:
+    _, base, _, res = tiny_run
     for name, r in res.items():
-        assert r["practice_runs"] <= TINY.budget
-        assert [c["n_goals"] if "n_goals" in c else len(c["success"]) for c in r["curve"]] == \
-            [TINY.n_test_goals] * len(r["curve"])
-        assert r["final"] in r["curve"]
-    assert res["hybrid"]["fork"]["demonstrations"] <= TINY.hybrid_demos
+        assert r["practice_runs"] == TINY.budget, name              # every strategy: all of it
+        assert [c["practice_runs"] for c in r["checkpoints"]] == TINY.schedule, name
+        for c in r["checkpoints"]:
+            assert c["test"]["n_goals"] == TINY.n_test_goals
+            assert c["validation"]["n_goals"] == TINY.n_validation_goals
+            for rec in (c["test"], c["validation"]):
+                assert 0.0 <= rec["success_rate"] <= rec["end_pose_success_rate"] <= 1.0
+        scores = [validation_score(c) for c in r["checkpoints"]]
+        assert r["final"] == r["checkpoints"][max(range(len(scores)), key=scores.__getitem__)]
+        assert r["last"] == r["checkpoints"][-1]
+        assert r["checkpoints"][0] == base["checkpoint"]
+    # the practice goals of cycle j are the same in every strategy (paired)
+    goals = {name: [tuple(x["goal"]) for x in r["practice"]] for name, r in res.items()}
+    assert goals["advised"] == goals["teleoperation"] == goals["hybrid"]
+    fork = res["hybrid"]["fork"]
+    assert fork["demonstrations"] <= TINY.hybrid_demos
+    shared = fork["checkpoints_shared"]
+    assert res["hybrid"]["checkpoints"][:shared] == res["teleoperation"]["checkpoints"][:shared]
     assert res["advised"]["effort"]["teleop_demos"] == 0
     assert res["teleoperation"]["effort"]["operator_applications"] == 0
+    # advice never moves the bandwidths: the advised strategy keeps the baseline's
+    for c in res["advised"]["checkpoints"]:
+        assert c["sigma_inv"] == base["checkpoint"]["sigma_inv"]
 
 
-def test_the_advisor_never_sees_the_test_bench(monkeypatch, tmp_path) -> None:
+def test_the_held_out_benches_record_nothing(monkeypatch, tmp_path) -> None:
     """Evaluations record nothing: no dataset is passed to evaluate_policy."""
     seen = []
     real = protocol.evaluate_policy
@@ -88,5 +147,30 @@ def test_the_advisor_never_sees_the_test_bench(monkeypatch, tmp_path) -> None:
         return real(policy, goals, session_for, **kw)
 
     monkeypatch.setattr(protocol, "evaluate_policy", spy)
-    run_baseline(3, ProtocolConfig(n_demos=2, n_test_goals=1, budget=1), tmp_path)
-    assert seen == [None]
+    run_baseline(3, ProtocolConfig(n_demos=2, n_test_goals=1, n_validation_goals=1, budget=1),
+                 tmp_path)
+    assert seen == [None, None]  # validation, test
+
+
+def test_batched_recording_stores_the_same_run(tmp_path) -> None:
+    """The experiment commits a run's ticks at its end: the stored run is the same."""
+    from aopi_hw.episode import run_episode
+    from aopi_hw.evaluation import TEACH_RULES
+    from aopi_hw.experiment.protocol import _BatchedDataset
+    from aopi_hw.session import open_sim
+    from aopi_hw.sources import SyntheticTeacher
+
+    stored = []
+    for name, wrap in (("plain", lambda ds: ds), ("batched", _BatchedDataset)):
+        with Dataset.open(tmp_path / f"{name}.db") as ds, open_sim(seed=4) as s:
+            ep = run_episode(s, SyntheticTeacher(seed=4, pose_provider=s.ground_truth),
+                             (1.5, -1.0, -0.5), dataset=wrap(ds), teacher="synthetic",
+                             rules=TEACH_RULES)
+            stored.append((ds.run(ep.run_id).status, ds.points(ep.run_id), ds.training_set()))
+    (st_a, a, ta), (st_b, b, tb) = stored
+    assert st_a == st_b == "complete"
+    for field in ("t_s", "observations", "actions", "poses", "commanded", "measured"):
+        assert np.array_equal(getattr(a, field), getattr(b, field)), field
+    assert a.extra == b.extra
+    for x, y in zip(ta, tb):
+        assert np.array_equal(x, y)
