@@ -27,6 +27,8 @@ from __future__ import annotations
 
 import logging
 import math
+import os
+import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -51,6 +53,7 @@ class EpisodeResult:
     final_pose: tuple[float, float, float]      # ground truth in simulation, else odometry
     odometry_pose: tuple[float, float, float]
     source: str
+    points_stored: int | None = None            # points the dataset holds for the run
 
     @property
     def position_error_m(self) -> float:
@@ -85,6 +88,7 @@ class EpisodeResult:
             "odometry_pose": list(self.odometry_pose),
             "position_error_m": self.position_error_m, "heading_error_rad": self.heading_error_rad,
             "success": self.success, "end_pose_success": self.end_pose_success,
+            "points_stored": self.points_stored,
             "loop": self.result.health,
         }
 
@@ -115,23 +119,40 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
-                record_if: Callable[[TickRecord], bool] | None = None) -> EpisodeResult:
+                on_recorder: Callable[[Any], None] | None = None,
+                record_if: Callable[[TickRecord], bool] | None = None,
+                on_tick: Callable[[TickRecord], None] | None = None) -> EpisodeResult:
     """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given.
-    ``record_if``: store only the ticks it accepts (teleop: from the pad's start button)."""
+    ``record_if``: store only the ticks it accepts (teleop: from the pad's start button).
+    ``on_tick``: called with every tick after it was recorded (a live path, a plot)."""
     kind = getattr(source, "kind", "execution")
     state = session.driver.poll()
     start = (float(state.x_m), float(state.y_m), float(state.theta_rad))
     recorder = None
     if dataset is not None:
+        meta = dict(meta or {})
+        # where the raw frames of this run are, and the clock time its t_s = 0 is at, so an
+        # export can put the raw CAN log on the run's time line
+        meta.setdefault("clock_start_s", float(session.clock.now()))
+        meta.setdefault("wall_start_s", time.time())
+        if getattr(session, "can_log", None):
+            meta.setdefault("can_log", os.path.abspath(session.can_log))
+            # lockstep logs carry the emulator's time line; every other log the wall clock
+            meta.setdefault("can_log_timebase", "clock" if getattr(session, "lockstep", False)
+                            else "wall")
         recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
-                                     start, session.model, meta=meta or {})
+                                     start, session.model, meta=meta)
     demo = kind == "demonstration"
+    if recorder is not None and on_recorder is not None:
+        on_recorder(recorder)
 
-    def on_tick(rec: TickRecord) -> None:
+    def record(rec: TickRecord) -> None:
+        if on_tick is not None:
+            on_tick(rec)
         if recorder is None or (record_if is not None and not record_if(rec)):
             return
         action = rec.measured if demo else rec.source_action
-        extra = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
+        extra: dict[str, Any] = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
                  "safety": rec.safety_reason, "stale": rec.stale}
         if rec.extra:
             extra.update(rec.extra)
@@ -141,8 +162,13 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                         rec.measured, extra)
 
     loop = ControlLoop(session.driver, source, goal, clock=session.clock, period_s=period_s,
-                       limits=limits, termination=rules, on_tick=on_tick, on_status=on_status,
+                       limits=limits if limits is not None else getattr(session, "limits", None),
+                       termination=rules, on_tick=record, on_status=on_status,
                        track_m=session.track_m)
+    keys = getattr(session, "keys", None)
+    if keys is not None:  # the operator's stop key, read each tick
+        from aopi_hw.arming import KeyStop
+        loop.source = KeyStop(loop.source, keys, loop.request_stop)
     if on_loop is not None:
         on_loop(loop)
     status = "aborted"
@@ -158,4 +184,5 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
     final = session.ground_truth() if session.ground_truth is not None else odo
     log.info("episode %s: %s, %s", recorder.run_id if recorder else "-", status, result.reason)
     return EpisodeResult(recorder.run_id if recorder else None, status, result, final, odo,
-                         getattr(source, "name", "?"))
+                         getattr(source, "name", "?"),
+                         getattr(recorder, "n_points", None))

@@ -15,14 +15,41 @@ import itertools
 import logging
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
-from rmp_can.clock import MonotonicClock
+from aopi_hw.loop import Driver
+
+from rmp_can.clock import Clock, MonotonicClock
+from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 
+if TYPE_CHECKING:
+    from virtual_rmp.node import VirtualRMP
+
 Pose = tuple[float, float, float]
 _sim_channels = itertools.count()
+
+
+class Steppable(Protocol):
+    """What the lockstep clock drives: the emulator's time line."""
+
+    @property
+    def now_s(self) -> float: ...
+
+    def step(self, until_s: float) -> Any: ...
+
+
+class SessionDriver(Driver, Protocol):
+    """The driver a session holds: the loop's :class:`~aopi_hw.loop.Driver` plus what the
+    commands use between runs (:class:`rmp_can.driver.RMPDriver` is the implementation)."""
+
+    def reset_integrators(self, mask: int = ..., *, software_fallback: bool = ...,
+                          settle_s: float = ...) -> object: ...
+
+    def clear_faults(self) -> None: ...
+
+    def close(self) -> None: ...
 
 
 class LockstepClock:
@@ -31,7 +58,7 @@ class LockstepClock:
     in simulation; real-time figures come from the benchmarks). The emulator integrates in
     whole 1 ms steps, so the clock keeps its own time and never runs behind a deadline."""
 
-    def __init__(self, node: Any) -> None:
+    def __init__(self, node: Steppable) -> None:
         self.node = node
         self.t = float(node.now_s)
 
@@ -48,13 +75,18 @@ class LockstepClock:
 class Session:
     """What an episode needs; close it (or use ``with``) to release buses and threads."""
 
-    driver: Any
-    clock: Any
+    driver: SessionDriver
+    clock: Clock
     model: str
     simulated: bool
     lockstep: bool
     ground_truth: Callable[[], Pose] | None = None
-    node: Any = None
+    node: VirtualRMP | None = None
+    limits: MotionLimits = field(default_factory=MotionLimits)
+    #: the operator's console keys (arming, the stop key) on an armed robot; None in sim
+    keys: Any = None
+    #: the raw CAN log this session writes (``--can-log``), recorded in each run's meta
+    can_log: str | None = None
     _closers: list[Callable[[], None]] = field(default_factory=list)
 
     def close(self) -> None:
@@ -77,12 +109,13 @@ class Session:
         return get_profile(self.model).track_m
 
 
-def _tap(bus: Any, can_log: str | None) -> Any:
-    """``bus``, or ``bus`` with its raw traffic logged by python-can's ``can.Logger``."""
+def _tap(bus: Any, can_log: str | None, now: Callable[[], float] | None = None) -> Any:
+    """``bus``, or ``bus`` with its raw traffic logged by python-can's ``can.Logger``.
+    ``now`` stamps sent frames (lockstep: the emulator's time line, as received frames)."""
     if not can_log:
         return bus
     from rmp_can.tap import logging_bus
-    return logging_bus(bus, can_log)
+    return logging_bus(bus, can_log, now=now)
 
 
 #: Staleness window of the in-process real-time emulator. It shares this process (and its
@@ -95,9 +128,12 @@ REALTIME_SIM_STALE_AFTER_S = 0.3
 
 def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
              realtime: bool = False, faults: Any = None, stale_after_s: float | None = None,
-             warmup_s: float = 0.05, can_log: str | None = None, **node_kwargs: Any) -> Session:
+             warmup_s: float = 0.05, can_log: str | None = None,
+             limits: MotionLimits | None = None, **node_kwargs: Any) -> Session:
     """An emulated robot at the origin, ready (a status cycle already received).
-    ``can_log``: also write the raw CAN traffic to this file (.log, .blf, .asc)."""
+    ``can_log``: also write the raw CAN traffic to this file (.log, .blf, .asc).
+    ``limits``: the session's motion limits (driver, safety layer, teacher)."""
+    limits = limits or MotionLimits()
     from rmp_can.driver import RMPDriver
     from virtual_rmp.node import VirtualRMP
 
@@ -109,13 +145,14 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
         far = can.Bus(interface="virtual", channel=chan, receive_own_messages=False)
         near = can.Bus(interface="virtual", channel=chan, receive_own_messages=False)
         node = VirtualRMP(far, profile=model, seed=seed, mode=mode, faults=faults, **node_kwargs)
-        clock = MonotonicClock(spin_s=0.001)
+        clock: Clock = MonotonicClock(spin_s=0.001)
         runner = RealTimeRunner(node)
         tapped = _tap(near, can_log)
-        driver = RMPDriver(tapped, profile=model, clock=clock,
+        driver = RMPDriver(tapped, profile=model, clock=clock, limits=limits,
                            stale_after_s=stale_after_s or REALTIME_SIM_STALE_AFTER_S)
         s = Session(driver, clock, model, simulated=True, lockstep=False, node=node,
-                    ground_truth=lambda: _pose(node.ground_truth))
+                    ground_truth=lambda: _pose(node.ground_truth), limits=limits,
+                    can_log=can_log)
         s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, runner.stop,
                        driver.close]
         runner.start()
@@ -126,10 +163,11 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
     near, far = make_link_pair("aopi-sim")
     node = VirtualRMP(far, profile=model, seed=seed, mode=mode, faults=faults, **node_kwargs)
     clock = LockstepClock(node)
-    tapped = _tap(near, can_log)
-    driver = RMPDriver(tapped, profile=model, clock=clock, stale_after_s=stale_after_s or 0.1)
+    tapped = _tap(near, can_log, now=clock.now)
+    driver = RMPDriver(tapped, profile=model, clock=clock, limits=limits,
+                       stale_after_s=stale_after_s or 0.1)
     s = Session(driver, clock, model, simulated=True, lockstep=True, node=node,
-                ground_truth=lambda: _pose(node.ground_truth))
+                ground_truth=lambda: _pose(node.ground_truth), limits=limits, can_log=can_log)
     s._closers += [far.shutdown, near.shutdown, tapped.shutdown, node.close, driver.close]
     clock.sleep_until(clock.now() + warmup_s)
     driver.poll()
@@ -142,7 +180,7 @@ def _pose(gt: Any) -> Pose:
 
 def open_robot(bus_args: Any, *, model: str = "rmp200", stale_after_s: float = 0.1,
                spin_s: float = 0.001, status_timeout_s: float = 2.0,
-               can_log: str | None = None) -> Session:
+               can_log: str | None = None, limits: MotionLimits | None = None) -> Session:
     """A real robot over the buses the options name (see :mod:`rmp_can.bus`)."""
     from rmp_can.bus import open_buses
     from rmp_can.tap import logging_bus
@@ -152,9 +190,11 @@ def open_robot(bus_args: Any, *, model: str = "rmp200", stale_after_s: float = 0
     if can_log:  # log what the first (read) bus carries, commands included
         buses[0] = logging_bus(buses[0], can_log, owns_bus=True)
     clock = MonotonicClock(spin_s=spin_s)
+    limits = limits or MotionLimits()
     driver = RMPDriver(buses if len(buses) > 1 else buses[0], profile=model, clock=clock,
-                       stale_after_s=stale_after_s, owns_bus=True)
-    s = Session(driver, clock, model, simulated=False, lockstep=False)
+                       stale_after_s=stale_after_s, owns_bus=True, limits=limits)
+    s = Session(driver, clock, model, simulated=False, lockstep=False, limits=limits,
+                can_log=can_log)
     s._closers.append(driver.close)
     try:
         driver.wait_for_cycle(status_timeout_s)

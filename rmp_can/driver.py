@@ -379,7 +379,15 @@ class RMPDriver:
         mv, mw = self._max_v, self._max_w
         v = mv if v > mv else -mv if v < -mv else v
         w = mw if w > mw else -mw if w < -mw else w
-        return codec.make_velocity_command(v, w, self.profile)
+        cmd = codec.make_velocity_command(v, w, self.profile)
+        # rounding to counts must not carry a clamped value past the limit on the wire
+        p = self.profile
+        vc, tc = cmd.velocity_counts, cmd.turn_counts
+        if abs(vc) / p.velocity_cmd_counts_per_mps > mv:
+            vc -= 1 if vc > 0 else -1
+        if abs(tc) / p.turn_cmd_counts_per_radps > mw:
+            tc -= 1 if tc > 0 else -1
+        return cmd if (vc, tc) == (cmd.velocity_counts, cmd.turn_counts) else Command(vc, tc)
 
     def send_velocity(self, linear_mps: float, yaw_rate_radps: float) -> Command:
         """Command a forward speed (m/s) and a CCW-positive yaw rate (rad/s).
@@ -429,7 +437,7 @@ class RMPDriver:
 
     def set_current_limit_scale(self, fraction: float) -> Command:
         """Current limit scale factor, ``fraction`` in [0, 1] (0..256; 1.0 sends 256, not
-        LIB's 0 of pitfall 6)."""
+        LIB's 0 of docs/protocol.md pitfall 6)."""
         return self.send_config("current_limit_scale",
                                 self._fraction_param("current limit scale", fraction, 256))
 
@@ -460,10 +468,12 @@ class RMPDriver:
         0x08 fore/aft). Does not block.
 
         When the mask includes yaw or fore/aft, the odometry pose restarts at (0, 0, 0).
-        With ``software_fallback`` (pitfall 7): for ``settle_s`` (~0.25 s) the pose is held
-        (the counters may jump to zero at any frame), then the first complete cycle decides:
-        all masked integrators below 1e-3 (m or rad) = the reset worked; otherwise the current
-        values become software offsets. See :attr:`integrator_reset_pending` and
+        With ``software_fallback`` (docs/protocol.md pitfall 7): for ``settle_s`` (~0.25 s)
+        the pose is held (the counters may jump to zero at any frame), then a complete cycle
+        ``settle_s`` later on the RMP's servo-frame clock decides: every masked integrator
+        within 1e-3 (m or rad) of zero, plus what the wheels travelled since this call (the
+        robot may be moving), means the reset worked; otherwise the current values become
+        software offsets (see :meth:`rmp_can.status.StatusAssembler.begin_reset`). See :attr:`integrator_reset_pending` and
         :attr:`integrator_reset_result` (``"hardware"``/``"software"``; ``"sent"`` without the
         fallback)."""
         cmd = self.send_config(CONFIG_IDS["reset_integrators"], mask)

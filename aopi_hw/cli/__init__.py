@@ -20,6 +20,17 @@ SUBCOMMANDS: dict[str, str] = {
     "advice": "aopi_hw.cli.advice",
     "practice": "aopi_hw.cli.practice",
     "experiment": "aopi_hw.cli.experiment",
+    "show": "aopi_hw.cli.show",
+    "export": "aopi_hw.cli.export",
+}
+
+
+#: Optional dependencies -> the extra that installs them (pip install 'aopi-hw[EXTRA]').
+EXTRAS: dict[str, str] = {
+    "textual": "advise", "rich": "advise",
+    "matplotlib": "experiment", "joblib": "experiment", "tqdm": "experiment",
+    "evdev": "evdev",
+    "rosbags": "export",
 }
 
 
@@ -32,7 +43,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     from aopi_hw.errors import AopiError
     from rmp_can.errors import RMPError
 
-    return framework.run_cli(build_parser(), argv, (AopiError, RMPError))
+    return framework.run_cli(build_parser(), argv, (AopiError, RMPError), extras=EXTRAS)
 
 
 if __name__ == "__main__":  # pragma: no cover

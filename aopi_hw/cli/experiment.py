@@ -13,7 +13,8 @@ protocol and claims, *before* anything runs), results.json (every number), run.j
 report.md and fig5..fig8 PNGs into --out, and each strategy's dataset under --out/seedN/.
 
 Seeds run in parallel with joblib (``--jobs``); any joblib backend works, e.g. a dask or
-ray cluster through ``joblib.parallel_config(backend=...)`` around :func:`execute`.
+ray cluster through ``joblib.parallel_config(backend=...)`` around
+:func:`aopi_hw.cli.experiment.execute`.
 """
 
 from __future__ import annotations
@@ -54,6 +55,8 @@ def _seeds(text: str) -> list[int]:
 
 
 def add_parser(sub: Any) -> None:
+    from aopi_hw.experiment.protocol import ProtocolConfig as C
+
     p = sub.add_parser("experiment", help="reproduce the paper's comparison (baseline, advised, "
                        "hybrid, teleoperation)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -63,15 +66,21 @@ def add_parser(sub: Any) -> None:
                    help=f"seeds 1..N (default {DEFAULT_N_SEEDS}; --quick: 1)")
     p.add_argument("--jobs", type=int, default=1, help="parallel workers (joblib n_jobs; -1: all CPUs)")
     p.add_argument("--out", default="out/experiment", help="output directory (must be empty or new)")
-    p.add_argument("--quick", action="store_true", help="one seed, short budgets (a few minutes)")
-    p.add_argument("--budget", type=int, help="practice executions per strategy (default 60)")
-    p.add_argument("--eval-every", type=int, help="checkpoint every N practice executions (15)")
+    p.add_argument("--quick", action="store_true",
+                   help="one seed, short budgets (" + ", ".join(f"{k} {v}" for k, v in QUICK.items())
+                        + ")")
+    p.add_argument("--budget", type=int, help="practice executions per strategy (default "
+                   f"{C.budget}; --quick: {QUICK['budget']})")
+    p.add_argument("--eval-every", type=int, help="checkpoint (validation and test) every N "
+                   f"practice executions (default {C.eval_every}; --quick: {QUICK['eval_every']})")
     p.add_argument("--patience", type=int, help="stop a strategy after N checkpoints without a "
-                   "new best validation score (default 0: spend the whole budget)")
-    p.add_argument("--hybrid-demos", type=int, help="demonstrations before the hybrid advises (14)")
-    p.add_argument("--test-goals", type=int, help="test-set size (default 25)")
-    p.add_argument("--validation-goals", type=int, help="validation-set size (default 10)")
-    p.add_argument("--demos", type=int, help="baseline demonstrations (default 9)")
+                   f"new best validation score (default {C.patience}: spend the whole budget)")
+    p.add_argument("--hybrid-demos", type=int, help="demonstrations before the hybrid advises (default "
+                   f"{C.hybrid_demos}; --quick: {QUICK['hybrid_demos']})")
+    p.add_argument("--test-goals", type=int, help=f"test-set size (default {C.n_test_goals})")
+    p.add_argument("--validation-goals", type=int, help="validation-set size (default "
+                   f"{C.n_validation_goals}; --quick: {QUICK['n_validation_goals']})")
+    p.add_argument("--demos", type=int, help=f"baseline demonstrations (default {C.n_demos})")
     p.add_argument("--ideal", action="store_true",
                    help="an emulator without wheel slip and yaw drift (exact odometry)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -180,6 +189,10 @@ def execute(seeds: list[int], cfg: Any, out: Path, jobs: int, progress: bool = T
 
 
 def run(args: argparse.Namespace) -> int:
+    # the extra's modules first: a missing one is reported before anything is written
+    import joblib  # noqa: F401
+    import tqdm  # noqa: F401
+
     from aopi_hw.experiment.report import machine, write_outputs
 
     if args.jobs == 0:
