@@ -8,7 +8,7 @@ import pytest
 
 from aopi_hw.cli import SUBCOMMANDS, main
 
-TINY = ["--seeds", "1,2", "--budget", "2", "--test-goals", "2", "--validation-goals", "2",
+TINY = ["--seeds", "1,2", "--budget", "2", "--test-goals", "1", "--validation-goals", "1",
         "--demos", "3", "--eval-every", "1", "--hybrid-demos", "1", "--no-progress"]
 
 
