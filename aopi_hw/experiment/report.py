@@ -348,7 +348,7 @@ def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]], o
         for row, (yk, yl) in enumerate(ys):
             ax = axs[row][col]
             for s in STRATEGIES:
-                for r in per_seed:
+                for r in per_seed if col == 0 else ():  # seeds in the first column only
                     cps = r[s]["checkpoints"]
                     ax.plot([_value(c, xk, "cp") for c in cps], [c["test"][yk] for c in cps], "-",
                             color=COLOURS[s], alpha=0.15, lw=0.7)
@@ -365,8 +365,8 @@ def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]], o
             if row == len(ys) - 1:
                 ax.set_xlabel(xl)
     axs[0][0].legend(fontsize=7)
-    fig.suptitle("Fig. 7: intermediate policies on the test set (thin: seeds; thick: mean over "
-                 "seeds at each checkpoint; band: 95% CI)")
+    fig.suptitle("Fig. 7: intermediate policies on the test set (thick: mean over seeds at each "
+                 "checkpoint; left: thin lines are seeds, band the 95% CI)")
     fig.tight_layout()
     paths.append(_save(fig, out / "fig7_intermediate.png", plt))
 
@@ -456,6 +456,25 @@ def _claims_table(claims_final: list[dict[str, Any]], claims_last: list[dict[str
     return lines
 
 
+def _verdict(final: list[dict[str, Any]], last: list[dict[str, Any]]) -> list[str]:
+    """The claims in plain words: which hold, which do not, on both choices of policy."""
+    lines = []
+    for title, rows in (("final (validation-selected) policies", final),
+                        ("last policies (no selection)", last)):
+        held = [c for c in rows if c["holds"]]
+        not_held = [c for c in rows if not c["holds"]]
+        lines.append(f"- On the {title}: **hold** -- "
+                     + ("; ".join(f"{c['id']} {c['claim']}" for c in held) if held else "none")
+                     + ". **Do not hold** -- "
+                     + ("; ".join(f"{c['id']} {c['claim']}" for c in not_held) if not_held else "none")
+                     + ".")
+    fragile = [c["id"] for c in final if c["holds"] and not c["holds_leaving_out_any_one_seed"]]
+    if fragile:
+        lines.append(f"- Held on the final policies but not with every single seed left out "
+                     f"(rests on one seed): {', '.join(fragile)}.")
+    return lines
+
+
 def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
                  figures: Sequence[Path]) -> Path:
     """``report.md``: paper beside ours, paired differences, the claims, curves, bandwidths,
@@ -482,6 +501,8 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
         f"**In one line:** {len(held_f)} of the paper's {len(s['claims']['final'])} claims hold on "
         "the validation-selected final policies: "
         + (", ".join(c["id"] for c in held_f) if held_f else "none") + " (table below).",
+        "",
+        *_verdict(s["claims"]["final"], s["claims"]["last"]),
         "",
         "## Final policies (validation-selected), with the paper's numbers",
         "",
