@@ -52,22 +52,48 @@ import logging
 import math
 import os
 import sqlite3
+from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Iterable, Literal, Sequence
+from typing import Any, Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw import __version__
-from aopi_hw.dataset_files import (CHECK_BUDGET_S, FileState, close_later, file_key, hold, inspect_file,
-                                   let_go, open_error, quick_check, read_only_uri, wal_path,
-                                   writer_alive, writer_identity)
-from aopi_hw.dataset_schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, legacy_views, now_utc
 from aopi_hw.dataset_edits import RunEdits
-from aopi_hw.dataset_records import AdviceRecord, RunChange, RunInfo, RunPoints, _opt_bool, _opt_error, _vec
+from aopi_hw.dataset_files import (
+    CHECK_BUDGET_S,
+    FileState,
+    close_later,
+    file_key,
+    hold,
+    inspect_file,
+    let_go,
+    open_error,
+    quick_check,
+    read_only_uri,
+    wal_path,
+    writer_alive,
+    writer_identity,
+)
+from aopi_hw.dataset_records import (
+    AdviceRecord,
+    RunChange,
+    RunInfo,
+    RunPoints,
+    _opt_bool,
+    _opt_error,
+    _vec,
+)
+from aopi_hw.dataset_schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, legacy_views, now_utc
 from aopi_hw.ending import RunEnd
-from aopi_hw.errors import (DamagedDatasetError, DatasetError, DuplicateAdviceError,
-                            ReadOnlyDatasetError, SchemaVersionError)
+from aopi_hw.errors import (
+    DamagedDatasetError,
+    DatasetError,
+    DuplicateAdviceError,
+    ReadOnlyDatasetError,
+    SchemaVersionError,
+)
 
 __all__ = [
     "APPLICATION_ID",
@@ -108,7 +134,7 @@ class RunRecorder:
     (and a normal exit as ``complete`` if still recording).
     """
 
-    def __init__(self, dataset: "Dataset", run_id: int) -> None:
+    def __init__(self, dataset: Dataset, run_id: int) -> None:
         self._ds = dataset
         self.run_id = run_id
         self._next_idx = 0
@@ -123,15 +149,16 @@ class RunRecorder:
         self, t_s: float, obs: ArrayLike, action: ArrayLike, pose: ArrayLike,
         commanded: ArrayLike | None, measured: ArrayLike | None, extra: Any, idx: int,
     ) -> tuple[Any, ...]:
-        if not (isinstance(t_s, (int, float, np.floating, np.integer)) and math.isfinite(float(t_s))):
+        if not (isinstance(t_s, (int, float, np.floating, np.integer))
+                and math.isfinite(float(t_s))):
             raise DatasetError(f"t_s must be a finite number of seconds, got {t_s!r}")
         z = _vec(obs, 3, "obs")
         a = _vec(action, 2, "action")
         p = _vec(pose, 3, "pose")
-        c = _vec(commanded, 2, "commanded", True) or [None, None]
-        m = _vec(measured, 2, "measured", True) or [None, None]
+        c: Sequence[float | None] = _vec(commanded, 2, "commanded", True) or [None, None]
+        m: Sequence[float | None] = _vec(measured, 2, "measured", True) or [None, None]
         ex = None if extra is None else json.dumps(extra, allow_nan=False)
-        return (self.run_id, idx, float(t_s), *z, *a, *p, *c, *m, ex)  # type: ignore[misc]
+        return (self.run_id, idx, float(t_s), *z, *a, *p, *c, *m, ex)
 
     def append(
         self, t_s: float, obs: ArrayLike, action: ArrayLike, pose: ArrayLike,
@@ -150,8 +177,10 @@ class RunRecorder:
             raise DatasetError(f"run {self.run_id} is finished; no more points can be appended")
         rows = []
         for k, tick in enumerate(ticks):
-            tick = list(tick) + [None] * (7 - len(tick))
-            rows.append(self._row(*tick[:7], idx=self._next_idx + k))
+            t_s, obs, action, pose, commanded, measured, extra = (
+                list(tick) + [None] * (7 - len(tick)))[:7]
+            rows.append(self._row(t_s, obs, action, pose, commanded, measured, extra,
+                                  idx=self._next_idx + k))
         if not rows:
             return []
         with self._ds._write(durable=False) as con:
@@ -179,7 +208,8 @@ class RunRecorder:
         if final_pose_source not in (None, "ground_truth", "odometry"):
             raise DatasetError(f"final_pose_source must be 'ground_truth' or 'odometry', "
                                f"got {final_pose_source!r}")
-        pose = _vec(final_pose, 3, "final_pose", True) or [None, None, None]
+        pose: Sequence[float | None] = (_vec(final_pose, 3, "final_pose", True)
+                                        or [None, None, None])
         values = (status, _now(), None if end is None else end.reason.value,
                   None if end is None else end.detail, *pose, final_pose_source,
                   _opt_error(position_error_m, "position_error_m"),
@@ -201,7 +231,7 @@ class RunRecorder:
         """End the run as 'discarded' (kept for audit, never in the training set)."""
         self.finish("discarded")
 
-    def __enter__(self) -> "RunRecorder":
+    def __enter__(self) -> RunRecorder:
         return self
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
@@ -242,13 +272,13 @@ class Dataset(RunEdits):
 
     @classmethod
     def open(cls, path: str | os.PathLike[str], create: bool = True, *,
-             mode: OpenMode | None = None) -> "Dataset":
+             mode: OpenMode | None = None) -> Dataset:
         """Open the dataset at ``path``: ``mode`` "r" (read-only), "w" or "c" (see the class);
         without ``mode``, ``create`` True is "c" and False is "w"."""
         return cls(path, create=create, mode=mode)
 
     @classmethod
-    def open_readonly(cls, path: str | os.PathLike[str]) -> "Dataset":
+    def open_readonly(cls, path: str | os.PathLike[str]) -> Dataset:
         """``Dataset.open(path, mode="r")``: never writes, never creates a file."""
         return cls(path, mode="r")
 
@@ -365,7 +395,8 @@ class Dataset(RunEdits):
                         con.execute("COMMIT")
                         break
                     MIGRATIONS[v](con)
-                    con.execute("INSERT INTO migrations VALUES (?, ?, ?)", (v + 1, _now(), __version__))
+                    con.execute("INSERT INTO migrations VALUES (?, ?, ?)",
+                                (v + 1, _now(), __version__))
                     con.execute(f"PRAGMA user_version = {v + 1}")
                     con.execute("COMMIT")
                 except BaseException:
@@ -403,12 +434,14 @@ class Dataset(RunEdits):
 
     def _dead_recordings(self) -> list[int]:
         """Runs still 'recording' whose process is gone (read only)."""
-        rows = self._c.execute("SELECT id, writer_json FROM runs WHERE status = 'recording'").fetchall()
+        rows = self._c.execute(
+            "SELECT id, writer_json FROM runs WHERE status = 'recording'").fetchall()
         return [rid for rid, w in rows if writer_alive(json.loads(w) if w else None) is False]
 
     def _close_dead_recordings(self) -> list[int]:
         """Close as 'interrupted' the runs still 'recording' whose process is gone."""
-        rows = self._c.execute("SELECT id, writer_json FROM runs WHERE status = 'recording'").fetchall()
+        rows = self._c.execute(
+            "SELECT id, writer_json FROM runs WHERE status = 'recording'").fetchall()
         closed = []
         for run_id, writer_json in rows:
             writer = json.loads(writer_json) if writer_json else None
@@ -419,10 +452,12 @@ class Dataset(RunEdits):
                 continue
             if alive:
                 continue
-            who = "" if writer is None else f" (process {writer.get('pid')} on {writer.get('host')})"
+            who = ("" if writer is None
+                   else f" (process {writer.get('pid')} on {writer.get('host')})")
             self._set_status(run_id, "recording", "interrupted", action="interrupted",
                              who=RECOVERY_WHO,
-                             reason=f"left recording by a process that ended without closing it{who}")
+                             reason="left recording by a process that ended without closing "
+                                    f"it{who}")
             closed.append(run_id)
         if closed:
             log.warning("%s: run(s) %s were left recording by a crashed process: closed as "
@@ -438,7 +473,7 @@ class Dataset(RunEdits):
         return self._con
 
     class _Tx:
-        def __init__(self, ds: "Dataset", durable: bool) -> None:
+        def __init__(self, ds: Dataset, durable: bool) -> None:
             self.ds, self.durable = ds, durable
 
         def __enter__(self) -> sqlite3.Connection:
@@ -453,7 +488,8 @@ class Dataset(RunEdits):
             con = self.ds._c
             try:
                 if exc_type is None:
-                    con.execute("UPDATE meta SET value = CAST(value AS INTEGER) + 1 WHERE key = 'revision'")
+                    con.execute("UPDATE meta SET value = CAST(value AS INTEGER) + 1"
+                                " WHERE key = 'revision'")
                     con.execute("COMMIT")
                 else:
                     con.execute("ROLLBACK")
@@ -470,7 +506,7 @@ class Dataset(RunEdits):
             raise ReadOnlyDatasetError(f"{self.path} was opened read-only; nothing was written")
         self._open_for_writing()
 
-    def _write(self, durable: bool) -> "Dataset._Tx":
+    def _write(self, durable: bool) -> Dataset._Tx:
         return Dataset._Tx(self, durable)
 
     def close(self) -> None:
@@ -488,7 +524,7 @@ class Dataset(RunEdits):
         finally:
             self._drop(con)
 
-    def __enter__(self) -> "Dataset":
+    def __enter__(self) -> Dataset:
         return self
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
@@ -540,10 +576,10 @@ class Dataset(RunEdits):
         meta_json = json.dumps(meta or {}, allow_nan=False)
         with self._write(durable=False) as con:
             cur = con.execute(
-                "INSERT INTO runs (kind, teacher, goal_x_m, goal_y_m, goal_theta_rad, start_x_m, start_y_m,"
-                " start_theta_rad, robot_model, software_version, created_utc, status, notes, meta_json,"
-                " writer_json) VALUES (?,?,?,?,?,?,?,?,?,?,?,'recording',?,?,?)",
-                (kind, teacher, *g, *p, model, software_version, _now(), notes, meta_json,  # type: ignore[misc]
+                "INSERT INTO runs (kind, teacher, goal_x_m, goal_y_m, goal_theta_rad, start_x_m,"
+                " start_y_m, start_theta_rad, robot_model, software_version, created_utc, status,"
+                " notes, meta_json, writer_json) VALUES (?,?,?,?,?,?,?,?,?,?,?,'recording',?,?,?)",
+                (kind, teacher, *g, *p, model, software_version, _now(), notes, meta_json,
                  json.dumps(writer_identity())),
             )
             run_id = int(cur.lastrowid or 0)
@@ -574,7 +610,8 @@ class Dataset(RunEdits):
 
     def runs(self, kind: RunKind | None = None, status: RunStatus | None = None) -> list[RunInfo]:
         """All runs (optionally of one kind / status), by id."""
-        sql, args = self._RUN_SELECT + " WHERE 1=1", []
+        sql = self._RUN_SELECT + " WHERE 1=1"
+        args: list[str] = []
         if kind is not None:
             sql += " AND r.kind = ?"
             args.append(kind)
@@ -595,7 +632,8 @@ class Dataset(RunEdits):
         its process lives or not; returns their ids. Opening for writing already closes the
         runs of dead processes; this is for a caller who knows better (tests, tools)."""
         if status not in _END_STATUSES + ("interrupted",):
-            raise DatasetError(f"a run ends as one of {_END_STATUSES + ('interrupted',)}, got {status!r}")
+            raise DatasetError(f"a run ends as one of {_END_STATUSES + ('interrupted',)}, "
+                               f"got {status!r}")
         self._ensure_writable()
         ids = [r[0] for r in self._c.execute("SELECT id FROM runs WHERE status = 'recording'")]
         for run_id in ids:
@@ -606,7 +644,8 @@ class Dataset(RunEdits):
     def points(self, run_id: int) -> RunPoints:
         """The points of a run as arrays (empty arrays for a run without points)."""
         self.run(run_id)
-        rows = self._c.execute("SELECT * FROM points WHERE run_id = ? ORDER BY idx", (run_id,)).fetchall()
+        rows = self._c.execute("SELECT * FROM points WHERE run_id = ? ORDER BY idx",
+                               (run_id,)).fetchall()
         num = np.array([r[1:15] for r in rows], dtype=float).reshape(len(rows), 14)
         return RunPoints(
             idx=num[:, 0].astype(np.int64),
@@ -619,7 +658,7 @@ class Dataset(RunEdits):
             extra=[None if r[15] is None else json.loads(r[15]) for r in rows],
         )
 
-    def run_segment(self, run_id: int) -> "Any":
+    def run_segment(self, run_id: int) -> Any:
         """A whole run as an :class:`aopi_hw.operators.Segment` (for advice-operators)."""
         from aopi_hw.operators import Segment
 
@@ -655,7 +694,8 @@ class Dataset(RunEdits):
             raise DatasetError(f"advisor must be a non-empty string, got {advisor!r}")
         if not (isinstance(start, (int, np.integer)) and isinstance(end, (int, np.integer))
                 and 0 <= start < end <= info.n_points):
-            raise DatasetError(f"segment {start}:{end} is not within run {run_id}'s 0:{info.n_points}")
+            raise DatasetError(f"segment {start}:{end} is not within run {run_id}'s "
+                               f"0:{info.n_points}")
         n = int(end - start)
         z = np.asarray(segment_out.observations, dtype=float)
         a = np.asarray(segment_out.actions, dtype=float)
@@ -678,8 +718,8 @@ class Dataset(RunEdits):
         with self._write(durable=True) as con:
             self._refuse_duplicate(con, key)  # again inside the transaction: no race
             cur = con.execute(
-                "INSERT INTO advice (run_id, op_number, op_name, parameter_json, seg_start, seg_end,"
-                " advisor, created_utc) VALUES (?,?,?,?,?,?,?,?)",
+                "INSERT INTO advice (run_id, op_number, op_name, parameter_json, seg_start,"
+                " seg_end, advisor, created_utc) VALUES (?,?,?,?,?,?,?,?)",
                 (run_id, spec.number, spec.name, param_json, int(start), int(end), advisor, _now()),
             )
             advice_id = int(cur.lastrowid or 0)
@@ -705,9 +745,11 @@ class Dataset(RunEdits):
                 "to give it again)")
 
     def _advice(self, row: tuple[Any, ...]) -> AdviceRecord:
-        return AdviceRecord(row[0], row[1], row[2], row[3], json.loads(row[4]), row[5], row[6], row[7], row[8], row[9])
+        return AdviceRecord(row[0], row[1], row[2], row[3], json.loads(row[4]), row[5], row[6],
+                            row[7], row[8], row[9])
 
-    def advice_list(self, run_id: int | None = None, *, include_retracted: bool = True) -> list[AdviceRecord]:
+    def advice_list(self, run_id: int | None = None, *,
+                    include_retracted: bool = True) -> list[AdviceRecord]:
         """Advice records (of one run, optionally without retracted ones), by id."""
         sql, args = "SELECT * FROM advice WHERE 1=1", []
         if run_id is not None:
@@ -760,7 +802,8 @@ class Dataset(RunEdits):
         -advice id, < 0: each advice record is its own execution group).
         """
         demo = self._c.execute(
-            "SELECT p.z0, p.z1, p.z2, p.v_mps, p.w_radps, p.run_id FROM points p JOIN runs r ON r.id = p.run_id"
+            "SELECT p.z0, p.z1, p.z2, p.v_mps, p.w_radps, p.run_id"
+            " FROM points p JOIN runs r ON r.id = p.run_id"
             f" WHERE {_TRAINING_RUN} ORDER BY p.run_id, p.idx"
         ).fetchall()
         adv = self._c.execute(
@@ -806,9 +849,11 @@ class Dataset(RunEdits):
             for j, col in enumerate(cols):
                 vals = [r[j] for r in rows]
                 if any(isinstance(v, str) for v in vals):
-                    arrays[f"{name}.{col}"] = np.array(["" if v is None else v for v in vals], dtype=np.str_)
+                    arrays[f"{name}.{col}"] = np.array(["" if v is None else v for v in vals],
+                                                       dtype=np.str_)
                 else:
-                    arrays[f"{name}.{col}"] = np.array([np.nan if v is None else v for v in vals], dtype=float)
+                    arrays[f"{name}.{col}"] = np.array([np.nan if v is None else v for v in vals],
+                                                       dtype=float)
         if run_id is None:
             z, a, g = self.training_set()
             arrays.update({"train.Z": z, "train.A": a, "train.groups": g})
@@ -817,7 +862,8 @@ class Dataset(RunEdits):
             np.savez(fh, **arrays)  # type: ignore[arg-type]
         return out
 
-    def export_csv(self, directory: str | os.PathLike[str], *, run_id: int | None = None) -> list[Path]:
+    def export_csv(self, directory: str | os.PathLike[str], *,
+                   run_id: int | None = None) -> list[Path]:
         """Write ``runs.csv``, ``points.csv``, ``advice.csv``, ``advice_points.csv``,
         ``run_changes.csv`` (provenance) and ``training_set.csv`` (z0, z1, z2, v_mps, w_radps,
         group) into ``directory``.
@@ -834,7 +880,8 @@ class Dataset(RunEdits):
         if run_id is None:
             z, a, g = self.training_set()
             rows2 = [(*z[i].tolist(), *a[i].tolist(), int(g[i])) for i in range(len(g))]
-            written.append(self._write_csv(d / "training_set.csv", ["z0", "z1", "z2", "v_mps", "w_radps", "group"], rows2))
+            written.append(self._write_csv(d / "training_set.csv",
+                                           ["z0", "z1", "z2", "v_mps", "w_radps", "group"], rows2))
         return written
 
     @staticmethod
@@ -843,5 +890,6 @@ class Dataset(RunEdits):
             w = csv.writer(fh)
             w.writerow(cols)
             for r in rows:
-                w.writerow(["" if v is None else (repr(v) if isinstance(v, float) else v) for v in r])
+                w.writerow(["" if v is None else (repr(v) if isinstance(v, float) else v)
+                            for v in r])
         return path

@@ -10,9 +10,10 @@ recording) is refused before anything is written.
 from __future__ import annotations
 
 import sqlite3
+from contextlib import AbstractContextManager
 from typing import TYPE_CHECKING, Any
 
-from aopi_hw.dataset_records import RunChange
+from aopi_hw.dataset_records import RunChange, RunInfo
 from aopi_hw.dataset_schema import RUN_STATUSES, now_utc
 from aopi_hw.ending import EndReason
 from aopi_hw.errors import DatasetError
@@ -29,10 +30,11 @@ KEEPABLE = ("aborted", "safety_stop", "interrupted")
 class RunEdits:
     """The run-editing methods of :class:`~aopi_hw.dataset.Dataset`."""
 
-    # provided by Dataset
-    _c: sqlite3.Connection
-    run: Any
-    _write: Any
+    if TYPE_CHECKING:  # provided by Dataset
+        @property
+        def _c(self) -> sqlite3.Connection: ...
+        def run(self, run_id: int) -> RunInfo: ...
+        def _write(self, durable: bool) -> AbstractContextManager[sqlite3.Connection]: ...
 
     def run_changes(self, run_id: int | None = None) -> list[RunChange]:
         """The provenance records (of one run), oldest first."""
@@ -94,7 +96,8 @@ class RunEdits:
         info = self.run(run_id)
         who = self._who(who)
         if info.status != "discarded":
-            raise DatasetError(f"run {run_id} is not discarded (status {info.status}): nothing to undo")
+            raise DatasetError(f"run {run_id} is not discarded (status {info.status}): "
+                               "nothing to undo")
         last = self._last_discard(run_id)
         if last is not None and last.old_value in RUN_STATUSES:
             old = last.old_value
@@ -123,10 +126,12 @@ class RunEdits:
             raise DatasetError(
                 f"run {run_id} is {info.status}: only an {', '.join(KEEPABLE[:-1])} or "
                 f"{KEEPABLE[-1]} run can be kept in D"
-                + (" (undo the discard: aopi discard --undo)" if info.status == "discarded" else ""))
+                + (" (undo the discard: aopi discard --undo)"
+                   if info.status == "discarded" else ""))
+        kept_new = None if kept is None else int(kept)
         changes = [(f, old, new) for f, old, new in (("kind", info.kind, kind),
                                                      ("teacher", info.teacher, teacher),
-                                                     ("kept", int(info.kept), None if kept is None else int(kept)))
+                                                     ("kept", int(info.kept), kept_new))
                    if new is not None and new != old]
         if not changes:
             raise DatasetError(f"nothing to change: run {run_id} is already {info.kind}, "
@@ -134,7 +139,8 @@ class RunEdits:
         with self._write(durable=True) as con:
             ids = []
             for field, old, new in changes:
-                con.execute(f"UPDATE runs SET {field} = ? WHERE id = ?", (new, run_id))  # fixed names
+                # the field names are the fixed ones above, never the caller's text
+                con.execute(f"UPDATE runs SET {field} = ? WHERE id = ?", (new, run_id))
                 action = "relabel" if field != "kept" else ("keep" if new else "unkeep")
                 ids.append(self._change(con, run_id, action, field, old, new, who, reason))
         return [c for c in self.run_changes(run_id) if c.id in ids]

@@ -24,7 +24,12 @@ from pathlib import Path
 from typing import Any, Literal
 
 from aopi_hw.dataset_schema import APPLICATION_ID, SCHEMA_VERSION
-from aopi_hw.errors import DamagedDatasetError, DatasetError, ForeignDatabaseError, SchemaVersionError
+from aopi_hw.errors import (
+    DamagedDatasetError,
+    DatasetError,
+    ForeignDatabaseError,
+    SchemaVersionError,
+)
 
 log = logging.getLogger(__name__)
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Literal, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -123,7 +123,13 @@ class AdviceRecord:
         return self.retracted_utc is not None
 
 
+@overload
+def _vec(x: ArrayLike | None, n: int, name: str,
+         allow_none: Literal[False] = False) -> list[float]: ...
+@overload
+def _vec(x: ArrayLike | None, n: int, name: str, allow_none: bool) -> list[float] | None: ...
 def _vec(x: ArrayLike | None, n: int, name: str, allow_none: bool = False) -> list[float] | None:
+    """``x`` as ``n`` finite floats; None only where ``allow_none`` (else DatasetError)."""
     if x is None:
         if allow_none:
             return None

@@ -145,16 +145,17 @@ def salvage(source: str | Path, destination: str | Path) -> SalvageReport:
             raise DatasetError(f"{src}: not even the schema is readable ({exc}); nothing to "
                                "salvage with aopi (try `sqlite3 FILE .recover`)") from exc
         tables: dict[str, tuple[list[str], list[tuple[Any, ...]], int]] = {}
-        for name, (key, parent) in _TABLES.items():
+        # the table's key column: not `key`, which is the file's (released in `finally`)
+        for name, (key_col, parent) in _TABLES.items():
             cols: list[str] = []
             rows: list[tuple[Any, ...]] = []
             gaps = 0
             try:
                 if parent is None or name in ("run_changes", "advice"):
-                    cols, rows, gaps = _Reader(con, name, key).rows()
+                    cols, rows, gaps = _Reader(con, name, key_col).rows()
                 else:  # per parent: damage in one run's points does not cost the next run's
                     for pid in sorted(r[0] for r in tables[parent[0]][1]):
-                        c, r, g = _Reader(con, name, key, (parent[1], pid)).rows()
+                        c, r, g = _Reader(con, name, key_col, (parent[1], pid)).rows()
                         cols, rows, gaps = c or cols, rows + r, gaps + g
             except sqlite3.DatabaseError as exc:  # e.g. the table's root page itself
                 log.info("%s unreadable: %s", name, exc)

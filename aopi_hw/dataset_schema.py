@@ -20,12 +20,13 @@ connection gets TEMP views of the current shape over the old tables (:func:`lega
 from __future__ import annotations
 
 import sqlite3
-from datetime import datetime, timezone
-from typing import Callable
+from collections.abc import Callable
+from datetime import UTC, datetime
 
 from aopi_hw import __version__
 
-__all__ = ["APPLICATION_ID", "MIGRATIONS", "RUN_STATUSES", "SCHEMA_VERSION", "legacy_views", "now_utc"]
+__all__ = ["APPLICATION_ID", "MIGRATIONS", "RUN_STATUSES", "SCHEMA_VERSION", "legacy_views",
+           "now_utc"]
 
 #: ``PRAGMA application_id`` of our files: ASCII "AOPI".
 APPLICATION_ID = 0x414F5049
@@ -36,7 +37,7 @@ RUN_STATUSES = ("recording", "complete", "discarded", "aborted", "safety_stop", 
 
 def now_utc() -> str:
     """The current UTC time, ISO 8601 with microseconds (how every time is stored)."""
-    return datetime.now(timezone.utc).isoformat(timespec="microseconds")
+    return datetime.now(UTC).isoformat(timespec="microseconds")
 
 
 _SCHEMA_V1 = """
@@ -157,7 +158,8 @@ def _migrate_0_to_1(con: sqlite3.Connection) -> None:
     _script(con, _SCHEMA_V1)
     con.execute("INSERT INTO meta(key, value) VALUES ('revision', '0')")
     con.execute("INSERT INTO meta(key, value) VALUES ('created_utc', ?)", (now_utc(),))
-    con.execute("INSERT INTO meta(key, value) VALUES ('created_by', ?)", (f"aopi_hw {__version__}",))
+    con.execute("INSERT INTO meta(key, value) VALUES ('created_by', ?)",
+                (f"aopi_hw {__version__}",))
 
 
 def _migrate_1_to_2(con: sqlite3.Connection) -> None:

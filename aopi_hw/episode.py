@@ -188,5 +188,6 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                                 else "ground_truth", position_error_m=ep.position_error_m,
                                 heading_error_rad=ep.heading_error_rad, success=ep.success,
                                 end_pose_success=ep.end_pose_success)
-    log.info("episode %s: %s, %s", ep.run_id if ep.run_id is not None else "-", status, result.reason)
+    log.info("episode %s: %s, %s", ep.run_id if ep.run_id is not None else "-", status,
+             result.reason)
     return ep

@@ -7,18 +7,18 @@
   ``rosbags`` library, so it opens in Foxglove and replays with ``ros2 bag play``. Per run
   ``N``, on the run's own time line (t = 0 at the run's ``created_utc``):
 
-  ==========================  ===========================  ===========================================
-  topic                       type                         content
-  ==========================  ===========================  ===========================================
-  ``/run_N/odom``             ``nav_msgs/msg/Odometry``    the odometric pose, frame ``odom`` ->
-                                                           ``base_link``; twist = measured speeds
-  ``/run_N/true_odom``        ``nav_msgs/msg/Odometry``    the emulator's true pose where recorded
-                                                           (frame ``world``); twist zero
-  ``/run_N/cmd_vel``          ``geometry_msgs/msg/Twist``  the command that went on the wire
-  ``/run_N/measured_vel``     ``geometry_msgs/msg/Twist``  linear / yaw rate from the wheel encoders
-  ``/run_N/can``              ``can_msgs/msg/Frame``       the raw frames of the run's ``--can-log``
-                                                           (header ``frame_id`` ``rx`` / ``tx``)
-  ==========================  ===========================  ===========================================
+  ========================  ===========================  ===========================================
+  topic                     type                         content
+  ========================  ===========================  ===========================================
+  ``/run_N/odom``           ``nav_msgs/msg/Odometry``    the odometric pose, frame ``odom`` ->
+                                                         ``base_link``; twist = measured speeds
+  ``/run_N/true_odom``      ``nav_msgs/msg/Odometry``    the emulator's true pose where recorded
+                                                         (frame ``world``); twist zero
+  ``/run_N/cmd_vel``        ``geometry_msgs/msg/Twist``  the command that went on the wire
+  ``/run_N/measured_vel``   ``geometry_msgs/msg/Twist``  linear / yaw rate from the wheel encoders
+  ``/run_N/can``            ``can_msgs/msg/Frame``       the raw frames of the run's ``--can-log``
+                                                         (header ``frame_id`` ``rx`` / ``tx``)
+  ========================  ===========================  ===========================================
 
   ``can_msgs/msg/Frame`` is ros2 ``can_msgs``'s definition (header, id, is_rtr, is_extended,
   is_error, dlc, data[8]), embedded in the bag. A run recorded without ``--can-log`` has no
@@ -117,7 +117,8 @@ def export(ds: Dataset, fmt: str, out: str | os.PathLike[str], run_id: int | Non
         raise ExportError(f"unknown export format {fmt!r}; one of {', '.join(FORMATS)}")
     out_path = Path(out)
     if out_path.exists() or out_path.is_symlink():
-        raise ExportError(f"{out_path} exists; exports never overwrite (remove it or pick another path)")
+        raise ExportError(f"{out_path} exists; exports never overwrite "
+                          "(remove it or pick another path)")
     parent = out_path.parent if str(out_path.parent) else Path(".")
     if not parent.is_dir():
         raise ExportError(f"{parent} is not a directory")
@@ -175,14 +176,16 @@ def _load_rosbags() -> _Rosbags:
         from rosbags.rosbag2 import StoragePlugin, Writer
         from rosbags.typesys import Stores, get_types_from_msg, get_typestore
     except ImportError as exc:
-        raise ExportError(f"the rosbag2 export needs the rosbags library ({exc}): {_EXPORT_HINT}") from exc
+        raise ExportError(f"the rosbag2 export needs the rosbags library ({exc}): "
+                          f"{_EXPORT_HINT}") from exc
     store = get_typestore(Stores.ROS2_HUMBLE)
     store.register(get_types_from_msg(CAN_FRAME_MSG, "can_msgs/msg/Frame"))
     return _Rosbags(Writer, StoragePlugin, store)
 
 
 def _stamp(ts: Any, ns: int) -> Any:
-    return ts.types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000, nanosec=ns % 1_000_000_000)
+    return ts.types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000,
+                                                   nanosec=ns % 1_000_000_000)
 
 
 def _odometry(ts: Any, ns: int, frame: str, child: str, pose: np.ndarray,
@@ -214,7 +217,8 @@ def true_poses(points: RunPoints) -> np.ndarray | None:
     rows = [e.get("true_pose") if isinstance(e, dict) else None for e in points.extra]
     if not any(r is not None for r in rows):
         return None
-    return np.array([r if r is not None else [np.nan] * 3 for r in rows], dtype=float).reshape(-1, 3)
+    return np.array([r if r is not None else [np.nan] * 3 for r in rows],
+                    dtype=float).reshape(-1, 3)
 
 
 def _write_bag(ds: Dataset, run_ids: list[int], path: Path, rb: _Rosbags,
@@ -323,7 +327,8 @@ def _write_can(ts: Any, info: RunInfo, pts: RunPoints, base: int, put: Any,
     if not kept:
         summary.notes.append(f"run {info.id}: its raw CAN log {path} holds no frame within the run")
     elif outside:
-        summary.notes.append(f"run {info.id}: {outside} frames of {path} outside the run were left out")
+        summary.notes.append(f"run {info.id}: {outside} frames of {path} outside the run "
+                             "were left out")
 
 
 def can_frame_message(ts: Any, ns: int, msg: Any) -> Any:

@@ -5,11 +5,11 @@ driver (``poll``, never blocks); build the observation against the goal; ask the
 source for an action; pass it through the :class:`~aopi_hw.safety.SafetyLayer`; send it;
 record the tick (what went on the wire: ``driver.commanded``); then the pure
 :meth:`TerminationRules.verdict` decides whether the run ends. A latched safety stop ends
-the run after its zero command (typed: ``safety_stop`` with the fault). Deadlines are absolute (``t0 + k * period``), so jitter never
-accumulates. On an overrun (work, or a stall, ran past later deadlines) the missed ticks
-are skipped, never burst, and counted; a warning is logged at most once a second; a leaky
-overrun counter (as Orocos' ``ExecutionEngine`` watchdogs do) stops the robot after a
-sustained run of overruns.
+the run after its zero command (typed: ``safety_stop`` with the fault). Deadlines are
+absolute (``t0 + k * period``), so jitter never accumulates. On an overrun (work, or a
+stall, ran past later deadlines) the missed ticks are skipped, never burst, and counted; a
+warning is logged at most once a second; a leaky overrun counter (as Orocos'
+``ExecutionEngine`` watchdogs do) stops the robot after a sustained run of overruns.
 
 Time comes from an injected :class:`rmp_can.clock.Clock`: the monotonic clock on a robot,
 a fake clock in tests, or a lockstep clock that advances the emulator to each deadline

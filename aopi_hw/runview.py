@@ -70,7 +70,8 @@ class RunSummary:
     def end_pose_success(self) -> bool | None:
         if self.position_error_m is None or self.heading_error_rad is None:
             return None
-        return self.position_error_m < SUCCESS_POSITION_M and self.heading_error_rad < SUCCESS_HEADING_RAD
+        return (self.position_error_m < SUCCESS_POSITION_M
+                and self.heading_error_rad < SUCCESS_HEADING_RAD)
 
     @property
     def success(self) -> bool | None:
@@ -82,7 +83,8 @@ class RunSummary:
     def success_text(self) -> str:
         s = self.success
         if s is None:
-            return "unknown (end reason not recorded)" if self.end is None else "unknown (no points)"
+            return ("unknown (end reason not recorded)" if self.end is None
+                    else "unknown (no points)")
         return "yes" if s else "no"
 
     def lines(self) -> list[str]:
@@ -190,10 +192,12 @@ def plot_run(info: RunInfo, points: RunPoints, path: str | os.PathLike[str], *,
     if len(p):
         ax.plot(p[:, 0], p[:, 1], color="tab:blue", lw=1.5, label="odometry")
         if truth is not None:
-            ax.plot(truth[:, 0], truth[:, 1], color="tab:orange", lw=1.2, ls="--", label="true pose")
+            ax.plot(truth[:, 0], truth[:, 1], color="tab:orange", lw=1.2, ls="--",
+                    label="true pose")
         ax.plot([p[0, 0]], [p[0, 1]], marker="o", color="tab:green", ls="none", label="start")
         fin = s.final_pose or tuple(p[-1])
-        ax.plot([fin[0]], [fin[1]], marker="s", color="tab:red", ls="none", label=f"final ({s.pose_source})")
+        ax.plot([fin[0]], [fin[1]], marker="s", color="tab:red", ls="none",
+                label=f"final ({s.pose_source})")
         _heading(ax, fin, arrow_m, "tab:red")
     _goal(ax, info.goal, arrow_m)
     ax.set_aspect("equal", adjustable="datalim")
@@ -215,7 +219,8 @@ def plot_run(info: RunInfo, points: RunPoints, path: str | os.PathLike[str], *,
         axis.grid(True, alpha=0.3)
         axis.legend(loc="best", fontsize="small")
     ax_w.set_xlabel("t (s)")
-    ax_v.set_title(f"speeds over {s.duration_s:.1f} s ({s.n_points} points at 30 Hz)", fontsize="medium")
+    ax_v.set_title(f"speeds over {s.duration_s:.1f} s ({s.n_points} points at 30 Hz)",
+                   fontsize="medium")
     return _save(fig, path)
 
 
@@ -235,10 +240,11 @@ def plot_paths(series: Sequence[PathSeries], path: str | os.PathLike[str], *,
     fig, _ = _figure(7.5, 6.5, dpi)
     ax = fig.add_subplot(1, 1, 1)
     pts = [np.asarray(s.poses, float).reshape(-1, 3) for s in series]
-    allxy = np.vstack([p[:, :2] for p in pts if len(p)] + [np.array([s.goal[:2] for s in series])]) \
-        if series else np.zeros((1, 2))
+    allxy = (np.vstack([p[:, :2] for p in pts if len(p)]
+                       + [np.array([s.goal[:2] for s in series])])
+             if series else np.zeros((1, 2)))
     arrow_m = 0.05 * max(float(np.ptp(allxy[:, 0])), float(np.ptp(allxy[:, 1])), 1.0)
-    for i, (s, p) in enumerate(zip(series, pts)):
+    for i, (s, p) in enumerate(zip(series, pts, strict=True)):
         colour = {True: "tab:green", False: "tab:red", None: "tab:blue"}[s.success]
         if len(p):
             ax.plot(p[:, 0], p[:, 1], color=colour, lw=1.0, alpha=0.8)

@@ -18,7 +18,6 @@ from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
 from aopi_hw.loop import Driver
-
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.limits import MotionLimits
 
@@ -97,7 +96,7 @@ class Session:
             except Exception:  # closing must go on for the rest
                 log.exception("error while closing the session")
 
-    def __enter__(self) -> "Session":
+    def __enter__(self) -> Session:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -183,8 +182,8 @@ def open_robot(bus_args: Any, *, model: str = "rmp200", stale_after_s: float = 0
                can_log: str | None = None, limits: MotionLimits | None = None) -> Session:
     """A real robot over the buses the options name (see :mod:`rmp_can.bus`)."""
     from rmp_can.bus import open_buses
-    from rmp_can.tap import logging_bus
     from rmp_can.driver import RMPDriver
+    from rmp_can.tap import logging_bus
 
     buses = open_buses(bus_args)
     if can_log:  # log what the first (read) bus carries, commands included

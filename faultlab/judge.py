@@ -68,7 +68,8 @@ def judge_commands(result: Result, sent: Sequence[Sent], received: Sequence[Rece
             if true_age > limit:
                 result.violations.append(
                     f"t={rx.t_s:.3f}: non-zero command {tx.counts} computed from data "
-                    f"{true_age * 1e3:.0f} ms old (robot's ground truth; limit {limit * 1e3:.0f} ms)")
+                    f"{true_age * 1e3:.0f} ms old (robot's ground truth; "
+                    f"limit {limit * 1e3:.0f} ms)")
     result.max_true_age_nonzero_s = max_age
 
 
@@ -103,7 +104,8 @@ def stale_latencies(sent: Sequence[Sent], ticks: Sequence[tuple[float, str | Non
     stale (last data + the stale limit) to the first command forced to zero for it."""
     out = []
     was_stale = False
-    for tx, (_t, reason) in zip(sent, ticks):
+    # one command per tick; the closing stops are sent after the last tick (not paired)
+    for tx, (_t, reason) in zip(sent, ticks, strict=False):
         stale = not tx.age_s <= STALE_AFTER_S
         if stale and not was_stale and reason == "stale_state":
             became = tx.t_s - tx.age_s + STALE_AFTER_S if math.isfinite(tx.age_s) else tx.t_s

@@ -326,8 +326,8 @@ def _attempt(spec: PtySpec, workdir: str | None) -> tuple[Result, str | None]:
                 # the unplug) and, once the robot has stopped, run again
                 first.finish_actions(
                     time.monotonic() + 5.0,
-                    lambda: (not cable.down  # type: ignore[union-attr]
-                             and cable.rest_since(onset0) is not None))  # type: ignore[union-attr]
+                    lambda: (not cable.down
+                             and cable.rest_since(onset0) is not None))
                 second = _one_run(res, host_link, ds, clock, [])
                 assert second.ep is not None
                 record_run(res, ds, second.ep)
@@ -337,7 +337,7 @@ def _attempt(spec: PtySpec, workdir: str | None) -> tuple[Result, str | None]:
                 # remaining actions happen (the fault ends, the E-stop is released), until
                 # the robot is at rest by its own report (at most 3 s more)
                 first.finish_actions(time.monotonic() + 3.0,
-                                     lambda: cable.rest_since(onset0) is not None)  # type: ignore[union-attr]
+                                     lambda: cable.rest_since(onset0) is not None)
             time.sleep(0.3)                   # anything still on its way arrives
             watched_until = time.monotonic()
         seen = cable.snapshot()

@@ -160,7 +160,7 @@ def capture_logs() -> tuple[_Capture, Callable[[], None]]:
             lg.setLevel(logging.WARNING)
 
     def remove() -> None:
-        for lg, level in zip(loggers, levels):
+        for lg, level in zip(loggers, levels, strict=True):
             lg.removeHandler(h)
             lg.setLevel(level)
     return h, remove

@@ -110,10 +110,10 @@ class IntegratorOffsets:
     """Software offsets of the four integrators (right wheel, left wheel, yaw, fore/aft),
     in counts; reported values are ``counter_delta32(raw, offset)``.
 
-    The software-reset fallback (docs/protocol.md pitfall 7, after the ROS node): after sending the hardware
-    reset, wait ``settle_s`` (~0.25 s); if every integrator in the mask reads below
-    ``tolerance`` in SI units (m or rad) the hardware reset worked and the offsets for the mask
-    are cleared; otherwise the current raw values are adopted as the offsets.
+    The software-reset fallback (docs/protocol.md pitfall 7, after the ROS node): after
+    sending the hardware reset, wait ``settle_s`` (~0.25 s); if every integrator in the mask
+    reads below ``tolerance`` in SI units (m or rad) the hardware reset worked and the offsets
+    for the mask are cleared; otherwise the current raw values are adopted as the offsets.
     """
 
     __slots__ = ("counts",)

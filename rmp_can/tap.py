@@ -28,7 +28,9 @@ class TapBus(can.BusABC):
         self.listeners = list(listeners)
         self.owns_bus = owns_bus
         self.channel_info = f"tap({getattr(bus, 'channel_info', bus)})"
-        super().__init__(channel=getattr(bus, "channel", None), **kwargs)
+        # BusABC keeps no channel (that is each backend's own attribute): the tap names its
+        # inner bus in channel_info
+        super().__init__(channel=self.channel_info, **kwargs)
 
     def _show(self, msg: can.Message) -> None:
         for listener in self.listeners:

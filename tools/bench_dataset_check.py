@@ -40,7 +40,7 @@ def build(path: Path, n_runs: int) -> None:
     extra = {"late_ms": 0.123, "missed": 0, "safety": None, "stale": False,
              "true_pose": [0.123456, -0.654321, 0.5]}
     with Dataset.open(path, mode="c") as ds:
-        for k in range(n_runs):
+        for _ in range(n_runs):
             rec = ds.begin_run("demonstration", "synthetic", (2.0, -1.0, 0.5), (0, 0, 0), "rmp200")
             rec.append_many([(i / 30, (4.0 - i * 1e-4, 0.1, -0.2), (0.3, 0.01), (i * 1e-4, 0, 0),
                               (0.3, 0.01), (0.29, 0.01), extra) for i in range(POINTS_PER_RUN)])
@@ -102,7 +102,8 @@ def main(argv: list[str] | None = None) -> int:
         bad.write_bytes(bytes(data))
         t0 = time.perf_counter()
         rep = salvage(bad, Path(d) / "saved.db")
-        result["salvage"] = {"s": round(time.perf_counter() - t0, 2), "copied_points": rep.copied["points"],
+        result["salvage"] = {"s": round(time.perf_counter() - t0, 2),
+                             "copied_points": rep.copied["points"],
                              "of_points": largest["points"], "gaps": rep.gaps["points"]}
     emit(result, args.out)
     return 0

@@ -41,7 +41,8 @@ TARGET_TREE_SPEEDUP_AT_300000 = 10.0
 TARGET_CV_S_AT_3000 = 2.0
 
 
-def synthetic_demonstrations(rng: np.random.Generator, n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def synthetic_demonstrations(rng: np.random.Generator,
+                             n_points: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(Z, A, groups) of ceil(n_points / 100) runs, truncated to n_points."""
     n_runs = math.ceil(n_points / POINTS_PER_RUN)
     goals = sample_goals(rng, n_runs, PAPER_GOAL_BOUNDS)
@@ -51,11 +52,13 @@ def synthetic_demonstrations(rng: np.random.Generator, n_points: int) -> tuple[n
     for _ in range(POINTS_PER_RUN):
         # observe() per run, vectorised over runs (each run has its own goal)
         xv, yv = goals[:, 0] - pose[:, 0], goals[:, 1] - pose[:, 1]
-        z = np.column_stack([xv * xv + yv * yv, wrap_angle(np.arctan2(yv, xv) - pose[:, 2]), wrap_angle(goals[:, 2] - pose[:, 2])])
+        z = np.column_stack([xv * xv + yv * yv, wrap_angle(np.arctan2(yv, xv) - pose[:, 2]),
+                             wrap_angle(goals[:, 2] - pose[:, 2])])
         dist = np.sqrt(z[:, 0])
         v = np.clip(0.5 * gains[:, 0] * dist, 0.0, 0.8) * np.cos(z[:, 1]).clip(0.0)
         near = dist < 0.3
-        w = np.clip(np.where(near, 1.0 * z[:, 2], 1.5 * gains[:, 1] * z[:, 1] + 0.2 * z[:, 2]), -1.2, 1.2)
+        w = np.clip(np.where(near, 1.0 * z[:, 2], 1.5 * gains[:, 1] * z[:, 1] + 0.2 * z[:, 2]),
+                    -1.2, 1.2)
         zs.append(z)
         acts.append(np.column_stack([v, w]))
         pose = pose + TICK_S * np.column_stack([v * np.cos(pose[:, 2]), v * np.sin(pose[:, 2]), w])
@@ -99,7 +102,8 @@ def run(quick: bool, seed: int = 0) -> dict[str, Any]:
     }
 
     sizes = (900, 3000, 30000, 300000)
-    n_queries = {900: 400, 3000: 400, 30000: 200, 300000: 60} if not quick else {900: 100, 3000: 100, 30000: 40, 300000: 10}
+    n_queries = ({900: 400, 3000: 400, 30000: 200, 300000: 60} if not quick
+                 else {900: 100, 3000: 100, 30000: 40, 300000: 10})
     repeats = 2 if quick else 5
     predict = []
     for n in sizes:
@@ -123,13 +127,15 @@ def run(quick: bool, seed: int = 0) -> dict[str, Any]:
     by_n = {r["n"]: r for r in predict}
     best_3000 = min(by_n[3000]["brute_us"], by_n[3000]["tree_us"])
     targets = {
-        "predict_us_at_3000": {"value": best_3000, "target": TARGET_US_AT_3000, "ok": best_3000 <= TARGET_US_AT_3000},
+        "predict_us_at_3000": {"value": best_3000, "target": TARGET_US_AT_3000,
+                               "ok": best_3000 <= TARGET_US_AT_3000},
         "tree_speedup_at_300000": {
             "value": by_n[300000]["tree_speedup"],
             "target": TARGET_TREE_SPEEDUP_AT_300000,
             "ok": by_n[300000]["tree_speedup"] >= TARGET_TREE_SPEEDUP_AT_300000,
         },
-        "cv_tune_s_at_3000": {"value": tune_s, "target": TARGET_CV_S_AT_3000, "ok": tune_s <= TARGET_CV_S_AT_3000},
+        "cv_tune_s_at_3000": {"value": tune_s, "target": TARGET_CV_S_AT_3000,
+                              "ok": tune_s <= TARGET_CV_S_AT_3000},
     }
     return {
         "benchmark": "bench_policy",

@@ -17,7 +17,7 @@ _ROOT = str(Path(__file__).resolve().parents[1])
 if _ROOT not in sys.path:
     sys.path.insert(0, _ROOT)
 
-from faultlab.cli import main as _main
+from faultlab.cli import main as _main  # noqa: E402  (importable only after the line above)
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -239,7 +239,8 @@ def dispatch(data: bytes) -> None:
 def _seeds() -> list[bytes]:
     """Valid inputs to mutate: real payloads, packets and lines."""
     from rmp_can.messages import Attitude, Command, Power, WheelSpeeds
-    out = [codec.encode(Attitude(0.01, -0.02, 0.0, 0.1)), codec.encode(WheelSpeeds(0.5, 0.4, 0.1, 77)),
+    out = [codec.encode(Attitude(0.01, -0.02, 0.0, 0.1)),
+           codec.encode(WheelSpeeds(0.5, 0.4, 0.1, 77)),
            codec.encode(Power("balance", "light", 9.3, 76.0)), codec.encode(Command(166, -20))]
     pk = [usbframe.build_rmp_packet(0x401, out[0]), usbframe.build_host_packet(0x413, out[3])]
     return out + pk + [format_log_line(1.5, "can0", 0x402, out[1]).encode()]

@@ -11,8 +11,18 @@ from collections.abc import Sequence
 
 from rmp_can import codec
 from rmp_can.candump import format_log_line
-from rmp_can.messages import (Attitude, BodyDisplacement, CommandEcho, CUStatus, Header, MotorTorque,
-                              Power, UIHeartbeat, WheelDisplacement, WheelSpeeds)
+from rmp_can.messages import (
+    Attitude,
+    BodyDisplacement,
+    CommandEcho,
+    CUStatus,
+    Header,
+    MotorTorque,
+    Power,
+    UIHeartbeat,
+    WheelDisplacement,
+    WheelSpeeds,
+)
 from rmp_can.units import RMP200
 
 

@@ -33,8 +33,8 @@ GOAL = "2.0,-1.5,-0.8"
 def aopi(*argv: str) -> tuple[float, str]:
     """Run one aopi command as a user does (a new process); (wall seconds, its stdout)."""
     t0 = time.perf_counter()
-    proc = subprocess.run([sys.executable, "-m", "aopi_hw.cli", *argv], capture_output=True, check=False,
-                          text=True, cwd=ROOT)
+    proc = subprocess.run([sys.executable, "-m", "aopi_hw.cli", *argv], capture_output=True,
+                          check=False, text=True, cwd=ROOT)
     wall = time.perf_counter() - t0
     if proc.returncode != 0:
         raise SystemExit(f"aopi {' '.join(argv)} exited {proc.returncode}: {proc.stderr[-2000:]}")
@@ -50,7 +50,8 @@ def main(argv: list[str] | None = None) -> int:
     args.out.mkdir(parents=True, exist_ok=True)
     from aopi_hw.cli.experiment import QUICK
 
-    figures: dict[str, Any] = {"machine": {"cpus": os.cpu_count(), "python": platform.python_version(),
+    figures: dict[str, Any] = {"machine": {"cpus": os.cpu_count(),
+                                           "python": platform.python_version(),
                                            "platform": platform.platform()}}
     with tempfile.TemporaryDirectory(prefix="aopi-docs-") as tmp:
         t = Path(tmp)

@@ -388,8 +388,9 @@ def boot(cmd: Sequence[str], results: Path, timeout_s: float, echo) -> Outcome:
     timed_out = False
     pos = 0
     job_log = results / JOB_LOG
-    with open(results.parent / CONSOLE_LOG, "wb") as console, subprocess.Popen(list(cmd), stdin=subprocess.DEVNULL, stdout=console,
-                                   stderr=subprocess.STDOUT) as proc:
+    with (open(results.parent / CONSOLE_LOG, "wb") as console,
+          subprocess.Popen(list(cmd), stdin=subprocess.DEVNULL, stdout=console,
+                           stderr=subprocess.STDOUT) as proc):
         def stream(final: bool = False) -> None:
             nonlocal pos
             try:

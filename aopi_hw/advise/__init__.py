@@ -19,7 +19,13 @@ from aopi_hw.advise.core import (
     parse_param,
     resolve_operator,
 )
-from aopi_hw.advise.practice import ExecutionRequest, PracticeExhausted, PracticeLoop, PracticeStep, practice_goals
+from aopi_hw.advise.practice import (
+    ExecutionRequest,
+    PracticeExhausted,
+    PracticeLoop,
+    PracticeStep,
+    practice_goals,
+)
 
 __all__ = [
     "AdviceError",

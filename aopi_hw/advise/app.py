@@ -6,8 +6,9 @@ paper's Fig. 3, the preview (actions before / after and what the re-derived poli
 there) and the history of advice on this execution; a status line at the bottom.
 
 Keys: ``[`` / ``]`` pick the start / end marker, left/right move it by 1 point, shift+left/
-right by 10, page up/down by 100, home/end to the run's ends, ``s`` types a segment ``start:end``; ``0``-``8`` pick an
-operator (or up/down + enter in its list), ``p`` changes its parameter (cw/ccw, less/more,
+right by 10, page up/down by 100, home/end to the run's ends, ``s`` types a segment
+``start:end``; ``0``-``8`` pick an operator (or up/down + enter in its list), ``p`` changes
+its parameter (cw/ccw, less/more,
 ac/de; a goal ``x,y,theta`` for operator 0); ``c`` commits, ``l`` leaves the execution as is,
 ``u`` undoes the advice highlighted in the history, ``n`` executes the next practice goal
 (only with an executor), ``escape`` stops a running execution, ``z`` zooms the path (the whole
@@ -28,7 +29,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 from rich.console import Group, RenderableType
@@ -138,7 +139,8 @@ class PathView(Widget):
 
     def on_click(self, event: events.Click) -> None:
         off = event.get_content_offset(self)
-        if off is None or self.execution is None or self._transform is None or self.live is not None:
+        if (off is None or self.execution is None or self._transform is None
+                or self.live is not None):
             return
         x, y = self._transform.cell_to_world(off.x, off.y)
         self.post_message(self.Picked(nearest_index(self.execution.points.poses, x, y)))
@@ -163,15 +165,16 @@ class TimelineView(Widget):
         if self.execution is None:
             return Text("")
         h = max(1, self.content_size.height - 2)
-        return timeline(self.execution.points.actions[:, self.component], self.content_size.width, h,
-                        label=self.label, unit=self.unit, selection=self.marks, markers=self.marks,
-                        active=self.active)
+        return timeline(self.execution.points.actions[:, self.component],
+                        self.content_size.width, h, label=self.label, unit=self.unit,
+                        selection=self.marks, markers=self.marks, active=self.active)
 
     def on_click(self, event: events.Click) -> None:
         off = event.get_content_offset(self)
         if off is None or self.execution is None:
             return
-        self.post_message(self.Picked(column_to_index(off.x, len(self.execution), self.content_size.width)))
+        self.post_message(self.Picked(
+            column_to_index(off.x, len(self.execution), self.content_size.width)))
 
 
 class TextPrompt(ModalScreen[str | None]):
@@ -220,8 +223,9 @@ def short_advice(rec: Any) -> str:
     p = rec.parameter
     if isinstance(p, list):
         p = ",".join(f"{float(v):.1f}" for v in p)
-    return f"#{rec.id} op {rec.op_number}{' ' + str(p) if p is not None else ''} {rec.seg_start}:{rec.seg_end}" \
-        + (" undone" if rec.retracted else "")
+    param = " " + str(p) if p is not None else ""
+    return (f"#{rec.id} op {rec.op_number}{param} {rec.seg_start}:{rec.seg_end}"
+            + (" undone" if rec.retracted else ""))
 
 
 class AdviseApp(App[None]):
@@ -389,7 +393,8 @@ class AdviseApp(App[None]):
             w.execution = self.execution
         self.refresh_views()
         self.refresh_history()
-        self.set_status(f"run {info.id} loaded: [ ] pick a marker, arrows move it, 0-8 pick an operator")
+        self.set_status(f"run {info.id} loaded: [ ] pick a marker, arrows move it, "
+                        "0-8 pick an operator")
 
     def selection(self) -> Selection:
         return Selection(self.marks[0], self.marks[1])
@@ -422,7 +427,8 @@ class AdviseApp(App[None]):
         t.append(f"[ start {s}", styles[0]).append(f"  t={ex.time_at(s):.2f} s   ")
         problem = self.selection().problem(len(ex))
         if problem:
-            word = next((w for w in ("out of range", "empty", "reversed") if w in problem), "invalid")
+            word = next((w for w in ("out of range", "empty", "reversed") if w in problem),
+                        "invalid")
             t.append(f"{word} selection", "bold red")
         else:
             t.append(f"{e - s} points", "bold")
@@ -438,7 +444,8 @@ class AdviseApp(App[None]):
             return
         if self.op is None:
             pane.update(Text("pick an operator: keys 0-8, or up/down and enter in the list.\n"
-                             "then p changes its parameter, c commits, l leaves the run as is.", "dim"))
+                             "then p changes its parameter, c commits, l leaves the run as is.",
+                             "dim"))
             return
         head = Text(no_wrap=False)
         head.append(f"{self.op.number} {self.op.description}", "bold")
@@ -475,8 +482,8 @@ class AdviseApp(App[None]):
         pv = self.preview = result.preview
         table = actions_table(pv.source_idx, pv.times_s, pv.before_actions, pv.after_actions,
                               pv.policy_now, pv.policy_after, max_rows=6)
-        foot = Text(f"executed→advised; policy: now→re-derived. {len(pv.selection)} points would join D. "
-                    "c: commit", "dim")
+        foot = Text(f"executed→advised; policy: now→re-derived. {len(pv.selection)} points "
+                    "would join D. c: commit", "dim")
         pane.update(Group(self._preview_head, table, foot))
         if self.op is not None and self._announce_op:
             self._announce_op = False
@@ -507,8 +514,10 @@ class AdviseApp(App[None]):
         in_d = [r for r in recs if not r.retracted]
         # the compact layout hides the history list: its gist goes in the preview's border
         self.query_one("#preview").border_subtitle = Text(
-            f"{len(in_d)} advice in D on this run" + (f" · u undoes #{in_d[-1].id}" if in_d else ""))
-        hist.add_options([Option(Text(short_advice(r), "strike dim" if r.retracted else ""), id=str(r.id))
+            f"{len(in_d)} advice in D on this run"
+            + (f" · u undoes #{in_d[-1].id}" if in_d else ""))
+        hist.add_options([Option(Text(short_advice(r), "strike dim" if r.retracted else ""),
+                                 id=str(r.id))
                           for r in recs])
         if recs:
             hist.highlighted = len(recs) - 1
@@ -642,7 +651,8 @@ class AdviseApp(App[None]):
         self.refresh_history()
         self.refresh_views()
         self.set_status(f"advice #{advice_id} committed: {len(self.selection())} points of op "
-                        f"{self.op.number} [{self._param_text()}] on {self.selection()} joined D", "ok")
+                        f"{self.op.number} [{self._param_text()}] on {self.selection()} joined D",
+                        "ok")
 
     def action_leave(self) -> None:
         if self.execution is None or self.advising is None:
@@ -680,7 +690,8 @@ class AdviseApp(App[None]):
     # ------------------------------------------------------------------ practice
     def action_next(self) -> None:
         if self.executor is None:
-            self.set_status("no practice loop here: start 'aopi practice' to execute new goals", "error")
+            self.set_status("no practice loop here: start 'aopi practice' to execute new goals",
+                            "error")
             return
         if self.executing:
             self.set_status("an execution is already running (escape stops it)", "error")
@@ -737,8 +748,10 @@ class AdviseApp(App[None]):
             self._end_live()
         if event.state == WorkerState.SUCCESS:
             self.executing = False
+            # the execute worker runs _execute, which returns the new run's id
+            run_id = cast(int, event.worker.result)
             try:
-                self.show_run(int(event.worker.result))
+                self.show_run(run_id)
             except AopiError as exc:
                 self.set_status(str(exc), "error")
                 return
@@ -750,7 +763,8 @@ class AdviseApp(App[None]):
             if isinstance(err, AdviceError):  # e.g. the practice set is done
                 self.set_status(str(err), "error")
             else:
-                self.set_status(f"execution failed: {err}" if err else "execution cancelled", "error")
+                self.set_status(f"execution failed: {err}" if err else "execution cancelled",
+                                "error")
 
     def _stop_executor(self) -> None:
         stop = getattr(self.executor, "stop", None)

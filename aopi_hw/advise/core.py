@@ -84,15 +84,17 @@ class Selection:
     end: int
 
     @classmethod
-    def parse(cls, text: str) -> "Selection":
+    def parse(cls, text: str) -> Selection:
         """``"120:150"`` -> Selection(120, 150). Raises :class:`AdviceError` if malformed."""
         if not isinstance(text, str) or text.count(":") != 1:
-            raise AdviceError(f"a segment is written START:END (half-open, e.g. 120:150), got {text!r}")
+            raise AdviceError("a segment is written START:END (half-open, e.g. 120:150), "
+                              f"got {text!r}")
         a, b = (p.strip() for p in text.split(":"))
         try:
             return cls(int(a), int(b))
         except ValueError:
-            raise AdviceError(f"segment START and END must be whole numbers, got {text!r}") from None
+            raise AdviceError(
+                f"segment START and END must be whole numbers, got {text!r}") from None
 
     def __len__(self) -> int:
         return max(0, self.end - self.start)
@@ -112,7 +114,7 @@ class Selection:
             return f"segment {s}:{e} is reversed: the start marker must come before the end marker"
         return None
 
-    def check(self, n_points: int) -> "Selection":
+    def check(self, n_points: int) -> Selection:
         """Self if valid for ``n_points`` points, else :class:`AdviceError`."""
         msg = self.problem(n_points)
         if msg is not None:
@@ -147,16 +149,18 @@ def parse_param(op: OperatorSpec | int | str, text: Any) -> Any:
         try:
             g = check_workspace(parse_goal(text) if isinstance(text, str) else Goal.from_any(text))
         except (InvalidGoalError, ValueError, TypeError) as exc:
-            raise AdviceError(f"operator 0 (reset goal) needs a goal x,y,theta (m, m, rad): {exc}") from exc
+            raise AdviceError(
+                f"operator 0 (reset goal) needs a goal x,y,theta (m, m, rad): {exc}") from exc
         return (g.x_m, g.y_m, g.theta_rad)
     if spec.choices is not None:
         if not isinstance(text, str) or text.strip().lower() not in spec.choices:
-            raise AdviceError(f"operator {spec.number} ({spec.description}) needs a parameter, one of "
-                              f"{'/'.join(spec.choices)}; got {text!r}")
+            raise AdviceError(f"operator {spec.number} ({spec.description}) needs a parameter, "
+                              f"one of {'/'.join(spec.choices)}; got {text!r}")
         return text.strip().lower()
     if text is None or (isinstance(text, str) and not text.strip()):
         return None
-    raise AdviceError(f"operator {spec.number} ({spec.description}) takes no parameter, got {text!r}")
+    raise AdviceError(
+        f"operator {spec.number} ({spec.description}) takes no parameter, got {text!r}")
 
 
 # ----------------------------------------------------------------------------- executions
@@ -234,11 +238,16 @@ class Preview:
             "param": list(self.param) if isinstance(self.param, tuple) else self.param,
             "segment": str(self.selection), "n_points": len(self.selection),
             "t_s": [round(float(self.times_s[0]), 4), round(float(self.times_s[-1]), 4)],
-            "mean_v_mps": {"before": mean(self.before_actions, 0), "after": mean(self.after_actions, 0),
-                           "policy_now": mean(self.policy_now, 0), "policy_after": mean(self.policy_after, 0)},
-            "mean_w_radps": {"before": mean(self.before_actions, 1), "after": mean(self.after_actions, 1),
-                             "policy_now": mean(self.policy_now, 1), "policy_after": mean(self.policy_after, 1)},
-            "observations_changed": bool(not np.array_equal(self.before_observations, self.after_observations)),
+            "mean_v_mps": {"before": mean(self.before_actions, 0),
+                           "after": mean(self.after_actions, 0),
+                           "policy_now": mean(self.policy_now, 0),
+                           "policy_after": mean(self.policy_after, 0)},
+            "mean_w_radps": {"before": mean(self.before_actions, 1),
+                             "after": mean(self.after_actions, 1),
+                             "policy_now": mean(self.policy_now, 1),
+                             "policy_after": mean(self.policy_after, 1)},
+            "observations_changed": bool(not np.array_equal(self.before_observations,
+                                                            self.after_observations)),
         }
 
 
@@ -334,8 +343,8 @@ class Advising:
     decisions: list[Decision] = field(default_factory=list)
     _policy: LWLPolicy | None = field(default=None, init=False, repr=False)
     _policy_version: int | None = field(default=None, init=False, repr=False)
-    _train: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = field(default=None, init=False,
-                                                                               repr=False)
+    _train: tuple[int, tuple[np.ndarray, np.ndarray, np.ndarray]] | None = field(
+        default=None, init=False, repr=False)
 
     # ------------------------------------------------------------------ loading
     def load(self, run_id: int | None = None) -> Execution:
@@ -441,8 +450,9 @@ class Advising:
                                                 selection.end, out, self.advisor)
         except DatasetError as exc:
             raise AdviceError(str(exc)) from exc
-        self.decisions.append(Decision("advice", execution.run_id, advice_id,
-                                       f"{spec.number} {spec.name} {_param_text(value)} on {selection}"))
+        self.decisions.append(Decision(
+            "advice", execution.run_id, advice_id,
+            f"{spec.number} {spec.name} {_param_text(value)} on {selection}"))
         log.info("advice %d: op %d %s on run %d %s", advice_id, spec.number, value,
                  execution.run_id, selection)
         return advice_id

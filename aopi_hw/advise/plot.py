@@ -149,7 +149,8 @@ class BrailleCanvas:
             chars = []
             for c in range(self.width):
                 g = self._glyphs.get((r, c))
-                chars.append(g[0] if g else (chr(0x2800 + int(self._bits[r, c])) if self._bits[r, c] else " "))
+                bits = int(self._bits[r, c])
+                chars.append(g[0] if g else (chr(0x2800 + bits) if bits else " "))
             out.append("".join(chars))
         return out
 
@@ -164,8 +165,8 @@ class BrailleCanvas:
                 g = self._glyphs.get((r, c))
                 style = g[1] if g else (self._style[r][c] or "")
                 e = c + 1
-                while e < self.width and not self._glyphs.get((r, e)) and (self._style[r][e] or "") == style \
-                        and not g:
+                while (e < self.width and not self._glyphs.get((r, e))
+                       and (self._style[r][e] or "") == style and not g):
                     e += 1
                 text.append(line[c:e], style=style)
                 c = e
@@ -181,8 +182,16 @@ class PathTransform:
     ox: float
     oy: float
 
-    def to_dots(self, x: np.ndarray | float, y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
-        return self.ox + self.scale * np.asarray(x, float), self.oy - self.scale * np.asarray(y, float)
+    def to_dots(self, x: np.ndarray | float,
+                y: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
+        """World points (m) to dot coordinates, elementwise."""
+        return (self.ox + self.scale * np.asarray(x, float),
+                self.oy - self.scale * np.asarray(y, float))
+
+    def to_dot(self, x: float, y: float) -> tuple[float, float]:
+        """One world point (m) to dot coordinates (:meth:`to_dots` for a single point)."""
+        xd, yd = self.to_dots(x, y)
+        return float(xd), float(yd)
 
     def cell_to_world(self, col: int, row: int) -> tuple[float, float]:
         """The world point (m) at the centre of a character cell."""
@@ -190,8 +199,10 @@ class PathTransform:
         return (xd - self.ox) / self.scale, (self.oy - yd) / self.scale
 
 
-def path_transform(points_xy: np.ndarray, width: int, height: int, pad: float = 0.08) -> PathTransform:
-    """An equal-scale transform fitting ``points_xy`` (k, 2) m into a width x height cell canvas."""
+def path_transform(points_xy: np.ndarray, width: int, height: int,
+                   pad: float = 0.08) -> PathTransform:
+    """An equal-scale transform fitting ``points_xy`` (k, 2) m into a width x height cell
+    canvas."""
     p = np.asarray(points_xy, dtype=float).reshape(-1, 2)
     lo, hi = p.min(axis=0), p.max(axis=0)
     span = np.maximum(hi - lo, 0.2)
@@ -217,7 +228,7 @@ SUCCESS_RADIUS_M = 1.0
 _P_GOAL, _P_ENDS, _P_ARROW, _P_MARK = 5, 4, 3, 2
 
 
-def zoom_points(poses: np.ndarray, goal: Sequence[float], mode: str = "run",
+def zoom_points(poses: np.ndarray, goal: Sequence[float] | np.ndarray, mode: str = "run",
                 selection: tuple[int, int] | None = None) -> np.ndarray:
     """The world points (k, 2) m the path view fits for a zoom ``mode`` (:data:`ZOOMS`).
 
@@ -243,7 +254,8 @@ def zoom_points(poses: np.ndarray, goal: Sequence[float], mode: str = "run",
 
 def path_view(poses: np.ndarray, speeds_mps: np.ndarray, goal: Sequence[float], width: int,
               height: int, selection: tuple[int, int] | None = None,
-              markers: tuple[int, int] | None = None, zoom: str = "run") -> tuple[Text, PathTransform]:
+              markers: tuple[int, int] | None = None,
+              zoom: str = "run") -> tuple[Text, PathTransform]:
     """The executed path on a braille canvas, and the transform used (for mouse picking).
 
     ``poses`` (n, 3) m, m, rad; ``speeds_mps`` (n,) colours the path (:data:`SPEED_STYLES`);
@@ -263,7 +275,7 @@ def path_view(poses: np.ndarray, speeds_mps: np.ndarray, goal: Sequence[float], 
     tf = path_transform(fit, canvas.width, canvas.height)
     arrow_m = 0.12 * max(float(np.ptp(fit[:, 0])), float(np.ptp(fit[:, 1])), 0.5)
     # the success circle, dim, under everything else
-    gx, gy = tf.to_dots(g[0], g[1])
+    gx, gy = tf.to_dot(g[0], g[1])
     r_dots = SUCCESS_RADIUS_M * tf.scale
     for k in range(max(24, int(2 * math.pi * r_dots / 3))):
         a = 2 * math.pi * k / max(24, int(2 * math.pi * r_dots / 3))
@@ -284,22 +296,22 @@ def path_view(poses: np.ndarray, speeds_mps: np.ndarray, goal: Sequence[float], 
                 canvas.line(xd[k] + 1, yd[k], x1 + 1, y1, style, prio)
                 canvas.line(xd[k], yd[k] + 1, x1, y1 + 1, style, prio)
     # goal with heading
-    hx, hy = tf.to_dots(g[0] + arrow_m * math.cos(g[2]), g[1] + arrow_m * math.sin(g[2]))
+    hx, hy = tf.to_dot(g[0] + arrow_m * math.cos(g[2]), g[1] + arrow_m * math.sin(g[2]))
     canvas.line(gx, gy, hx, hy, GOAL_STYLE, 3)
     canvas.glyph(gx, gy, "G", GOAL_STYLE, priority=_P_GOAL, clamp=False)
     if n:
-        fx, fy = tf.to_dots(p[-1, 0], p[-1, 1])
-        sx, sy = tf.to_dots(p[0, 0], p[0, 1])
+        fx, fy = tf.to_dot(p[-1, 0], p[-1, 1])
+        sx, sy = tf.to_dot(p[0, 0], p[0, 1])
         canvas.glyph(sx, sy, "S", START_STYLE, priority=_P_ENDS, clamp=False, displace=True)
         canvas.glyph(fx, fy, "F", FINAL_STYLE, priority=_P_ENDS, clamp=False, displace=True)
-        tx, ty = tf.to_dots(p[-1, 0] + 0.6 * arrow_m * math.cos(p[-1, 2]),
-                            p[-1, 1] + 0.6 * arrow_m * math.sin(p[-1, 2]))
+        tx, ty = tf.to_dot(p[-1, 0] + 0.6 * arrow_m * math.cos(p[-1, 2]),
+                           p[-1, 1] + 0.6 * arrow_m * math.sin(p[-1, 2]))
         canvas.line(fx, fy, tx, ty, FINAL_STYLE, 3)
         canvas.glyph(tx, ty, arrow_for(p[-1, 2]), FINAL_STYLE, priority=_P_ARROW, clamp=False)
         if markers is not None:
             for idx, ch in ((markers[0], "["), (min(markers[1], n) - 1, "]")):
                 if 0 <= idx < n:
-                    mx, my = tf.to_dots(p[idx, 0], p[idx, 1])
+                    mx, my = tf.to_dot(p[idx, 0], p[idx, 1])
                     canvas.glyph(mx, my, ch, MARKER_STYLE, priority=_P_MARK, clamp=False,
                                  displace=True)
     canvas.glyph(hx, hy, arrow_for(g[2]), GOAL_STYLE, priority=_P_ARROW, clamp=False)
@@ -404,8 +416,8 @@ def _pair(a: float, b: float) -> Text:
     return t
 
 
-def actions_table(source_idx: np.ndarray, times_s: np.ndarray, before: np.ndarray, after: np.ndarray,
-                  policy_now: np.ndarray | None, policy_after: np.ndarray | None,
+def actions_table(source_idx: np.ndarray, times_s: np.ndarray, before: np.ndarray,
+                  after: np.ndarray, policy_now: np.ndarray | None, policy_after: np.ndarray | None,
                   max_rows: int = 10) -> Table:
     """Per point ``idx``: v and w executed→advised, and the policy there now→re-derived.
 
@@ -419,17 +431,17 @@ def actions_table(source_idx: np.ndarray, times_s: np.ndarray, before: np.ndarra
     n = len(source_idx)
     half = max(1, max_rows // 2)
     rows = list(range(n)) if n <= max_rows else list(range(half)) + [-1] + list(range(n - half, n))
+
+    def pol(k: int, c: int) -> Text | str:
+        if policy_now is None or policy_after is None:
+            return "-"
+        return _pair(float(policy_now[k, c]), float(policy_after[k, c]))
+
     for k in rows:
         if k < 0:
             table.add_row("…", "", "", "", "")
             continue
-
-        def pol(c: int) -> Text | str:
-            if policy_now is None or policy_after is None:
-                return "-"
-            return _pair(float(policy_now[k, c]), float(policy_after[k, c]))
-
         table.add_row(str(int(source_idx[k])),
-                      _pair(float(before[k, 0]), float(after[k, 0])), pol(0),
-                      _pair(float(before[k, 1]), float(after[k, 1])), pol(1))
+                      _pair(float(before[k, 0]), float(after[k, 0])), pol(k, 0),
+                      _pair(float(before[k, 1]), float(after[k, 1])), pol(k, 1))
     return table

@@ -28,7 +28,8 @@ from aopi_hw.advise.core import AdviceError
 from aopi_hw.dataset import Dataset
 from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals
 
-__all__ = ["ExecutionRequest", "PracticeExhausted", "PracticeLoop", "PracticeStep", "practice_goals"]
+__all__ = ["ExecutionRequest", "PracticeExhausted", "PracticeLoop", "PracticeStep",
+           "practice_goals"]
 
 log = logging.getLogger(__name__)
 
@@ -103,7 +104,8 @@ class PracticeLoop:
             raise AdviceError("the practice set holds no goals")
         n = g.shape[0] if runs is None else int(runs)
         if not 1 <= n <= g.shape[0]:
-            raise AdviceError(f"runs must be within 1..{g.shape[0]} (the practice set's size), got {runs}")
+            raise AdviceError(f"runs must be within 1..{g.shape[0]} (the practice set's size), "
+                              f"got {runs}")
         self.dataset_path = Path(dataset_path)
         self.goals = g
         self.order = [int(i) for i in np.random.default_rng(seed).permutation(g.shape[0])[:n]]
@@ -136,7 +138,8 @@ class PracticeLoop:
         """Re-derive the policy, execute it to the next goal; the cycle's :class:`PracticeStep`."""
         goal = self.next_goal()
         if goal is None:
-            raise PracticeExhausted(f"the practice set is done: all {self.runs} goals were executed")
+            raise PracticeExhausted(
+                f"the practice set is done: all {self.runs} goals were executed")
         index = len(self.steps)
         with Dataset.open(self.dataset_path, create=False) as ds:
             derived = self._derive(ds)

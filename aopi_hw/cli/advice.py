@@ -29,7 +29,8 @@ def add_parser(sub: Any) -> None:
     ls.add_argument("--json", action="store_true", help="print JSON")
     ls.set_defaults(func=run_list)
     undo = cmds.add_parser("undo", help="retract one advice record")
-    undo.add_argument("advice_id", type=int_range(1), metavar="ID", help="advice id (see 'aopi advice list')")
+    undo.add_argument("advice_id", type=int_range(1), metavar="ID",
+                      help="advice id (see 'aopi advice list')")
     _dataset_argument(undo)
     undo.add_argument("--json", action="store_true", help="print JSON")
     undo.set_defaults(func=run_undo)
@@ -78,5 +79,6 @@ def run_undo(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(record_dict(rec))
     else:
-        print(f"advice {rec.id} undone: its {rec.seg_end - rec.seg_start} points left the training set")
+        print(f"advice {rec.id} undone: its {rec.seg_end - rec.seg_start} points left the "
+              "training set")
     return 0

@@ -37,11 +37,14 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("advise", help="advise an execution (terminal app or scripted)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file")
-    p.add_argument("--run", type=int_range(1), default=None, help="run id (default: latest complete execution)")
+    p.add_argument("--run", type=int_range(1), default=None,
+                   help="run id (default: latest complete execution)")
     p.add_argument("--op", default=None, help="scripted: operator number 0-8 or name")
-    p.add_argument("--param", default=None, help="scripted: cw|ccw, less|more, ac|de, or X,Y,THETA for op 0")
+    p.add_argument("--param", default=None,
+                   help="scripted: cw|ccw, less|more, ac|de, or X,Y,THETA for op 0")
     p.add_argument("--segment", default=None, help="scripted: START:END, half-open point indices")
-    p.add_argument("--advisor", default=None, help="who advises (default $AOPI_ADVISOR or login name)")
+    p.add_argument("--advisor", default=None,
+                   help="who advises (default $AOPI_ADVISOR or login name)")
     p.add_argument("--dry-run", action="store_true", help="scripted: preview only, commit nothing")
     p.add_argument("--json", action="store_true", help="scripted: print JSON")
     p.set_defaults(func=run)
@@ -81,9 +84,11 @@ def warn_if_demonstration(info: Any) -> None:
 def scripted_result(preview: Any, advice_id: int | None) -> dict[str, Any]:
     """The JSON of one scripted advice: its id, the summary and every synthesised point."""
     out = {"advice_id": advice_id, "committed": advice_id is not None, **preview.summary()}
+    seg = preview.segment_out
     out["points"] = [
-        {"source_idx": int(i), "observation": [float(x) for x in z], "action": [float(x) for x in a]}
-        for i, z, a in zip(preview.source_idx, preview.segment_out.observations, preview.segment_out.actions)
+        {"source_idx": int(i), "observation": [float(x) for x in z],
+         "action": [float(x) for x in a]}
+        for i, z, a in zip(preview.source_idx, seg.observations, seg.actions, strict=True)
     ]
     return out
 
@@ -106,10 +111,12 @@ def run_scripted(args: argparse.Namespace) -> int:
         return 0
     head = "dry run, nothing committed" if advice_id is None else f"advice {advice_id}"
     print(f"{head}: run {out['run_id']} op {out['op']} {out['op_name']} param {out['param']} "
-          f"segment {out['segment']} ({out['n_points']} points, t {out['t_s'][0]:.2f}..{out['t_s'][1]:.2f} s)")
+          f"segment {out['segment']} ({out['n_points']} points, "
+          f"t {out['t_s'][0]:.2f}..{out['t_s'][1]:.2f} s)")
     mv, mw = out["mean_v_mps"], out["mean_w_radps"]
+    recomputed = ", observations recomputed" if out["observations_changed"] else ""
     print(f"mean v {mv['before']:+.3f} -> {mv['after']:+.3f} m/s, mean w {mw['before']:+.3f} -> "
-          f"{mw['after']:+.3f} rad/s{', observations recomputed' if out['observations_changed'] else ''}")
+          f"{mw['after']:+.3f} rad/s{recomputed}")
     if mv["policy_after"] is not None:
         print(f"policy there: v {mv['policy_now']:+.3f} -> {mv['policy_after']:+.3f} m/s, "
               f"w {mw['policy_now']:+.3f} -> {mw['policy_after']:+.3f} rad/s")

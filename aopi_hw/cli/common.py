@@ -198,7 +198,8 @@ def arm_mode(args: argparse.Namespace) -> str:
             raise AopiError("nothing moves on a robot until the operator arms it, and stdin is "
                             "not a terminal to press Enter in: run this in a terminal, or pass "
                             "--arm now to arm it from the command line")
-    if mode == "deadman" and not (getattr(args, "joystick", None) or getattr(args, "keyboard", False)):
+    if mode == "deadman" and not (getattr(args, "joystick", None)
+                                  or getattr(args, "keyboard", False)):
         raise AopiError("--arm deadman needs the pad: add --joystick [PATH|NAME] (or --keyboard)")
     return mode
 

@@ -17,19 +17,22 @@ import argparse
 from typing import Any
 
 from aopi_hw.cli.common import add_robot_arguments, seed_type, session_factory
-from rmp_can.cli.framework import int_range
 from aopi_hw.errors import AopiError
+from rmp_can.cli.framework import int_range
 
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser("practice", help="practice loop: execute, advise, re-derive, repeat",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file with demonstrations")
-    p.add_argument("--runs", type=int_range(1, 10_000), required=True, help="practice cycles (executions)")
+    p.add_argument("--runs", type=int_range(1, 10_000), required=True,
+                   help="practice cycles (executions)")
     p.add_argument("--practice-set", type=int_range(1, 100_000), default=None,
                    help="goals in the practice set (>= --runs; default --runs)")
-    p.add_argument("--seed", type=seed_type, default=0, help="seed for the practice set, its order and the emulator")
-    p.add_argument("--advisor", default=None, help="who advises (default $AOPI_ADVISOR or login name)")
+    p.add_argument("--seed", type=seed_type, default=0,
+                   help="seed for the practice set, its order and the emulator")
+    p.add_argument("--advisor", default=None,
+                   help="who advises (default $AOPI_ADVISOR or login name)")
     add_robot_arguments(p)
     p.set_defaults(func=run)
 
@@ -76,7 +79,8 @@ def build_loop(args: argparse.Namespace, execute: Any = None) -> Any:
     if size < args.runs:
         raise AopiError(f"--practice-set ({size}) must hold at least --runs ({args.runs}) goals")
     goals = practice_goals(args.seed, size)
-    return PracticeLoop(args.dataset, goals, execute or make_executor(args), runs=args.runs, seed=args.seed)
+    return PracticeLoop(args.dataset, goals, execute or make_executor(args), runs=args.runs,
+                        seed=args.seed)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -86,7 +90,8 @@ def run(args: argparse.Namespace) -> int:
 
     with Dataset.open(args.dataset, mode="r") as ds:
         if len(ds.training_set()[0]) == 0:
-            raise AopiError(f"{args.dataset} holds no demonstrations yet: record some first (aopi teach)")
+            raise AopiError(f"{args.dataset} holds no demonstrations yet: record some first "
+                            "(aopi teach)")
     loop = build_loop(args)
     AdviseApp(args.dataset, None, loop, advisor=args.advisor or default_advisor(),
               execute_on_start=True).run()

@@ -19,11 +19,21 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+from functools import partial
 from typing import Any
 
 from aopi_hw.cli.common import (
-    RUN_KEYS_HELP, OperatorQuit, add_policy_arguments, add_robot_arguments, apply_rt_options,
-    arm_session, emit_json, goal_type, seed_type, session_factory, stop_on_signals,
+    RUN_KEYS_HELP,
+    OperatorQuit,
+    add_policy_arguments,
+    add_robot_arguments,
+    apply_rt_options,
+    arm_session,
+    emit_json,
+    goal_type,
+    seed_type,
+    session_factory,
+    stop_on_signals,
 )
 from aopi_hw.ending import EndReason
 from aopi_hw.errors import AopiError
@@ -68,9 +78,8 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.episode import run_episode
     from aopi_hw.evaluation import EXECUTION_RULES, derive_policy
     from aopi_hw.sources import PolicySource
-    from aopi_hw.teleop.status_line import StatusLine
-
     from aopi_hw.teleop.cli_support import teleop_requested
+    from aopi_hw.teleop.status_line import StatusLine
     if getattr(args, "arm", None) != "deadman" and (
             teleop_requested(args) or args.pad_config or args.pad_preset):
         raise AopiError("--joystick, --keyboard, --pad-config and --pad-preset arm the run by "
@@ -103,9 +112,16 @@ def run(args: argparse.Namespace) -> int:
                     status = StatusLine(sys.stderr, keys=RUN_KEYS_HELP if session.keys else
                                         None, banner="ARMED" if not session.simulated else None
                                         ) if live else None
+                    # the callbacks bind this run's holder (a default argument, a bound
+                    # method), not the loop variable: kept past the iteration, they never
+                    # read the next run's recorder
                     recorder: list[Any] = [None]
+
+                    def points(rec: list[Any] = recorder) -> int | None:
+                        return rec[0].n_points if rec[0] else None
+
                     if status is not None:
-                        status.points = lambda: recorder[0].n_points if recorder[0] else None
+                        status.points = points
                     try:
                         ep = run_episode(
                             session, source, args.goal, dataset=None if args.no_store else ds,
@@ -114,7 +130,7 @@ def run(args: argparse.Namespace) -> int:
                                   "policy": derived.describe(),
                                   "limits": session.limits.to_dict()},
                             on_loop=lambda loop: current.__setitem__(0, loop),
-                            on_recorder=lambda r: recorder.__setitem__(0, r))
+                            on_recorder=partial(recorder.__setitem__, 0))
                     finally:
                         current[0] = None
                         if status is not None:

@@ -34,7 +34,8 @@ def add_parser(sub: Any) -> None:
     dataset_argument(p)
     p.add_argument("--kind", choices=("demonstration", "execution"), help="only runs of this kind")
     p.add_argument("--status", choices=("recording", "complete", "discarded", "aborted",
-                                        "safety_stop", "interrupted"), help="only runs with this status")
+                                        "safety_stop", "interrupted"),
+                   help="only runs with this status")
     p.add_argument("--json", action="store_true", help="print JSON (stable field names)")
     p.set_defaults(func=run)
 

@@ -19,7 +19,8 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("salvage", help="copy the readable part of a damaged dataset",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("source", metavar="DATASET", help="the damaged dataset (only read)")
-    p.add_argument("--out", required=True, metavar="NEW.db", help="the new dataset (must not exist)")
+    p.add_argument("--out", required=True, metavar="NEW.db",
+                   help="the new dataset (must not exist)")
     p.add_argument("--json", action="store_true", help="print the report as JSON")
     p.set_defaults(func=run)
 

@@ -13,16 +13,25 @@ from __future__ import annotations
 
 import argparse
 import sys
+from functools import partial
 from typing import Any
 
 import numpy as np
 
+from aopi_hw.cli.common import (
+    add_robot_arguments,
+    apply_rt_options,
+    emit_json,
+    goal_type,
+    seed_type,
+    session_factory,
+    stop_on_signals,
+)
 from aopi_hw.ending import EndReason
-from aopi_hw.cli.common import add_robot_arguments, apply_rt_options, emit_json, goal_type, seed_type, session_factory, stop_on_signals
-from rmp_can.cli.framework import int_range
 from aopi_hw.errors import AopiError
 from aopi_hw.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
 from aopi_hw.loop import TerminationRules
+from rmp_can.cli.framework import int_range
 
 #: A person ends a demonstration from the pad (save / discard / abort), or after 10 min.
 TELEOP_RULES = TerminationRules(timeout_s=600.0, start_grace_s=float("inf"))
@@ -36,8 +45,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--synthetic", action="store_true",
                    help="the synthetic teacher (a smooth pose controller with human-like lag)")
     p.add_argument("--goal", type=goal_type, help="goal X,Y,THETA (m, m, rad)")
-    p.add_argument("--demos", type=int_range(1, 10_000), help="record N demonstrations to goals drawn uniformly "
-                   "within the paper's bounds ([-0.33,4.5] m, [-4,0.17] m, [-3.1,1.1] rad)")
+    p.add_argument("--demos", type=int_range(1, 10_000),
+                   help="record N demonstrations to goals drawn uniformly within the paper's "
+                   "bounds ([-0.33,4.5] m, [-4,0.17] m, [-3.1,1.1] rad)")
     p.add_argument("--seed", type=seed_type, default=0, help="seed for goals, teacher and emulator")
     p.add_argument("--json", action="store_true", help="print results as JSON")
     add_robot_arguments(p)
@@ -113,19 +123,24 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, first: A
                 source = make_source(args, session, i, pad)
                 teacher = "synthetic" if args.synthetic else "human"
                 status = None
+                # the callbacks bind this demonstration's holder (a default argument, a
+                # bound method), not the loop variable
                 recorder: list[Any] = [None]
+
+                def points(rec: list[Any] = recorder) -> int:
+                    return rec[0].n_points if rec[0] is not None else 0
+
                 if person:
                     from aopi_hw.teleop.status_line import StatusLine
-                    status = StatusLine(sys.stderr, points=lambda: (
-                        recorder[0].n_points if recorder[0] is not None else 0),
-                        keys="deadman=drive start=rec")
+                    status = StatusLine(sys.stderr, points=points,
+                                        keys="deadman=drive start=rec")
                 try:
                     ep = run_episode(
                         session, source, tuple(goal), dataset=ds, teacher=teacher,
                         rules=TELEOP_RULES if person else TEACH_RULES,
                         meta={"seed": args.seed, "index": i}, on_status=status,
                         on_loop=lambda loop: current.__setitem__(0, loop),
-                        on_recorder=lambda r: recorder.__setitem__(0, r),
+                        on_recorder=partial(recorder.__setitem__, 0),
                         record_if=(lambda rec: bool((rec.extra or {}).get("recording")))
                         if person else None)
                 finally:
@@ -155,7 +170,8 @@ def exit_code(results: list[Any]) -> int:
     the input device was lost; else 0."""
     if any(e.end.reason is EndReason.STOP_REQUESTED for e in results):
         return 130
-    lost = [e for e in results if e.end.reason in (EndReason.TRANSPORT_ERROR, EndReason.SOURCE_ERROR)
+    lost = [e for e in results
+            if e.end.reason in (EndReason.TRANSPORT_ERROR, EndReason.SOURCE_ERROR)
             or (e.end.reason is EndReason.SOURCE_DONE and e.end.detail == "device_lost")]
     if lost:
         e = lost[-1]

@@ -12,10 +12,23 @@
 See ``docs/teleop.md``.
 """
 
-from aopi_hw.teleop.devices import (BackendUnavailable, DeviceError, DeviceLost, InputDevice,
-                                    InputEvent, NoDeviceError, TeleopError)
-from aopi_hw.teleop.mapping import (PRESETS, MappingError, PadMapping, load_mapping,
-                                    load_preset, scaled_deadzone)
+from aopi_hw.teleop.devices import (
+    BackendUnavailable,
+    DeviceError,
+    DeviceLost,
+    InputDevice,
+    InputEvent,
+    NoDeviceError,
+    TeleopError,
+)
+from aopi_hw.teleop.mapping import (
+    PRESETS,
+    MappingError,
+    PadMapping,
+    load_mapping,
+    load_preset,
+    scaled_deadzone,
+)
 from aopi_hw.teleop.source import DEFAULT_INPUT_TIMEOUT_S, TeleopSource
 
 __all__ = [

@@ -10,12 +10,12 @@ import argparse
 import logging
 from typing import Any
 
-from rmp_can.cli.framework import positive_seconds
 from aopi_hw.teleop.devices import DeviceError, InputDevice, TeleopError
 from aopi_hw.teleop.discovery import DEFAULT_JS_GLOB, open_device
 from aopi_hw.teleop.keyboard import KeyboardDevice
 from aopi_hw.teleop.mapping import PRESETS, PadMapping, load_mapping, load_preset
 from aopi_hw.teleop.source import DEFAULT_INPUT_TIMEOUT_S, TeleopSource
+from rmp_can.cli.framework import positive_seconds
 
 log = logging.getLogger(__name__)
 

@@ -34,8 +34,13 @@ from collections.abc import Iterable
 from types import ModuleType
 from typing import Any
 
-from aopi_hw.teleop.devices import (BackendUnavailable, DeviceError, DeviceLost, InputEvent,
-                                   NoDeviceError)
+from aopi_hw.teleop.devices import (
+    BackendUnavailable,
+    DeviceError,
+    DeviceLost,
+    InputEvent,
+    NoDeviceError,
+)
 
 log = logging.getLogger(__name__)
 
@@ -117,7 +122,7 @@ class EvdevDevice:
                  self.num_axes, self.num_buttons)
 
     @classmethod
-    def open(cls, path: str, *, clock: Any, evdev_module: Any | None = None) -> "EvdevDevice":
+    def open(cls, path: str, *, clock: Any, evdev_module: Any | None = None) -> EvdevDevice:
         """Open ``/dev/input/eventN`` with python-evdev (or an injected module)."""
         mod = evdev_module if evdev_module is not None else load_evdev()
         try:
@@ -133,8 +138,14 @@ class EvdevDevice:
 
     # --- state snapshots (open, and resync after SYN_DROPPED) ------------------------------
 
+    def _open_dev(self) -> Any:
+        """The device object (the snapshots run only while it is open: :meth:`poll` checks)."""
+        if self._dev is None:
+            raise DeviceLost(f"evdev device {self.path} is closed")
+        return self._dev
+
     def _current_absinfo(self, code: int) -> Any:
-        dev = self._dev
+        dev = self._open_dev()
         if hasattr(dev, "absinfo"):
             try:
                 return dev.absinfo(code)
@@ -153,9 +164,10 @@ class EvdevDevice:
             value, lo, hi, flat = _abs_fields(info)
             events.append(InputEvent("axis", idx, normalise_abs(value, lo, hi, flat), now, True))
         held: set[int] = set()
-        if hasattr(self._dev, "active_keys"):
+        dev = self._open_dev()
+        if hasattr(dev, "active_keys"):
             try:
-                held = {int(k) for k in self._dev.active_keys()}
+                held = {int(k) for k in dev.active_keys()}
             except OSError as exc:
                 raise self._lose(str(exc), exc) from exc
         for code, idx in self._button_of.items():
@@ -232,7 +244,7 @@ class EvdevDevice:
             except OSError:
                 pass
 
-    def __enter__(self) -> "EvdevDevice":
+    def __enter__(self) -> EvdevDevice:
         return self
 
     def __exit__(self, *exc: object) -> None:

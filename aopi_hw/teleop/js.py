@@ -4,7 +4,8 @@ Each read yields 8-byte little-endian records::
 
     struct js_event { __u32 time;  /* ms, the driver's own time line */
                       __s16 value; /* axis -32767..32767, button 0/1 */
-                      __u8  type;  /* JS_EVENT_BUTTON 0x01, JS_EVENT_AXIS 0x02, | JS_EVENT_INIT 0x80 */
+                      __u8  type;  /* JS_EVENT_BUTTON 0x01, JS_EVENT_AXIS 0x02,
+                                      | JS_EVENT_INIT 0x80 */
                       __u8  number; };
 
 On open (and again after the kernel's 64-event client buffer overflowed) the driver sends
@@ -220,7 +221,7 @@ class JoystickDevice:
         """Close the descriptor (idempotent)."""
         self._close_fd()
 
-    def __enter__(self) -> "JoystickDevice":
+    def __enter__(self) -> JoystickDevice:
         return self
 
     def __exit__(self, *exc: object) -> None:

@@ -242,7 +242,7 @@ class KeyboardDevice:
         """Restore the terminal (idempotent). The descriptor itself is not closed."""
         self._keys.close()
 
-    def __enter__(self) -> "KeyboardDevice":
+    def __enter__(self) -> KeyboardDevice:
         return self
 
     def __exit__(self, *exc: object) -> None:

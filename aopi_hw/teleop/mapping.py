@@ -152,9 +152,9 @@ class PadMapping:
                                        f"not exist on {device_name} ({num_axes} axes, "
                                        f"0..{num_axes - 1})")
         if num_buttons is not None:
-            for role, idx in self.buttons().items():
-                if idx is not None and idx >= num_buttons:
-                    raise MappingError(f"mapping {self.name or '?'}: {role} button {idx} "
+            for role, button in self.buttons().items():
+                if button is not None and button >= num_buttons:
+                    raise MappingError(f"mapping {self.name or '?'}: {role} button {button} "
                                        f"does not exist on {device_name} ({num_buttons} "
                                        f"buttons, 0..{num_buttons - 1})")
 
@@ -166,7 +166,8 @@ def _where(src: str, table: str | None, key: str) -> str:
     return f"{src}: [{table}] {key}" if table else f"{src}: {key}"
 
 
-def _check_keys(src: str, table: str | None, d: Mapping[str, Any], allowed: set[str] | tuple[str, ...]) -> None:
+def _check_keys(src: str, table: str | None, d: Mapping[str, Any],
+                allowed: set[str] | tuple[str, ...]) -> None:
     unknown = sorted(set(d) - set(allowed))
     if unknown:
         where = f"[{table}]" if table else "the top level"
@@ -240,7 +241,8 @@ def mapping_from_dict(d: Mapping[str, Any], source: str = "<mapping>") -> PadMap
         if "preset" in base:
             raise MappingError(f"preset {name!r} must not itself name a preset")
         d = _merge(base, {k: v for k, v in d.items() if k != "preset"})
-    axes, scale, buttons = _table(src, d, "axes"), _table(src, d, "scale"), _table(src, d, "buttons")
+    axes, scale = _table(src, d, "axes"), _table(src, d, "scale")
+    buttons = _table(src, d, "buttons")
     _check_keys(src, "axes", axes, _AXES_KEYS)
     _check_keys(src, "scale", scale, _SCALE_KEYS)
     _check_keys(src, "buttons", buttons, _BUTTON_KEYS)

@@ -160,7 +160,7 @@ class TeleopSource:
         """Close the device (idempotent)."""
         self.device.close()
 
-    def __enter__(self) -> "TeleopSource":
+    def __enter__(self) -> TeleopSource:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -255,10 +255,12 @@ class TeleopSource:
 
     def _answer(self, lin: float, yaw: float, now: float,
                 done: str | None = None) -> SourceAction:
-        extra = {
-            "axes": [float(v) for v in self._dense(self._axes, getattr(self.device, "num_axes", None))],
-            "buttons": [int(bool(v)) for v in self._dense(self._buttons,
-                                                         getattr(self.device, "num_buttons", None))],
+        zero_reason = self._zero_reason(done)
+        num_axes = getattr(self.device, "num_axes", None)
+        num_buttons = getattr(self.device, "num_buttons", None)
+        extra: dict[str, Any] = {
+            "axes": [float(v) for v in self._dense(self._axes, num_axes)],
+            "buttons": [int(bool(v)) for v in self._dense(self._buttons, num_buttons)],
             "deadman": self.deadman,
             "enabled": self.enabled and done is None,
             "turbo": self.turbo,
@@ -267,9 +269,9 @@ class TeleopSource:
             "input_age_s": round(self.input_age_s(now), 4)
             if math.isfinite(self.input_age_s(now)) else None,
             "device_lost": self._lost is not None,
-            "zero_reason": self._zero_reason(done),
+            "zero_reason": zero_reason,
         }
         # every forced zero is an immediate stop, never a ramp (a released deadman means stop)
-        zero = extra["zero_reason"]
         return SourceAction(float(lin), float(yaw), done=done, extra=extra,
-                            stop_reason=zero if zero not in (None, "not_armed") else None)
+                            stop_reason=zero_reason if zero_reason not in (None, "not_armed")
+                            else None)

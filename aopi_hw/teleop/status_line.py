@@ -58,8 +58,8 @@ def format_status(rec: Any, health: Any = None, *, points_stored: int | None = N
     :class:`~aopi_hw.loop.LoopHealth`-like object. ``points_stored``: the run's stored point
     count. ``keys``: the key help (kept whenever it fits). ``banner``: a leading word such as
     ``ARMED`` or ``NOT ARMED``. Reading: ``12.3s | (x,y,theta) m,m,rad | v m/s w rad/s |
-    d= distance to the goal, h= heading error | safety | ...``. ``armed_seen``: False while a teleop source was never enabled
-    (its deadman stop then reads "not armed").
+    d= distance to the goal, h= heading error | safety | ...``. ``armed_seen``: False while a
+    teleop source was never enabled (its deadman stop then reads "not armed").
     """
     z = getattr(rec, "observation", None)
     dist_m = math.sqrt(max(_f(z[0]), 0.0)) if z is not None and len(z) > 0 else math.nan

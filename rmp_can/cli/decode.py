@@ -38,7 +38,8 @@ def add_parser(sub: Any) -> None:
     p = sub.add_parser("decode", help="decode a CAN capture (candump, .asc, .blf, .csv, .trc, "
                        ".mf4) to JSON lines", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("file", nargs="?", default="-", help="capture file (default: candump text on stdin)")
+    p.add_argument("file", nargs="?", default="-",
+                   help="capture file (default: candump text on stdin)")
     p.add_argument("--model", default="rmp200", choices=sorted(PROFILES),
                    help="RMP model profile for the scale factors (default rmp200)")
     p.add_argument("--strict-unknown", action="store_true",
@@ -73,9 +74,10 @@ def _decode_frames(frames: Iterable[_Frame | tuple[str, str, Exception]], out: I
             bad += 1
             err.write(f"{where}: {exc}: {_printable(text)}\n")
             continue
-        frame: _Frame = item  # type: ignore[assignment]
+        frame: _Frame = item
         if frame.is_error:
-            out.write(json.dumps({"t": frame.timestamp, "id": frame.can_id, "name": "error_frame"}) + "\n")
+            out.write(json.dumps({"t": frame.timestamp, "id": frame.can_id,
+                                  "name": "error_frame"}) + "\n")
             continue
         try:
             if frame.is_remote or frame.is_extended:
@@ -127,7 +129,8 @@ def detect_format(path: Path) -> tuple[str, bool]:
     included), else by its content. Raises :class:`ConfigurationError` for a binary file of
     no known format."""
     suffixes = [s.lower() for s in path.suffixes]
-    if len(suffixes) > 1 and suffixes[-1] == ".gz" and suffixes[-2] in (".asc", ".csv", ".log", ".trc"):
+    if (len(suffixes) > 1 and suffixes[-1] == ".gz"
+            and suffixes[-2] in (".asc", ".csv", ".log", ".trc")):
         return suffixes[-2] + ".gz", True
     suffix = path.suffix.lower()
     if suffix in (".asc", ".blf", ".csv", ".trc", ".mf4"):  # .db: anyone's SQLite file, sniffed
@@ -166,7 +169,8 @@ def _logreader_frames(path: Path, fmt: str, by_name: bool
     base = fmt[:-3] if fmt.endswith(".gz") else fmt
     reader_cls = MESSAGE_READERS.get(base)
     if reader_cls is None:
-        raise ConfigurationError(f"{path}: this python-can ({can.__version__}) reads no {base} files")
+        raise ConfigurationError(
+            f"{path}: this python-can ({can.__version__}) reads no {base} files")
     try:
         # by name: LogReader (it also unpacks .gz); by content: that format's reader
         reader = can.LogReader(path) if by_name else reader_cls(path)
@@ -195,7 +199,8 @@ def _logreader_frames(path: Path, fmt: str, by_name: bool
 def run(args: argparse.Namespace) -> int:
     profile = get_profile(args.model)
     if args.file == "-":
-        data = sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer") else sys.stdin.read().encode()
+        data = (sys.stdin.buffer.read() if hasattr(sys.stdin, "buffer")
+                else sys.stdin.read().encode())
         if b"\x00" in data[:4096]:
             print("rmp-can decode: stdin is binary: give the capture's file name (binary "
                   "formats are read from files)", file=sys.stderr)

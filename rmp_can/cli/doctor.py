@@ -79,7 +79,8 @@ class SystemProbe:
         try:
             out = subprocess.run([ip, "-details", "-json", "link"], capture_output=True,
                                  text=True, timeout=5, check=True).stdout
-            return json.loads(out or "[]")
+            links: list[dict[str, Any]] = json.loads(out or "[]")
+            return links
         except (OSError, subprocess.SubprocessError, ValueError):
             return None
 
@@ -132,8 +133,8 @@ def check_af_can(p: SystemProbe) -> list[Check]:
 
 
 def _can_links(links: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    return [l for l in links if l.get("link_type") == "can"
-            or l.get("linkinfo", {}).get("info_kind") in ("can", "vcan")]
+    return [link for link in links if link.get("link_type") == "can"
+            or link.get("linkinfo", {}).get("info_kind") in ("can", "vcan")]
 
 
 def check_can_interfaces(p: SystemProbe) -> tuple[list[Check], int]:

@@ -242,7 +242,8 @@ class _OneLineFormatter(logging.Formatter):
         if record.exc_info and record.exc_info[1] is not None:
             exc = record.exc_info[1]
             record = logging.makeLogRecord(record.__dict__)
-            record.msg, record.args = f"{record.getMessage()} ({type(exc).__name__}: {one_line(exc)})", None
+            record.msg = f"{record.getMessage()} ({type(exc).__name__}: {one_line(exc)})"
+            record.args = None
             record.exc_info, record.exc_text, record.stack_info = None, None, None
         return one_line(super().format(record))
 

@@ -40,8 +40,9 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--rate", type=float_range(0.0, 1000.0), default=30.0, metavar="HZ",
                    help="command rate, at most 1000 Hz (default 30 Hz; the RMP needs one every "
                         "<300 ms)")
-    p.add_argument("--max-linear", type=float_range(0.0, 10.0), default=DriverLimits().max_linear_mps,
-                   metavar="MPS", help="host-side speed limit, at most 10 (default %(default)s m/s)")
+    p.add_argument("--max-linear", type=float_range(0.0, 10.0),
+                   default=DriverLimits().max_linear_mps, metavar="MPS",
+                   help="host-side speed limit, at most 10 (default %(default)s m/s)")
     p.add_argument("--max-yaw-rate", type=float_range(0.0, 10.0),
                    default=DriverLimits().max_yaw_rate_radps, metavar="RADPS",
                    help="host-side turn-rate limit, at most 10 (default %(default)s rad/s)")
@@ -97,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         w = codec.command_yaw_rate_radps(probe, driver.profile)
         if abs(v - args.velocity) > 0.01 or abs(w - args.yaw_rate) > 0.01:
             print(f"send: clamped to {v:+.3f} m/s, {w:+.3f} rad/s (limits "
-                  f"{driver.max_linear_mps:.3f} m/s, {driver.max_yaw_rate_radps:.3f} rad/s)", file=sys.stderr)
+                  f"{driver.max_linear_mps:.3f} m/s, {driver.max_yaw_rate_radps:.3f} rad/s)",
+                  file=sys.stderr)
         try:
             sent = stream(driver, clock, args.velocity, args.yaw_rate, args.duration, args.rate)
         except KeyboardInterrupt:

@@ -41,18 +41,22 @@ def format_state(s: RMPState) -> str:
     faults = ", ".join(s.faults) if s.faults else "none"
     sw1 = "-" if s.status_word_1 is None else f"0x{s.status_word_1:04X}"
     sw2 = "-" if s.status_word_2 is None else f"0x{s.status_word_2:04X}"
+    motors = "enabled" if s.motors_enabled else "off"
     rows = [
-        ("mode", f"{s.mode} (gain {s.gain_schedule}), motors {'enabled' if s.motors_enabled else 'off'}"),
+        ("mode", f"{s.mode} (gain {s.gain_schedule}), motors {motors}"),
         ("battery", f"powerbase {s.base_battery_v:.2f} V, UI {s.ui_battery_v:.3f} V"),
-        ("attitude", f"pitch {s.pitch_rad * DEG_PER_RAD:+.2f} deg ({s.pitch_rate_radps * DEG_PER_RAD:+.2f} deg/s), "
-                     f"roll {s.roll_rad * DEG_PER_RAD:+.2f} deg ({s.roll_rate_radps * DEG_PER_RAD:+.2f} deg/s)"),
+        ("attitude", f"pitch {s.pitch_rad * DEG_PER_RAD:+.2f} deg "
+                     f"({s.pitch_rate_radps * DEG_PER_RAD:+.2f} deg/s), "
+                     f"roll {s.roll_rad * DEG_PER_RAD:+.2f} deg "
+                     f"({s.roll_rate_radps * DEG_PER_RAD:+.2f} deg/s)"),
         ("wheels", f"left {s.left_wheel_mps:+.3f} m/s, right {s.right_wheel_mps:+.3f} m/s, "
                    f"linear {s.linear_mps:+.3f} m/s"),
         ("yaw rate", f"{s.yaw_rate_radps:+.4f} rad/s (CCW+)"),
         ("integrators", f"fore/aft {s.fore_aft_m:+.4f} m, yaw {s.yaw_rad:+.4f} rad, "
                         f"left {s.left_wheel_m:+.4f} m, right {s.right_wheel_m:+.4f} m"),
         ("odometry", f"x {s.x_m:+.4f} m, y {s.y_m:+.4f} m, theta {s.theta_rad:+.4f} rad"),
-        ("command echo", f"velocity {s.echo_velocity_counts} counts, turn {s.echo_turn_counts} counts"),
+        ("command echo", f"velocity {s.echo_velocity_counts} counts, "
+                         f"turn {s.echo_turn_counts} counts"),
         ("status words", f"{sw1} {sw2}; faults: {faults}"),
         ("servo frames", f"{s.servo_frames} (build {s.build_id})"),
         ("counters", f"cycles {s.cycles}, dropped {s.dropped_cycles}, bad {s.bad_frames}, "

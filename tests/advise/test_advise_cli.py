@@ -107,12 +107,12 @@ def test_scripted_equals_interactive(tmp_path, h, capsys):
     with Dataset.open(a, create=False) as da, Dataset.open(b, create=False) as db:
         ra, rb = da.advice_list(), db.advice_list()
         assert len(ra) == len(rb) == len(choices)
-        for x, y in zip(ra, rb):
+        for x, y in zip(ra, rb, strict=True):
             assert (x.op_number, x.parameter, x.seg_start, x.seg_end) == (y.op_number, y.parameter, y.seg_start, y.seg_end)
             px, py = da.advice_points(x.id), db.advice_points(y.id)
             for key in ("source_idx", "observations", "actions", "poses"):
                 np.testing.assert_array_equal(px[key], py[key])
-        for m, n in zip(da.training_set(), db.training_set()):
+        for m, n in zip(da.training_set(), db.training_set(), strict=True):
             np.testing.assert_array_equal(m, n)
 
 

@@ -18,7 +18,6 @@ from aopi_hw.dataset import Dataset
 from aopi_hw.observation import PAPER_GOAL_BOUNDS, observe_batch
 
 
-
 class FakeRobot:
     """Executes by writing a short straight run towards the goal; remembers what it was given."""
 

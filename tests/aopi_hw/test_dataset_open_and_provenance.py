@@ -16,12 +16,17 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from aopi_hw import dataset_files
 from aopi_hw.dataset import SCHEMA_VERSION, Dataset
 from aopi_hw.dataset_salvage import salvage
 from aopi_hw.dataset_schema import MIGRATIONS
 from aopi_hw.ending import EndReason, RunEnd
-from aopi_hw.errors import (DamagedDatasetError, DatasetError, DuplicateAdviceError,
-                            ReadOnlyDatasetError)
+from aopi_hw.errors import (
+    DamagedDatasetError,
+    DatasetError,
+    DuplicateAdviceError,
+    ReadOnlyDatasetError,
+)
 from aopi_hw.operators import apply
 
 REPO = Path(__file__).resolve().parents[2]
@@ -181,6 +186,25 @@ def test_salvage_copies_what_is_readable(big, tmp_path):
         assert len(z) == rep.copied["points"]
     with pytest.raises(DatasetError, match="exists"):
         salvage(big, out)
+
+
+def test_salvage_lets_go_of_the_damaged_file(big, tmp_path):
+    """The salvage's read connection counts as holding the file while it reads and lets go
+    of that same file after: while another connection of this process holds it, the close
+    is deferred (closing would drop that connection's POSIX locks), then run when it lets
+    go, and nothing stays counted (a table's key column once shadowed the file's key)."""
+    damage(big, 20)
+    assert not Path(f"{big}-wal").exists()     # so salvage reads it immutable
+    key = dataset_files.file_key(big)
+    dataset_files.hold(key)                    # as an open Dataset of this process does
+    try:
+        salvage(big, tmp_path / "saved.db")
+        assert dataset_files._open_count.get(key) == 1          # only ours is left
+        assert len(dataset_files._deferred.get(key, [])) == 1   # salvage's close waits
+    finally:
+        dataset_files.let_go(key)
+    assert key not in dataset_files._open_count and key not in dataset_files._deferred
+
 
 
 # ----------------------------------------------------------------------------- schema

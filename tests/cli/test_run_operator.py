@@ -8,7 +8,6 @@ import shutil
 import subprocess
 import sys
 import time
-from pathlib import Path
 
 import can
 import pytest
@@ -84,7 +83,7 @@ def tmux_session(tmp_path):
     sock = str(tmp_path / "tmux.sock")
 
     def start(cmd: list[str]) -> None:
-        env = f"PYTHONUNBUFFERED=1 COLUMNS=80 LINES=24"
+        env = "PYTHONUNBUFFERED=1 COLUMNS=80 LINES=24"
         shell = env + " " + " ".join(cmd) + "; echo EXIT=$?; sleep 30"
         subprocess.run(["tmux", "-S", sock, "new-session", "-d", "-s", name, "-x", "80",
                         "-y", "24", shell], check=True)

@@ -114,7 +114,7 @@ def test_rosbag2_export_reads_back_point_by_point(runs, capsys):
     frames = got[topics["can"]]
     assert len(frames) == len(logged) > 1000
     assert {f.header.frame_id for _, f in frames} == {"rx", "tx"}
-    for (t_ns, f), m in zip(frames, logged):
+    for (t_ns, f), m in zip(frames, logged, strict=True):
         assert f.id == m.arbitration_id and f.dlc == m.dlc
         assert bytes(f.data[:m.dlc]) == bytes(m.data)
         assert f.header.frame_id == ("rx" if m.is_rx else "tx")
@@ -137,7 +137,7 @@ def test_rosbag2_opens_with_foxglove_mcap_reader(runs):
     n_can = 0
     with open(mcap_file, "rb") as fh:
         reader = make_reader(fh, decoder_factories=[DecoderFactory()])
-        for schema, channel, message, decoded in reader.iter_decoded_messages():
+        for schema, channel, _message, decoded in reader.iter_decoded_messages():
             if channel.topic == topics["odom"]:
                 assert schema.name == "nav_msgs/msg/Odometry"
                 odom.append(decoded)

@@ -82,7 +82,7 @@ def test_every_float_option_of_every_cli_is_found():
 @pytest.mark.parametrize("bad", BAD_NUMBERS[:3])
 def test_nan_and_inf_in_every_numeric_option_of_rmp_can(bad, capsys, tmp_path):
     log = tmp_path / "x.log"
-    for sub, opt, nargs in _float_options(rmp_parser()):
+    for sub, opt, _nargs in _float_options(rmp_parser()):
         base = list(sub) + ["-i", "rmp_usb", "-c", "loop://"]
         if sub == ("send",):
             base += [] if opt == "--for" else ["--for", "1"]
@@ -131,7 +131,7 @@ def test_malformed_goals(goal, store, capsys):
 @pytest.mark.parametrize("bad", BAD_NUMBERS)
 def test_nan_and_inf_in_aopi_numeric_options(bad, store, capsys):
     before = _snapshot(store)
-    for sub, opt, nargs in _float_options(aopi_parser()):
+    for sub, opt, _nargs in _float_options(aopi_parser()):
         argv = list(sub) + [f"{opt}={bad}", "--dataset", str(store)]
         if sub == ("teach",):
             argv += ["--sim", "--synthetic", "--goal", "1,0,0"]

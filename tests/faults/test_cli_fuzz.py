@@ -208,7 +208,7 @@ def _with_value(base: list[str], action: argparse.Action, value: str) -> list[st
     """``base`` with ``action`` given ``value`` (replacing it if the base has it)."""
     if action.option_strings:
         out, skip = [], 0
-        for i, a in enumerate(base):
+        for a in base:
             if skip:
                 skip -= 1
                 continue
@@ -292,7 +292,7 @@ def _run_case(cli: str, sub: tuple[str, ...], index: int, rig: dict, tmp_path: P
 def test_every_subcommand_refuses_bad_arguments(cli, rig, tmp_path_factory, capsys, monkeypatch):
     problems = []
     n = 0
-    for sub, name, index in cases(cli):
+    for sub, _name, index in cases(cli):
         d = tmp_path_factory.mktemp("case")
         found = _run_case(cli, sub, index, rig, d, capsys, monkeypatch)
         n += 1

@@ -12,8 +12,16 @@ import pytest
 
 from rmp_can import codec
 from rmp_can.messages import (
-    Attitude, BodyDisplacement, CommandEcho, CUStatus, Header, MotorTorque, Power, UIHeartbeat,
-    WheelDisplacement, WheelSpeeds,
+    Attitude,
+    BodyDisplacement,
+    CommandEcho,
+    CUStatus,
+    Header,
+    MotorTorque,
+    Power,
+    UIHeartbeat,
+    WheelDisplacement,
+    WheelSpeeds,
 )
 from rmp_can.units import RMP200
 from rmp_can.usbframe import CHANNEL_A, CHANNEL_B, build_rmp_packet

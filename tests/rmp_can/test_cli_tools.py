@@ -11,8 +11,7 @@ import can
 import pytest
 
 from rmp_can import codec, ids
-from rmp_can.cli import main
-from rmp_can.cli import doctor
+from rmp_can.cli import doctor, main
 from rmp_can.cli.send import STOP_REPEATS, stream
 from rmp_can.clock import FakeClock
 from rmp_can.driver import RMPDriver

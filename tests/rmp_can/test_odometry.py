@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import math
 
-from hypothesis import given, strategies as st
+from hypothesis import given
+from hypothesis import strategies as st
 
 from rmp_can.odometry import IntegratorOffsets, Odometry, wrap_angle
 from rmp_can.units import RMP200, wrap_int32

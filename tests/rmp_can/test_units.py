@@ -5,8 +5,15 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rmp_can.errors import ConfigurationError
-from rmp_can.units import (RMP200, counter_delta16, counter_delta32, get_profile, int32_from_words,
-                           words_from_int32, wrap_int32)
+from rmp_can.units import (
+    RMP200,
+    counter_delta16,
+    counter_delta32,
+    get_profile,
+    int32_from_words,
+    words_from_int32,
+    wrap_int32,
+)
 
 i32 = st.integers(-(1 << 31), (1 << 31) - 1)
 

@@ -9,8 +9,16 @@ from hypothesis import strategies as st
 from rmp_can import codec
 from rmp_can.errors import CodecError, FrameLengthError
 from rmp_can.messages import Command, Shutdown
-from rmp_can.usbframe import (CHANNEL_A, CHANNEL_B, USBDeframer, build_host_packet, build_rmp_packet,
-                              checksum, parse_host_packet, parse_rmp_packet)
+from rmp_can.usbframe import (
+    CHANNEL_A,
+    CHANNEL_B,
+    USBDeframer,
+    build_host_packet,
+    build_rmp_packet,
+    checksum,
+    parse_host_packet,
+    parse_rmp_packet,
+)
 
 VECTORS = {
     "zero": (Command(0, 0), "F0 55 00 00 00 00 04 13 00 00 00 00 00 00 00 00 00 A3"),

@@ -46,7 +46,7 @@ def test_monitor_prints_one_line_per_cycle(vcan0, robot, run_cli):
     lines = r.stdout.splitlines()
     assert len(lines) == 20
     rows = [_LINE.match(line) for line in lines]
-    assert all(rows), [line for line, m in zip(lines, rows) if not m]
+    assert all(rows), [line for line, m in zip(lines, rows, strict=True) if not m]
     frames = [int(m["fr"]) for m in rows]
     cycles = [int(m["cyc"]) for m in rows]
     times = [float(m["t"]) for m in rows]
@@ -55,7 +55,7 @@ def test_monitor_prints_one_line_per_cycle(vcan0, robot, run_cli):
     # fields are the newest of each frame, so the counter may be one into the next cycle)
     assert all(b > a for a, b in pairwise(cycles)), lines
     assert all(abs((b - a) - (cb - ca)) <= 1
-               for a, b, ca, cb in zip(frames, frames[1:], cycles, cycles[1:])), lines
+               for (a, b), (ca, cb) in zip(pairwise(frames), pairwise(cycles), strict=True)), lines
     assert all(b >= a for a, b in pairwise(times)), lines
 
 

@@ -15,8 +15,15 @@ from types import SimpleNamespace
 import pytest
 
 from aopi_hw.teleop.devices import DeviceLost, InputEvent
-from aopi_hw.teleop.js import (JS_AXIS_MAX, JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT,
-                               JoystickDevice, encode_js_event)
+from aopi_hw.teleop.js import (
+    JS_AXIS_MAX,
+    JS_EVENT_AXIS,
+    JS_EVENT_BUTTON,
+    JS_EVENT_INIT,
+    JoystickDevice,
+    encode_js_event,
+)
+
 
 def tick_input(clock, k=0):
     """A minimal TickInput stand-in (TeleopSource only reads the clock)."""

@@ -6,8 +6,13 @@ import os
 
 import pytest
 
-from aopi_hw.teleop.cli_support import (add_teleop_arguments, guess_preset, mapping_for,
-                                        open_teleop_source, teleop_requested)
+from aopi_hw.teleop.cli_support import (
+    add_teleop_arguments,
+    guess_preset,
+    mapping_for,
+    open_teleop_source,
+    teleop_requested,
+)
 from aopi_hw.teleop.devices import NoDeviceError, TeleopError
 from aopi_hw.teleop.discovery import find_device, list_devices
 from aopi_hw.teleop.evdev_dev import EvdevDevice

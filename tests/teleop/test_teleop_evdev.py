@@ -5,9 +5,17 @@ import errno
 import pytest
 
 from aopi_hw.teleop.devices import BackendUnavailable, DeviceLost, NoDeviceError
-from aopi_hw.teleop.evdev_dev import (EV_ABS, EV_KEY, EV_SYN, SYN_DROPPED, SYN_REPORT,
-                                      EvdevDevice, joydev_button_order, load_evdev,
-                                      normalise_abs)
+from aopi_hw.teleop.evdev_dev import (
+    EV_ABS,
+    EV_KEY,
+    EV_SYN,
+    SYN_DROPPED,
+    SYN_REPORT,
+    EvdevDevice,
+    joydev_button_order,
+    load_evdev,
+    normalise_abs,
+)
 from aopi_hw.teleop.mapping import load_preset
 from aopi_hw.teleop.source import TeleopSource
 

@@ -5,8 +5,15 @@ import os
 import pytest
 
 from aopi_hw.teleop.devices import DeviceLost, NoDeviceError
-from aopi_hw.teleop.js import (JS_EVENT_AXIS, JS_EVENT_BUTTON, JS_EVENT_INIT, JoystickDevice,
-                               decode_js_events, encode_js_event, read_js_name)
+from aopi_hw.teleop.js import (
+    JS_EVENT_AXIS,
+    JS_EVENT_BUTTON,
+    JS_EVENT_INIT,
+    JoystickDevice,
+    decode_js_events,
+    encode_js_event,
+    read_js_name,
+)
 
 
 def test_golden_bytes():

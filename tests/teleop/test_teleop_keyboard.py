@@ -84,7 +84,7 @@ def test_source_with_keyboard_stops_when_repeats_stop(keys, clock, tick):
     clock.advance(P)
     assert src.act(tick(clock)).linear_mps == pytest.approx(0.3)
     # holding w: a repeat every 40 ms for 1 s keeps driving
-    for i in range(25):
+    for _ in range(25):
         clock.advance(0.04)
         type_("w")
         assert src.act(tick(clock)).linear_mps == pytest.approx(0.3)

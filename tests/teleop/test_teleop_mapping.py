@@ -6,9 +6,16 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from aopi_hw.teleop.mapping import (PRESETS, MappingError, PadMapping, load_mapping,
-                                    load_preset, mapping_from_dict, preset_text,
-                                    scaled_deadzone)
+from aopi_hw.teleop.mapping import (
+    PRESETS,
+    MappingError,
+    PadMapping,
+    load_mapping,
+    load_preset,
+    mapping_from_dict,
+    preset_text,
+    scaled_deadzone,
+)
 
 BASE = {"axes": {"linear": 1, "angular": 0, "deadzone": 0.1},
         "scale": {"linear_mps": 0.5, "angular_radps": 0.8},
