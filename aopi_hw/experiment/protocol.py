@@ -317,11 +317,12 @@ class _BatchedRecorder:
         self._ticks.append(tick)
         return self.n_points - 1
 
-    def finish(self, status: str = "complete") -> None:
+    def finish(self, status: str = "complete", **end: Any) -> None:
+        """Commit the ticks, then end the run as :meth:`RunRecorder.finish` does."""
         if self._ticks:
             ticks, self._ticks = self._ticks, []
             self._rec.append_many(ticks)
-        self._rec.finish(status)
+        self._rec.finish(status, **end)
 
 
 class _BatchedDataset:
