@@ -61,6 +61,17 @@ def test_same_seed_same_json(two_runs) -> None:
     assert a == b  # bit-identical numbers, whatever --jobs
 
 
+def test_threading_backend_gives_the_same_json(two_runs, tmp_path) -> None:
+    """The sweep is backend-agnostic (loky processes above, threads here; a dask or ray
+    cluster plugs in the same way through ``joblib.parallel_config``): same numbers."""
+    from joblib import parallel_config
+
+    with parallel_config(backend="threading"):
+        assert main(["experiment", *TINY, "--jobs", "2", "--out", str(tmp_path / "t")]) == 0
+    assert (tmp_path / "t" / "results.json").read_bytes() == \
+        (two_runs[0] / "results.json").read_bytes()
+
+
 def test_refuses_a_non_empty_out(tmp_path, capsys) -> None:
     (tmp_path / "x").write_text("x")
     assert main(["experiment", *TINY, "--out", str(tmp_path)]) == 1
