@@ -233,22 +233,26 @@ def main(argv: Sequence[str] | None = None) -> int:
                     help="do not write: exit 1 if the file differs from what the table gives")
     args = ap.parse_args(argv)
     text = render()
-    path = Path(args.out)
-    if args.check:
+    return write_or_check(Path(args.out), text, args.check, "codegen", "rmp_can.codegen")
+
+
+def write_or_check(path: Path, text: str, check: bool, tool: str, module: str) -> int:
+    """A generated file's last step (``python -m rmp_can.codegen`` and ``rmp_can.dbcgen``):
+    write ``text`` to ``path``, or with ``check`` compare and exit 1 if it is stale."""
+    if check:
         try:
             same = path.read_text(encoding="utf-8") == text
         except OSError as exc:
-            print(f"codegen: cannot read {path}: {exc.strerror}", file=sys.stderr)
+            print(f"{tool}: cannot read {path}: {exc.strerror}", file=sys.stderr)
             return 1
         if not same:
-            print(f"codegen: {path} is not what rmp_can.messages.LAYOUTS gives; run "
-                  "python -m rmp_can.codegen", file=sys.stderr)
+            print(f"{tool}: {path} is not what rmp_can.messages.LAYOUTS gives; run "
+                  f"python -m {module}", file=sys.stderr)
             return 1
         return 0
     path.write_text(text, encoding="utf-8")
     print(f"wrote {path}")
     return 0
-
 
 if __name__ == "__main__":
     sys.exit(main())

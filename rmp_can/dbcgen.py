@@ -16,6 +16,7 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from rmp_can.codegen import write_or_check
 from rmp_can.messages import LAYOUTS, Field, Layout
 from rmp_can.units import ModelProfile, get_profile
 
@@ -121,22 +122,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ValueError as exc:
         print(f"dbcgen: {exc}", file=sys.stderr)
         return 2
-    path = Path(args.out)
-    if args.check:
-        try:
-            same = path.read_text(encoding="utf-8") == text
-        except OSError as exc:
-            print(f"dbcgen: cannot read {path}: {exc.strerror}", file=sys.stderr)
-            return 1
-        if not same:
-            print(f"dbcgen: {path} is not what rmp_can.messages.LAYOUTS gives; run "
-                  "python -m rmp_can.dbcgen", file=sys.stderr)
-            return 1
-        return 0
-    path.write_text(text, encoding="utf-8")
-    print(f"wrote {path}")
-    return 0
-
+    return write_or_check(Path(args.out), text, args.check, "dbcgen", "rmp_can.dbcgen")
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -50,7 +50,7 @@ from rmp_can.link import make_link_pair
 from virtual_rmp.node import VirtualRMP
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from benchio import emit, make_policy  # noqa: E402  (tools/ is not a package)
 
 TARGET_PAIR_X = 300
 TARGET_EXECUTION_X = 200
@@ -133,20 +133,6 @@ def bench_pair(sim_s: float, transport: str) -> float:
     return sim_s / wall, sim_s / cpu
 
 
-def make_policy(n: int = 3000, seed: int = 0) -> Any:
-    """An LWL policy of ``n`` points around the bench goal (as tools/bench_loop.py)."""
-    import numpy as np
-
-    from aopi_hw.observation import observe_batch, sample_goals
-    from aopi_hw.policy import LWLPolicy
-    rng = np.random.default_rng(seed)
-    goal = sample_goals(rng, 1)[0]
-    poses = np.column_stack([rng.uniform(-0.5, 4.5, n), rng.uniform(-4, 0.2, n),
-                             rng.uniform(-np.pi, np.pi, n)])
-    z = observe_batch(poses, goal)
-    a = np.column_stack([np.clip(0.3 * np.sqrt(z[:, 0]), 0, 0.5), np.clip(z[:, 1], -1, 1)])
-    return LWLPolicy(z, a, np.array([0.3, 4.0, 1.0]), fallback="kernel")
-
 
 class _Timer:
     """CPU time of this process spent inside wrapped callables, per bucket (process_time:
@@ -228,7 +214,8 @@ def run_for_counting(case: str, sim_s: float) -> int:
     elif case == "pair":
         bench_pair(sim_s, "link") if sim_s > 0 else None
     else:
-        bench_execution(sim_s, make_policy()) if sim_s > 0 else make_policy()
+        policy = make_policy(fallback="kernel")
+        bench_execution(sim_s, policy) if sim_s > 0 else None
     return 0
 
 
@@ -246,7 +233,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = ap.parse_args(argv)
     if args.count is not None:
         return run_for_counting(args.count, args.count_s)
-    policy = make_policy()
+    policy = make_policy(fallback="kernel")
     cases: dict[str, Callable[[], Any]] = {
         "reference": reference_mloops_per_s,
         "emulator_alone": lambda: bench_emulator_alone(args.sim_s),

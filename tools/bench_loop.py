@@ -30,7 +30,7 @@ import numpy as np
 from rmp_can.errors import TransportError
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from benchio import emit, make_policy  # noqa: E402  (tools/ is not a package)
 
 PERIOD_S = 1.0 / 30.0
 
@@ -42,17 +42,6 @@ def _pct(xs: list[float]) -> dict[str, float | None]:
     return {"p50_ms": round(float(np.percentile(a, 50)), 4),
             "p99_ms": round(float(np.percentile(a, 99)), 4), "max_ms": round(float(a.max()), 4)}
 
-
-def make_policy(n: int = 3000, seed: int = 0) -> Any:
-    from aopi_hw.observation import observe_batch, sample_goals
-    from aopi_hw.policy import LWLPolicy
-    rng = np.random.default_rng(seed)
-    goal = sample_goals(rng, 1)[0]
-    poses = np.column_stack([rng.uniform(-0.5, 4.5, n), rng.uniform(-4, 0.2, n),
-                             rng.uniform(-np.pi, np.pi, n)])
-    z = observe_batch(poses, goal)
-    a = np.column_stack([np.clip(0.3 * np.sqrt(z[:, 0]), 0, 0.5), np.clip(z[:, 1], -1, 1)])
-    return LWLPolicy(z, a, np.array([0.3, 4.0, 1.0]))
 
 
 class TimedDriver:
