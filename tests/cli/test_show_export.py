@@ -292,7 +292,7 @@ def test_run_prints_the_heading_wrapped(tmp_path, capsys):
     assert main(["teach", "--sim", "--synthetic", "--demos", "2", "--seed", "1",
                  "--dataset", str(db), "--json"]) == 0
     capsys.readouterr()
-    argv = ["run", "--sim", "--goal", "2.0,-1.0,-0.5", "--dataset", str(db), "--no-store"]
+    argv = ["run", "--sim", "--goal", "1.0,-1.5,-1.0", "--dataset", str(db), "--no-store"]
     assert main([*argv, "--json"]) == 0
     raw = json.loads(capsys.readouterr().out)["final_pose"][2]
     assert abs(raw) > math.pi      # this execution circles: the raw heading has wound up
