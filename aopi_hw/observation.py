@@ -15,13 +15,15 @@ deterministic. Actions are ``(translational_mps, rotational_radps)``, CCW-positi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw.errors import InvalidGoalError
+from rmp_can.angles import angle_diff, wrap_array
+from rmp_can.angles import wrap_mod as _wrap_scalar  # bit for bit wrap_array, in scalar math
 
 __all__ = [
     "AT_GOAL_EPS_M",
@@ -57,7 +59,7 @@ WORKSPACE_LIMIT_M = 50.0
 HEADING_LIMIT_RAD = TWO_PI
 
 
-def check_workspace(goal: "Goal | ArrayLike", where: str = "goal") -> "Goal":
+def check_workspace(goal: Goal | ArrayLike, where: str = "goal") -> Goal:
     """``goal`` as a :class:`Goal` if finite and within the sane range (|x_m|, |y_m| <=
     :data:`WORKSPACE_LIMIT_M`, |theta_rad| <= :data:`HEADING_LIMIT_RAD`), else
     :class:`~aopi_hw.errors.InvalidGoalError` naming ``where`` and the range."""
@@ -79,9 +81,7 @@ def wrap_angle(a: ArrayLike) -> np.ndarray | float:
     Vectorised over numpy arrays; a Python/numpy scalar in gives a Python float out.
     ``wrap_angle(pi) == pi`` and ``wrap_angle(-pi) == pi``.
     """
-    arr = np.asarray(a, dtype=float)
-    r = np.mod(arr + math.pi, TWO_PI) - math.pi  # in [-pi, pi)
-    r = np.where(r <= -math.pi, r + TWO_PI, r)
+    r = wrap_array(a)  # (a + pi) mod 2 pi - pi: the bits of _wrap_scalar (rmp_can.angles)
     if r.ndim == 0:
         return float(r)
     return r
@@ -111,7 +111,7 @@ class Goal:
         return np.array([self.x_m, self.y_m, self.theta_rad], dtype=float)
 
     @classmethod
-    def from_any(cls, goal: "Goal | ArrayLike") -> "Goal":
+    def from_any(cls, goal: Goal | ArrayLike) -> Goal:
         """Accept a :class:`Goal` or any length-3 sequence/array of numbers."""
         if isinstance(goal, Goal):
             return goal
@@ -146,7 +146,7 @@ def parse_goal(text: str) -> Goal:
     return Goal(*values)
 
 
-def _goal_array(goal: "Goal | ArrayLike") -> np.ndarray:
+def _goal_array(goal: Goal | ArrayLike) -> np.ndarray:
     if isinstance(goal, Goal):
         return goal.as_array()
     g = np.asarray(goal, dtype=float)
@@ -157,7 +157,7 @@ def _goal_array(goal: "Goal | ArrayLike") -> np.ndarray:
     return g
 
 
-def observe_batch(poses: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
+def observe_batch(poses: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
     """Observations for poses of shape (N, 3) ``[x_m, y_m, theta_rad]`` towards one goal.
 
     Returns an (N, 3) float array ``[z0 (m**2), z1 (rad), z2 (rad)]``; see the module doc.
@@ -175,12 +175,7 @@ def observe_batch(poses: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
     return np.column_stack([d2, np.asarray(bearing, dtype=float), np.asarray(heading, dtype=float)])
 
 
-def _wrap_scalar(a: float) -> float:
-    r = (a + math.pi) % TWO_PI - math.pi   # Python's float % is numpy's mod: same bits
-    return r + TWO_PI if r <= -math.pi else r
-
-
-def observe(pose: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
+def observe(pose: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
     """The observation (shape (3,)) of one pose ``[x_m, y_m, theta_rad]`` towards ``goal``.
 
     Scalar math (this runs every control tick); equal bit for bit to :func:`observe_batch`
@@ -205,7 +200,7 @@ def pose_errors(goal: ArrayLike, pose: ArrayLike) -> tuple[float, float]:
     """The paper's accuracy (section IV-C): ``e_xy = |(xg - xr, yg - yr)|`` (m) and
     ``e_theta = |wrap(thg - thr)|`` (rad)."""
     return (math.hypot(goal[0] - pose[0], goal[1] - pose[1]),
-            abs(_wrap_scalar(float(goal[2]) - float(pose[2]))))
+            abs(angle_diff(float(goal[2]), float(pose[2]))))
 
 
 def sample_goals(

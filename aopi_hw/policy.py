@@ -42,6 +42,8 @@ from numpy.typing import ArrayLike
 from scipy.spatial import cKDTree
 
 from aopi_hw.errors import OutOfSupportError, PolicyError
+from rmp_can.angles import wrap as _wrap_scalar  # exact: the identity on a wrapped query
+from rmp_can.angles import wrap_array as _wrap_array
 
 __all__ = [
     "ANGLE_DIMS",
@@ -103,16 +105,6 @@ class Prediction:
     n_effective: float
     nearest_distance: float
     n_evaluated: int
-
-
-def _wrap_scalar(a: float) -> float:
-    r = math.remainder(a, TWO_PI)  # in [-pi, pi]
-    return r + TWO_PI if r <= -math.pi else r
-
-
-def _wrap_array(a: np.ndarray) -> np.ndarray:
-    r = np.mod(a + math.pi, TWO_PI) - math.pi
-    return np.where(r <= -math.pi, r + TWO_PI, r)
 
 
 def per_dim_sq_diffs(
@@ -240,7 +232,7 @@ class LWLPolicy:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_dataset(cls, source: "TrainingSource", sigma_inv: ArrayLike, **kwargs: object) -> "LWLPolicy":
+    def from_dataset(cls, source: TrainingSource, sigma_inv: ArrayLike, **kwargs: object) -> LWLPolicy:
         """Build from a store's current training set (``source.training_set() -> (Z, A, groups)``)."""
         z, a, _groups = source.training_set()
         return cls(z, a, sigma_inv, **kwargs)  # type: ignore[arg-type]
@@ -360,7 +352,7 @@ class LWLPolicy:
         assert isinstance(p, Prediction)
         return p
 
-    def along_trajectory(self, margin: float = 1.0) -> "TrajectoryQueries":
+    def along_trajectory(self, margin: float = 1.0) -> TrajectoryQueries:
         """A query session for consecutive, nearby observations (one execution): the same
         answers as :meth:`predict_flagged` within the tree path's tolerance, cheaper on large
         data sets (see :class:`TrajectoryQueries`). Not thread-safe; make one per run."""

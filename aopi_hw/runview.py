@@ -27,7 +27,8 @@ from aopi_hw.dataset import RunInfo, RunPoints
 from aopi_hw.ending import RunEnd
 from aopi_hw.episode import SUCCESS_HEADING_RAD, SUCCESS_POSITION_M
 from aopi_hw.export import true_poses
-from aopi_hw.observation import pose_errors, wrap_angle
+from aopi_hw.observation import pose_errors
+from rmp_can.angles import wrap
 
 __all__ = ["PathSeries", "RunSummary", "plot_paths", "plot_run", "run_end_of", "summarize"]
 
@@ -95,7 +96,7 @@ class RunSummary:
                f"ended: {self.end if self.end is not None else 'not recorded'}"]
         if self.final_pose is not None:
             fp = self.final_pose
-            th = float(wrap_angle(fp[2]))  # as the status lines show headings
+            th = wrap(float(fp[2]))  # as the status lines show headings
             out.append(f"final pose ({fp[0]:.3f}, {fp[1]:.3f}, {th:.3f}) ({self.pose_source}); "
                        f"position error {self.position_error_m:.3f} m, heading error "
                        f"{self.heading_error_rad:.3f} rad")

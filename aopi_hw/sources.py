@@ -56,12 +56,8 @@ from typing import Any
 import numpy as np
 
 from aopi_hw.loop import SourceAction, TickInput
-from aopi_hw.observation import wrap_angle
 from aopi_hw.safety import SafetyLimits
-
-
-def _wrap(a: float) -> float:
-    return float(wrap_angle(a))
+from rmp_can.angles import wrap_mod as _wrap  # the observation's bits, in scalar math
 
 
 @dataclass(frozen=True, slots=True)

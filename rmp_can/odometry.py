@@ -21,16 +21,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from rmp_can.angles import wrap as wrap_angle  # re-exported: the exact wrap onto (-pi, pi]
 from rmp_can.messages import RESET_FORE_AFT, RESET_LEFT_WHEEL, RESET_RIGHT_WHEEL, RESET_YAW
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile, counter_delta32
-
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(theta_rad: float) -> float:
-    """Wrap an angle onto (-pi, pi]."""
-    t = math.remainder(theta_rad, _TWO_PI)
-    return math.pi if t == -math.pi else t
 
 
 @dataclass(frozen=True, slots=True)

@@ -17,7 +17,6 @@ the operator (Ctrl-C, SIGTERM, the stop key); 1 an error (e.g. the link to the r
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from functools import partial
 from typing import Any
@@ -37,6 +36,7 @@ from aopi_hw.cli.common import (
 )
 from aopi_hw.ending import EndReason
 from aopi_hw.errors import AopiError
+from rmp_can.angles import wrap
 
 EXIT_SAFETY_STOP = 3
 
@@ -57,16 +57,12 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _wrapped(theta: float) -> float:
-    return math.remainder(theta, 2.0 * math.pi)
-
-
 def _print_result(ep: Any, goal: tuple[float, float, float]) -> None:
     fp = ep.final_pose
     print(f"run {ep.run_id}: {ep.status} [{ep.result.reason}] after {ep.result.ticks} ticks "
           f"({ep.result.duration_s:.1f} s)")
-    print(f"final pose ({fp[0]:.3f}, {fp[1]:.3f}, {_wrapped(fp[2]):.3f}); goal "
-          f"({goal[0]:.3f}, {goal[1]:.3f}, {_wrapped(goal[2]):.3f})")
+    print(f"final pose ({fp[0]:.3f}, {fp[1]:.3f}, {wrap(fp[2]):.3f}); goal "
+          f"({goal[0]:.3f}, {goal[1]:.3f}, {wrap(goal[2]):.3f})")
     rule = ("success" if ep.success else "failure") + (
         "" if ep.end.at_rest else f" (did not end at rest: {ep.end.reason.value})")
     print(f"position error {ep.position_error_m:.3f} m, heading error "

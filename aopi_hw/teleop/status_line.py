@@ -15,6 +15,8 @@ import shutil
 from collections.abc import Callable
 from typing import Any, TextIO
 
+from rmp_can.angles import wrap
+
 __all__ = ["format_status", "safety_text", "StatusLine"]
 
 #: The deadman/teleop stop reasons of a source that was never armed.
@@ -26,10 +28,6 @@ def _f(x: Any, default: float = math.nan) -> float:
         return float(x)
     except (TypeError, ValueError):
         return default
-
-
-def _wrap(a: float) -> float:
-    return math.remainder(a, 2.0 * math.pi) if math.isfinite(a) else a
 
 
 def safety_text(rec: Any, *, armed_seen: bool = True) -> str:
@@ -90,7 +88,7 @@ def format_status(rec: Any, health: Any = None, *, points_stored: int | None = N
         fields.append((0, banner))
     fields.append((1, f"{_f(getattr(rec, 't_s', 0.0)):5.1f}s"))
     if pose is not None and len(pose) >= 3:
-        fields.append((5, f"({_f(pose[0]):.2f},{_f(pose[1]):.2f},{_wrap(_f(pose[2])):.2f})"))
+        fields.append((5, f"({_f(pose[0]):.2f},{_f(pose[1]):.2f},{wrap(_f(pose[2])):.2f})"))
     fields.append((3, f"v{_f(v):+.2f} w{_f(w):+.2f}"))
     fields.append((2, f"d={dist_m:.2f}m h={head_deg:+.0f}deg"))
     fields.append((0, safety_text(rec, armed_seen=armed_seen)))
