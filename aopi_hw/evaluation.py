@@ -76,8 +76,9 @@ class SimRealism:
 
     ``slip_fraction``: mean longitudinal slip (the odometry over-reads distance by that
     fraction). ``slip_noise``: std of an extra random slip of each wheel every 10 ms (unequal
-    slip turns the robot: heading error grows as a random walk with distance). ``turn_slip_fraction``:
-    the fraction of the wheels' differential rotation the body does not make (tyre scrub).
+    slip turns the robot: heading error grows as a random walk with distance).
+    ``turn_slip_fraction``: the fraction of the wheels' differential rotation the body does
+    not make (tyre scrub).
     ``yaw_drift_sd_radps``: each emulated session draws a constant heading drift while
     driving from N(0, this) (a sloping floor, unequal tyres), seeded by the session seed.
     The ground truth is kept apart: successes are judged on it; the policy, the recorded
@@ -211,7 +212,8 @@ def read_goals_csv(path: str) -> np.ndarray:
                 if not row or all(not c.strip() for c in row) or row[0].lstrip().startswith("#"):
                     continue
                 if len(row) != 3:
-                    raise InvalidGoalError(f"{path}:{lineno}: want 3 columns x,y,theta, got {len(row)}")
+                    raise InvalidGoalError(
+                        f"{path}:{lineno}: want 3 columns x,y,theta, got {len(row)}")
                 try:
                     vals = [float(c) for c in row]
                 except ValueError:
@@ -268,8 +270,9 @@ class Evaluation:
                          f"{'in' if e.end_pose_success else 'out':>4} {e.result.ticks:>5}  "
                          f"{e.result.reason}")
         n = len(self.episodes)
-        lines.append(f"success {100 * self.success_rate:.0f}% ({sum(e.success for e in self.episodes)}"
-                     f"/{n}; ended at rest inside the bounds), end-pose rule "
+        lines.append(f"success {100 * self.success_rate:.0f}% "
+                     f"({sum(e.success for e in self.episodes)}/{n}; "
+                     f"ended at rest inside the bounds), end-pose rule "
                      f"{100 * self.end_pose_success_rate:.0f}% "
                      f"({sum(e.end_pose_success for e in self.episodes)}/{n}), "
                      f"mean e_xy {self.mean_position_error_m:.3f} m, "

@@ -117,7 +117,8 @@ class Goal:
             return goal
         arr = np.asarray(goal, dtype=float) if not isinstance(goal, str) else None
         if arr is None or arr.shape != (3,):
-            raise InvalidGoalError(f"a goal needs exactly 3 numbers (x_m, y_m, theta_rad), got {goal!r}")
+            raise InvalidGoalError(
+                f"a goal needs exactly 3 numbers (x_m, y_m, theta_rad), got {goal!r}")
         return cls(float(arr[0]), float(arr[1]), float(arr[2]))
 
 
@@ -132,10 +133,11 @@ def parse_goal(text: str) -> Goal:
     fields = [f.strip() for f in text.split(",")]
     if len(fields) != 3:
         raise InvalidGoalError(
-            f"goal must be 'X,Y,THETA' (metres, metres, radians), got {len(fields)} field(s) in {text!r}"
+            f"goal must be 'X,Y,THETA' (metres, metres, radians), got {len(fields)} field(s) "
+            f"in {text!r}"
         )
     values: list[float] = []
-    for name, field in zip(("X", "Y", "THETA"), fields):
+    for name, field in zip(("X", "Y", "THETA"), fields, strict=True):
         try:
             v = float(field)
         except ValueError as exc:
@@ -192,7 +194,8 @@ def observe(pose: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
     xv, yv = gx - x, gy - y
     d2 = xv * xv + yv * yv
     # np.arctan2, not math.atan2: numpy's loop can differ from libm by an ulp
-    bearing = 0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M else _wrap_scalar(float(np.arctan2(yv, xv)) - th)
+    bearing = (0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M
+               else _wrap_scalar(float(np.arctan2(yv, xv)) - th))
     return np.array((d2, bearing, _wrap_scalar(gth - th)))
 
 

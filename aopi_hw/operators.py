@@ -38,10 +38,11 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
 from types import MappingProxyType
-from typing import Callable, Literal, Mapping
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -86,7 +87,8 @@ class ActionLimits:
         for name in ("max_linear_mps", "max_yaw_rate_radps"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise OperatorError(f"ActionLimits.{name} must be a positive finite number, got {v!r}")
+                raise OperatorError(
+                    f"ActionLimits.{name} must be a positive finite number, got {v!r}")
 
     def clip(self, actions: np.ndarray) -> np.ndarray:
         """A clipped copy of actions (n, 2)."""
@@ -101,7 +103,8 @@ DEFAULT_LIMITS = ActionLimits()
 
 def _frozen(a: ArrayLike, shape: tuple[int | None, ...], name: str) -> np.ndarray:
     arr = np.array(a, dtype=float)
-    if arr.ndim != len(shape) or any(s is not None and s != d for s, d in zip(shape, arr.shape)):
+    if arr.ndim != len(shape) or any(s is not None and s != d
+                                     for s, d in zip(shape, arr.shape, strict=True)):
         want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
         raise OperatorError(f"segment {name} must have shape {want}, got {arr.shape}")
     if not np.all(np.isfinite(arr)):
@@ -142,7 +145,7 @@ class Segment:
     def __len__(self) -> int:
         return int(self.observations.shape[0])
 
-    def slice(self, start: int, end: int) -> "Segment":
+    def slice(self, start: int, end: int) -> Segment:
         """Points ``start:end`` (half-open; 0 <= start < end <= n) as a new segment."""
         n = len(self)
         for name, v in (("start", start), ("end", end)):
@@ -150,12 +153,15 @@ class Segment:
                 raise OperatorError(f"segment {name} must be an integer, got {v!r}")
         if not (0 <= start < end <= n):
             if start >= end and 0 <= start <= n and 0 <= end <= n:
-                raise OperatorError(f"segment {start}:{end} is empty or reversed (need start < end)")
-            raise OperatorError(f"segment {start}:{end} is out of range for a run of {n} points (valid 0:{n})")
+                raise OperatorError(
+                    f"segment {start}:{end} is empty or reversed (need start < end)")
+            raise OperatorError(
+                f"segment {start}:{end} is out of range for a run of {n} points (valid 0:{n})")
         s = slice(int(start), int(end))
-        return Segment(self.observations[s], self.actions[s], self.poses[s], self.goal, self.times[s])
+        return Segment(self.observations[s], self.actions[s], self.poses[s], self.goal,
+                       self.times[s])
 
-    def with_actions(self, actions: np.ndarray) -> "Segment":
+    def with_actions(self, actions: np.ndarray) -> Segment:
         """A copy with other actions."""
         return Segment(self.observations, actions, self.poses, self.goal, self.times)
 
@@ -177,9 +183,11 @@ class OperatorSpec:
     function: OperatorFn = field(repr=False)
     parameter_doc: str = ""
 
-    def __call__(self, segment: Segment, param: object = None, limits: ActionLimits = DEFAULT_LIMITS) -> Segment:
+    def __call__(self, segment: Segment, param: object = None,
+                 limits: ActionLimits = DEFAULT_LIMITS) -> Segment:
         if not isinstance(segment, Segment):
-            raise OperatorError(f"operator {self.number} needs a Segment, got {type(segment).__name__}")
+            raise OperatorError(
+                f"operator {self.number} needs a Segment, got {type(segment).__name__}")
         if not isinstance(limits, ActionLimits):
             raise OperatorError(f"limits must be ActionLimits, got {type(limits).__name__}")
         if self.choices is not None:
@@ -192,7 +200,8 @@ def _choice(spec: OperatorSpec, param: object) -> str:
     assert spec.choices is not None
     if not isinstance(param, str) or param.strip().lower() not in spec.choices:
         raise OperatorError(
-            f"operator {spec.number} ({spec.name}) needs a parameter in {list(spec.choices)}, got {param!r}"
+            f"operator {spec.number} ({spec.name}) needs a parameter in {list(spec.choices)}, "
+            f"got {param!r}"
         )
     return param.strip().lower()
 
@@ -308,19 +317,21 @@ def stop_all_motion(segment: Segment, param: object, limits: ActionLimits) -> Se
 
 
 _BUILTIN = (
-    OperatorSpec(0, "reset_goal", "Reset goal, recompute observation", "observation", None, reset_goal,
+    OperatorSpec(0, "reset_goal", "Reset goal, recompute observation", "observation", None,
+                 reset_goal,
                  "optional goal (x_m, y_m, theta_rad); default: the execution's final pose"),
     OperatorSpec(1, "no_turning", "No turning", "action", None, no_turning),
-    OperatorSpec(2, "start_turning", "Start turning [cw/ccw]", "action", ("cw", "ccw"), start_turning,
-                 "cw = clockwise (w < 0), ccw = counter-clockwise (w > 0)"),
-    OperatorSpec(3, "smooth_rotational_speed", "Smooth rotational speed", "action", None, smooth_rotational_speed),
-    OperatorSpec(4, "turn_tightness", "Turn [less/more] tightly", "action", ("less", "more"), turn_tightness,
-                 "less = larger turning radius, more = smaller"),
+    OperatorSpec(2, "start_turning", "Start turning [cw/ccw]", "action", ("cw", "ccw"),
+                 start_turning, "cw = clockwise (w < 0), ccw = counter-clockwise (w > 0)"),
+    OperatorSpec(3, "smooth_rotational_speed", "Smooth rotational speed", "action", None,
+                 smooth_rotational_speed),
+    OperatorSpec(4, "turn_tightness", "Turn [less/more] tightly", "action", ("less", "more"),
+                 turn_tightness, "less = larger turning radius, more = smaller"),
     OperatorSpec(5, "no_translation", "No translation", "action", None, no_translation),
     OperatorSpec(6, "smooth_translational_speed", "Smooth translational speed", "action", None,
                  smooth_translational_speed),
-    OperatorSpec(7, "translational_acceleration", "Translational [ac/de]celeration", "action", ("ac", "de"),
-                 translational_acceleration, "ac = accelerate, de = decelerate"),
+    OperatorSpec(7, "translational_acceleration", "Translational [ac/de]celeration", "action",
+                 ("ac", "de"), translational_acceleration, "ac = accelerate, de = decelerate"),
     OperatorSpec(8, "stop_all_motion", "Stop all motion", "action", None, stop_all_motion),
 )
 

@@ -232,8 +232,10 @@ class LWLPolicy:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_dataset(cls, source: TrainingSource, sigma_inv: ArrayLike, **kwargs: object) -> LWLPolicy:
-        """Build from a store's current training set (``source.training_set() -> (Z, A, groups)``)."""
+    def from_dataset(cls, source: TrainingSource, sigma_inv: ArrayLike,
+                     **kwargs: object) -> LWLPolicy:
+        """Build from a store's current training set
+        (``source.training_set() -> (Z, A, groups)``)."""
         z, a, _groups = source.training_set()
         return cls(z, a, sigma_inv, **kwargs)  # type: ignore[arg-type]
 
@@ -373,8 +375,9 @@ class LWLPolicy:
         if oos and self.fallback == "raise":
             p = self.predict_with_info(z)
             raise OutOfSupportError(
-                f"query {np.asarray(z).tolist()} is {p.nearest_distance:.3g} Mahalanobis units from the "
-                f"nearest of {self.n_points} points (support radius {self.support_radius:g})"
+                f"query {np.asarray(z).tolist()} is {p.nearest_distance:.3g} Mahalanobis units "
+                f"from the nearest of {self.n_points} points "
+                f"(support radius {self.support_radius:g})"
             )
         return action
 
@@ -442,9 +445,10 @@ class TrajectoryQueries:
     it is at least as close to brute force). A query farther than ``margin`` from ``c``
     refills the cache around itself. A robot moves ~0.1-0.2 units per 30 Hz tick, so one
     ball query serves several ticks; a query more than ``margin / 3`` from the previous one
-    (kernels so narrow that each tick jumps) is answered by the policy's own path instead. A brute-force policy of at least
-    :data:`TRAJECTORY_TREE_MIN_POINTS` points gets its own tree here (built once per
-    session, ~10 ms at 10,000 points); smaller ones are queried directly.
+    (kernels so narrow that each tick jumps) is answered by the policy's own path instead.
+    A brute-force policy of at least :data:`TRAJECTORY_TREE_MIN_POINTS` points gets its own
+    tree here (built once per session, ~10 ms at 10,000 points); smaller ones are queried
+    directly.
     """
 
     def __init__(self, policy: LWLPolicy, margin: float = 1.0) -> None:
@@ -520,7 +524,8 @@ class PolicyCache:
     ``policy_kwargs`` are passed to :class:`LWLPolicy`.
     """
 
-    def __init__(self, source: TrainingSource, sigma_inv: ArrayLike, **policy_kwargs: object) -> None:
+    def __init__(self, source: TrainingSource, sigma_inv: ArrayLike,
+                 **policy_kwargs: object) -> None:
         self._source = source
         self._sigma_inv = np.asarray(sigma_inv, dtype=float)
         self._kwargs = policy_kwargs

@@ -150,7 +150,8 @@ class SyntheticTeacher:
         p, lim, rng = self.p, self.limits, self.rng
         g = np.exp(rng.normal(0.0, p.gain_spread, 3)) if p.gain_spread > 0 else np.ones(3)
         pace = math.exp(rng.normal(0.0, p.gain_spread / 2)) if p.gain_spread > 0 else 1.0
-        lag = p.lag_s + (rng.uniform(-p.lag_spread_s, p.lag_spread_s) if p.lag_spread_s > 0 else 0.0)
+        lag = p.lag_s + (rng.uniform(-p.lag_spread_s, p.lag_spread_s)
+                         if p.lag_spread_s > 0 else 0.0)
         turn_first = bool(rng.random() < p.turn_first_prob)
         return DemoStyle(p.gamma * float(g[0]), p.k * float(g[1]), p.h * float(g[2]),
                          min(lim.max_linear_mps, p.speed_fraction * pace * lim.max_linear_mps),
@@ -193,8 +194,9 @@ class SyntheticTeacher:
         if self._arrived:
             target = (0.0, 0.0)
         else:
-            bearing = _wrap(math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0]) - pose[2]) \
-                if e > 1e-9 else 0.0
+            bearing = (_wrap(math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0])
+                             - pose[2])
+                       if e > 1e-9 else 0.0)
             if st.turn_first and e > 3 * p.tolerance_m:
                 if abs(bearing) > p.turn_first_rad:
                     self._turning_first = True

@@ -27,10 +27,11 @@ import logging
 import math
 import os
 from collections import OrderedDict
+from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass
-from typing import Literal, Sequence
+from typing import Literal
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -78,12 +79,14 @@ class TuningResult:
 
 
 def _prepare(
-    observations: ArrayLike, actions: ArrayLike, groups: ArrayLike | None, scheme: str, wrap_angles: bool
+    observations: ArrayLike, actions: ArrayLike, groups: ArrayLike | None, scheme: str,
+    wrap_angles: bool,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     z = np.array(observations, dtype=float)
     a = np.array(actions, dtype=float)
     if z.ndim != 2 or z.shape[1] != 3 or a.shape != (z.shape[0], 2):
-        raise TuningError(f"need observations (N, 3) and actions (N, 2), got {z.shape} and {a.shape}")
+        raise TuningError(
+            f"need observations (N, 3) and actions (N, 2), got {z.shape} and {a.shape}")
     if z.shape[0] < 3:
         raise TuningError(f"cross-validation needs at least 3 points, got {z.shape[0]}")
     if not (np.all(np.isfinite(z)) and np.all(np.isfinite(a))):
@@ -299,7 +302,8 @@ def tune_sigma_inv(
         if h0.shape != (3,) or not np.all(np.isfinite(h0)) or np.any(h0 <= 0):
             raise TuningError(f"prior_widths must be 3 positive numbers, got {prior_widths!r}")
         log_h0 = np.log(h0)
-    s0 = heuristic_sigma_inv(z, wrap_angles) if initial is None else np.asarray(initial, dtype=float)
+    s0 = (heuristic_sigma_inv(z, wrap_angles) if initial is None
+          else np.asarray(initial, dtype=float))
     if s0.shape != (3,) or np.any(~np.isfinite(s0)) or np.any(s0 <= 0):
         raise TuningError(f"initial sigma_inv must be 3 positive finite numbers, got {initial!r}")
     if bounds is None:
@@ -313,7 +317,8 @@ def tune_sigma_inv(
     stride = 1 if max_targets is None else max(1, math.ceil(z.shape[0] / max(1, int(max_targets))))
     problem = _CVProblem(z, a, g, wrap_angles, np.float32, stride)
 
-    n_workers = max(1, min(workers if workers is not None else (os.cpu_count() or 1), len(problem.blocks)))
+    n_workers = max(1, min(workers if workers is not None else (os.cpu_count() or 1),
+                           len(problem.blocks)))
     with ThreadPoolExecutor(max_workers=n_workers) if n_workers > 1 else nullcontext() as pool:
         if grid > 1:
             if bounds is None:

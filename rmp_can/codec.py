@@ -19,15 +19,22 @@ command range check are :mod:`rmp_can.wirecheck`.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any
 
 from rmp_can import _codec_gen
 from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, UnknownMessageError
 from rmp_can.messages import (
-    CONFIG_IDS, LAYOUT_BY_ID, BodyDisplacement, Command, CommandEcho, CUStatus, Message,
-    UIHeartbeat, WheelDisplacement,
+    CONFIG_IDS,
+    LAYOUT_BY_ID,
+    BodyDisplacement,
+    Command,
+    CommandEcho,
+    CUStatus,
+    Message,
+    UIHeartbeat,
+    WheelDisplacement,
 )
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile
 from rmp_can.wirecheck import _q, check_command
@@ -209,7 +216,8 @@ def make_config_command(config: int | str, param: int, *, velocity_counts: int =
     return cmd
 
 
-def command_linear_mps(cmd: Command | CommandEcho, profile: ModelProfile = DEFAULT_PROFILE) -> float:
+def command_linear_mps(cmd: Command | CommandEcho,
+                       profile: ModelProfile = DEFAULT_PROFILE) -> float:
     return cmd.velocity_counts / profile.velocity_cmd_counts_per_mps
 
 

@@ -70,7 +70,7 @@ def _encode_exprs(lay: Layout, args: Sequence[str | list[str]],
     ``kp(attr, inverse)`` is how a profile constant (or its inverse) is written."""
     stmts: list[str] = []
     out: list[str] = []
-    for j, (f, a) in enumerate(zip(lay.fields, args)):
+    for j, (f, a) in enumerate(zip(lay.fields, args, strict=True)):
         if f.kind == "words":
             if isinstance(a, list):
                 out += a

@@ -37,8 +37,13 @@ from rmp_can.link import LinkBus
 from rmp_can.messages import CONFIG_IDS, GAIN_VALUES, MODE_VALUES, RESET_ALL, Command
 from rmp_can.odometry import IntegratorOffsets, Odometry
 from rmp_can.status import (
-    RESET_SETTLE_S, RESET_TOLERANCE, RESTART_MIN_BACKSTEP, STATE_IDS, Plausibility,
-    RMPState, StatusAssembler,
+    RESET_SETTLE_S,
+    RESET_TOLERANCE,
+    RESTART_MIN_BACKSTEP,
+    STATE_IDS,
+    Plausibility,
+    RMPState,
+    StatusAssembler,
 )
 from rmp_can.units import ModelProfile, get_profile
 
@@ -491,9 +496,9 @@ class RMPDriver:
         ``settle_s`` later on the RMP's servo-frame clock decides: every masked integrator
         within 1e-3 (m or rad) of zero, plus what the wheels travelled since this call (the
         robot may be moving), means the reset worked; otherwise the current values become
-        software offsets (see :meth:`rmp_can.status.StatusAssembler.begin_reset`). See :attr:`integrator_reset_pending` and
-        :attr:`integrator_reset_result` (``"hardware"``/``"software"``; ``"sent"`` without the
-        fallback)."""
+        software offsets (see :meth:`rmp_can.status.StatusAssembler.begin_reset`). See
+        :attr:`integrator_reset_pending` and :attr:`integrator_reset_result`
+        (``"hardware"``/``"software"``; ``"sent"`` without the fallback)."""
         cmd = self.send_config(CONFIG_IDS["reset_integrators"], mask)
         self._reset_mask = mask
         self.status.begin_reset(mask, self.clock.now(), software_fallback=software_fallback,

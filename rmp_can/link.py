@@ -29,13 +29,13 @@ from __future__ import annotations
 import threading
 from collections import deque
 from collections.abc import Sequence
-from typing import Any, Union
+from typing import Any
 
 import can
 
 #: What :meth:`LinkBus.drain` returns per frame: a batch frame as ``(can_id, payload,
 #: timestamp_s)``, or a message that was sent with ``send``.
-Drained = Union[tuple[int, bytes, float], can.Message]
+Drained = tuple[int, bytes, float] | can.Message
 _Batch = tuple[float, Sequence[tuple[int, bytes]]]
 
 

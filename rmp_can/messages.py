@@ -23,7 +23,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass, fields
 from enum import IntFlag
-from typing import ClassVar, Union
+from typing import ClassVar
 
 from rmp_can import ids
 
@@ -295,8 +295,8 @@ class Command:
         return entry[0] if entry else f"unknown_{self.config_id}"
 
 
-Message = Union[Header, Attitude, WheelSpeeds, WheelDisplacement, BodyDisplacement,
-                MotorTorque, Power, CommandEcho, CUStatus, UIHeartbeat, Shutdown, Command]
+Message = (Header | Attitude | WheelSpeeds | WheelDisplacement | BodyDisplacement
+           | MotorTorque | Power | CommandEcho | CUStatus | UIHeartbeat | Shutdown | Command)
 
 
 # --- the wire layout table -------------------------------------------------------------------

@@ -58,7 +58,8 @@ IGNORED_IDS = frozenset({ids.UI_HEARTBEAT, ids.COMMAND})
 STATE_IDS = frozenset({ids.HEADER, *REQUIRED_IDS, ids.COMMAND_ECHO})
 
 RESET_SETTLE_S = 0.25
-RESET_TOLERANCE = 1e-3  # m or rad: an integrator this close to zero is reset (docs/protocol.md pitfall 7)
+#: m or rad: an integrator this close to zero is reset (docs/protocol.md pitfall 7)
+RESET_TOLERANCE = 1e-3
 #: While a reset is being judged the robot may move (a balancing RMP sways; a control loop
 #: starts driving at once): an integrator also counts as reset if it holds no more than the
 #: distance its wheels covered since the command, times this margin (speed quantisation,

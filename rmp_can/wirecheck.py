@@ -75,7 +75,7 @@ def _checked_slots(f: Field, v: Any, p: ModelProfile, what: str) -> tuple[int, .
 def checked_pack(lay: Layout, p: ModelProfile, values: Sequence[Any]) -> bytes:
     """The payload of ``values`` (one per field of ``lay``), or the precise CodecError."""
     slots: list[int] = []
-    for f, v in zip(lay.fields, values):
+    for f, v in zip(lay.fields, values, strict=True):
         slots += _checked_slots(f, v, p, f"{lay.name}.{f.name}" if f.kind == "words"
                                 else f.name)
     return struct.pack(lay.struct_format, *slots)

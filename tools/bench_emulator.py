@@ -276,7 +276,7 @@ def main(argv: Sequence[str] | None = None) -> int:
         result[f"{name}_cpu_x"] = round(max(cpu), 1)
         # per round, speed / reference of the same round; the median of those
         result[f"{name}_per_ref"] = round(statistics.median(
-            x / r for x, r in zip(wall, refs)), 2)
+            x / r for x, r in zip(wall, refs, strict=True)), 2)
     result["target_pair_x"] = TARGET_PAIR_X
     result["target_execution_x"] = TARGET_EXECUTION_X
     if args.breakdown:

@@ -163,7 +163,8 @@ def bench_realtime(duration_s: float, rt: bool, transport: str = "virtual") -> d
     if emu is not None:
         emu.close()
     tmp.cleanup()
-    out = {"transport": transport, "duration_s": duration_s, "ticks": res.ticks, "missed_ticks": res.health["missed_ticks"],
+    out = {"transport": transport, "duration_s": duration_s, "ticks": res.ticks,
+           "missed_ticks": res.health["missed_ticks"],
            "overruns": res.health["overruns"], "stale_ticks": res.health["stale_ticks"],
            "lateness": _pct([max(0.0, x) for x in lat]),
            "work": _pct(loop.health.work_s),

@@ -61,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
                        help="serve a socketcand endpoint (loopback only; port 0 = any)")
     where.add_argument("--interface", "-i", help="python-can interface (e.g. socketcan, virtual)")
     where.add_argument("--channel", "-c", help="python-can channel (e.g. vcan0)")
-    where.add_argument("--bitrate", "-b", type=framework.int_range(1, 10_000_000), help="python-can bitrate (the RMP: 500000)")
+    where.add_argument("--bitrate", "-b", type=framework.int_range(1, 10_000_000),
+                       help="python-can bitrate (the RMP: 500000)")
     ap.add_argument("--socketcand-channel", default="can0", help="channel name socketcand serves")
     ap.add_argument("--model", default="rmp200", choices=sorted(PROFILES),
                     help="RMP model profile: its scale factors, track and limits (default rmp200)")

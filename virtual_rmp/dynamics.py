@@ -84,11 +84,11 @@ class BalanceDesign:
 
 def pendulum_model(p: RMPParams) -> tuple[np.ndarray, np.ndarray]:
     """Continuous linearised wheeled-inverted-pendulum model ``(A, B)`` about upright."""
-    r, M, l, g = p.wheel_radius_m, p.total_mass_kg, p.com_height_m, p.gravity_mps2
+    r, M, h, g = p.wheel_radius_m, p.total_mass_kg, p.com_height_m, p.gravity_mps2
     a = M + 2.0 * p.wheel_mass_kg + 2.0 * p.wheel_inertia_kgm2 / r ** 2
-    b = M * l
+    b = M * h
     c = p.pitch_inertia_axle_kgm2
-    d = M * g * l
+    d = M * g * h
     det = a * c - b * b
     A = np.array([[0.0, 1.0, 0.0, 0.0],
                   [0.0, 0.0, -b * d / det, 0.0],

@@ -16,7 +16,13 @@ from dataclasses import dataclass
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError, ConfigurationError
 from rmp_can.messages import (
-    CONFIG_COMMANDS, MODES, MOTOR_TORQUE_WORDS, Command, StatusWord1, StatusWord2, both_sides,
+    CONFIG_COMMANDS,
+    MODES,
+    MOTOR_TORQUE_WORDS,
+    Command,
+    StatusWord1,
+    StatusWord2,
+    both_sides,
 )
 from rmp_can.units import ModelProfile
 from virtual_rmp.dynamics import Dynamics

@@ -26,7 +26,12 @@ from rmp_can.link import LinkBus
 from rmp_can.units import ModelProfile, get_profile
 from virtual_rmp.dynamics import Dynamics, GroundTruth
 from virtual_rmp.faults import (
-    BURST_KINDS, STATE_BURSTS, FaultConfig, FaultInjector, Outgoing, burst,
+    BURST_KINDS,
+    STATE_BURSTS,
+    FaultConfig,
+    FaultInjector,
+    Outgoing,
+    burst,
 )
 from virtual_rmp.firmware import Firmware
 from virtual_rmp.params import Realism, RMPParams, params_for
@@ -351,7 +356,7 @@ class VirtualRMP:
         if self._close_port:
             self.port.close()
 
-    def __enter__(self) -> "VirtualRMP":
+    def __enter__(self) -> VirtualRMP:
         return self
 
     def __exit__(self, *exc: object) -> None:
@@ -376,7 +381,7 @@ class RealTimeRunner:
         self._thread: threading.Thread | None = None
         self.error: BaseException | None = None
 
-    def start(self) -> "RealTimeRunner":
+    def start(self) -> RealTimeRunner:
         if self._thread is not None:
             return self
         self._stop.clear()
@@ -413,7 +418,7 @@ class RealTimeRunner:
             t.join(timeout_s)
             self._thread = None
 
-    def __enter__(self) -> "RealTimeRunner":
+    def __enter__(self) -> RealTimeRunner:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

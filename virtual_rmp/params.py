@@ -151,7 +151,7 @@ class Realism:
                     or self.yaw_drift_radps)
 
     @classmethod
-    def indoor(cls) -> "Realism":
+    def indoor(cls) -> Realism:
         """Plausible magnitudes for an RMP 200 on an indoor floor (see docs/emulator.md,
         "Realism"): 1 % longitudinal slip, 5 % turn slip, 2 % slip noise, 0.003 rad/s drift."""
         return cls(slip_fraction=0.01, slip_noise=0.02, turn_slip_fraction=0.05,

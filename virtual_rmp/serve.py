@@ -23,7 +23,7 @@ import select
 import socket
 import time
 import tty
-from typing import Callable
+from collections.abc import Callable
 
 from rmp_can import usbframe
 from rmp_can.errors import ConfigurationError
@@ -62,7 +62,8 @@ class PtyPort:
                 os.symlink(self.slave_name, link_path)
             except OSError as exc:
                 self.close()
-                raise ConfigurationError(f"cannot make the link {link_path}: {exc.strerror}") from None
+                raise ConfigurationError(
+                    f"cannot make the link {link_path}: {exc.strerror}") from None
             self.link_path = link_path
 
     @property

@@ -19,9 +19,16 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.cli.common import add_policy_arguments, add_robot_arguments, apply_rt_options, emit_json, seed_type, session_factory
-from rmp_can.cli.framework import int_range
+from aopi_hw.cli.common import (
+    add_policy_arguments,
+    add_robot_arguments,
+    apply_rt_options,
+    emit_json,
+    seed_type,
+    session_factory,
+)
 from aopi_hw.errors import AopiError
+from rmp_can.cli.framework import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -30,8 +37,10 @@ def add_parser(sub: Any) -> None:
     p.add_argument("--dataset", required=True, help="dataset file")
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("--goals", help="CSV of x,y,theta goals (m, m, rad)")
-    src.add_argument("--random", type=int_range(1, 100_000), metavar="N", help="N goals drawn within the paper's bounds")
-    p.add_argument("--seed", type=seed_type, default=0, help="seed for random goals and the emulator")
+    src.add_argument("--random", type=int_range(1, 100_000), metavar="N",
+                     help="N goals drawn within the paper's bounds")
+    p.add_argument("--seed", type=seed_type, default=0,
+                   help="seed for random goals and the emulator")
     p.add_argument("--store", action="store_true", help="store the test executions in the dataset")
     p.add_argument("--json", action="store_true", help="print the results as JSON")
     p.add_argument("--plot", metavar="FILE.png", default=None,
@@ -73,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
     apply_rt_options(args)
     with Dataset.open(args.dataset, mode="w" if args.store else "r") as ds:
         derived = derive_policy(ds, fallback=args.out_of_support)
-        ev = evaluate_policy(derived.policy, goals, session_factory(args, test_session_seed(args.seed, 0)),
+        ev = evaluate_policy(derived.policy, goals,
+                             session_factory(args, test_session_seed(args.seed, 0)),
                              dataset=ds if args.store else None,
                              progress=None if args.json else
                              lambda i, e: print(f"  goal {i + 1}/{len(goals)}: e_xy "

@@ -25,7 +25,7 @@ import shlex
 import subprocess
 import sys
 import time
-from datetime import datetime, timezone
+from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
@@ -49,9 +49,11 @@ def _seeds(text: str) -> list[int]:
     try:
         seeds = [int(s) for s in text.split(",") if s.strip()]
     except ValueError:
-        raise argparse.ArgumentTypeError(f"--seeds wants comma-separated integers, got {text!r}") from None
+        raise argparse.ArgumentTypeError(
+            f"--seeds wants comma-separated integers, got {text!r}") from None
     if not seeds or len(set(seeds)) != len(seeds) or min(seeds) < 0:
-        raise argparse.ArgumentTypeError(f"--seeds wants distinct non-negative integers, got {text!r}")
+        raise argparse.ArgumentTypeError(
+            f"--seeds wants distinct non-negative integers, got {text!r}")
     return seeds
 
 
@@ -65,23 +67,32 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--seeds", type=_seeds, help="comma-separated seeds, e.g. 1,2,3,4,5")
     g.add_argument("--n-seeds", type=int_range(1, 1000),
                    help=f"seeds 1..N (default {DEFAULT_N_SEEDS}; --quick: 1)")
-    p.add_argument("--jobs", type=int_range(-1, 1024), default=1, help="parallel workers (joblib n_jobs; -1: all CPUs)")
-    p.add_argument("--out", default="out/experiment", help="output directory (must be empty or new)")
+    p.add_argument("--jobs", type=int_range(-1, 1024), default=1,
+                   help="parallel workers (joblib n_jobs; -1: all CPUs)")
+    p.add_argument("--out", default="out/experiment",
+                   help="output directory (must be empty or new)")
     p.add_argument("--quick", action="store_true",
-                   help="one seed, short budgets (" + ", ".join(f"{k} {v}" for k, v in QUICK.items())
-                        + ")")
-    p.add_argument("--budget", type=int_range(1, 10_000), help="practice executions per strategy (default "
+                   help="one seed, short budgets ("
+                        + ", ".join(f"{k} {v}" for k, v in QUICK.items()) + ")")
+    p.add_argument("--budget", type=int_range(1, 10_000),
+                   help="practice executions per strategy (default "
                    f"{C.budget}; --quick: {QUICK['budget']})")
-    p.add_argument("--eval-every", type=int_range(1, 10_000), help="checkpoint (validation and test) every N "
-                   f"practice executions (default {C.eval_every}; --quick: {QUICK['eval_every']})")
-    p.add_argument("--patience", type=int_range(0, 1000), help="stop a strategy after N checkpoints without a "
-                   f"new best validation score (default {C.patience}: spend the whole budget)")
-    p.add_argument("--hybrid-demos", type=int_range(1, 1000), help="demonstrations before the hybrid advises (default "
+    p.add_argument("--eval-every", type=int_range(1, 10_000),
+                   help="checkpoint (validation and test) every N practice executions "
+                   f"(default {C.eval_every}; --quick: {QUICK['eval_every']})")
+    p.add_argument("--patience", type=int_range(0, 1000),
+                   help="stop a strategy after N checkpoints without a new best validation "
+                   f"score (default {C.patience}: spend the whole budget)")
+    p.add_argument("--hybrid-demos", type=int_range(1, 1000),
+                   help="demonstrations before the hybrid advises (default "
                    f"{C.hybrid_demos}; --quick: {QUICK['hybrid_demos']})")
-    p.add_argument("--test-goals", type=int_range(1, 10_000), help=f"test-set size (default {C.n_test_goals})")
-    p.add_argument("--validation-goals", type=int_range(1, 10_000), help="validation-set size (default "
+    p.add_argument("--test-goals", type=int_range(1, 10_000),
+                   help=f"test-set size (default {C.n_test_goals})")
+    p.add_argument("--validation-goals", type=int_range(1, 10_000),
+                   help="validation-set size (default "
                    f"{C.n_validation_goals}; --quick: {QUICK['n_validation_goals']})")
-    p.add_argument("--demos", type=int_range(1, 10_000), help=f"baseline demonstrations (default {C.n_demos})")
+    p.add_argument("--demos", type=int_range(1, 10_000),
+                   help=f"baseline demonstrations (default {C.n_demos})")
     p.add_argument("--ideal", action="store_true",
                    help="an emulator without wheel slip and yaw drift (exact odometry)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
@@ -129,7 +140,7 @@ def preregistration(seeds: list[int], cfg: Any) -> dict[str, Any]:
     judged, the code."""
     from aopi_hw.experiment.report import CLAIMS
 
-    return {"written_utc": datetime.now(timezone.utc).strftime("%Y-%m-%dT%H:%M:%SZ"),
+    return {"written_utc": datetime.now(UTC).strftime("%Y-%m-%dT%H:%M:%SZ"),
             "seeds": seeds, "config": cfg.to_dict(), "claims": [list(c) for c in CLAIMS],
             "selection": "final policy = best validation checkpoint (strict success, then "
                          "normalised error, then fewer points); test goals choose nothing",
@@ -223,7 +234,8 @@ def run(args: argparse.Namespace) -> int:
                    "claims": summary["claims"]})
         return 0
     print(_table(summary))
-    print(f"{len(seeds)} seed(s) in {wall:.0f} s with {args.jobs} job(s); report: {out / 'report.md'}")
+    print(f"{len(seeds)} seed(s) in {wall:.0f} s with {args.jobs} job(s); "
+          f"report: {out / 'report.md'}")
     return 0
 
 
@@ -250,13 +262,14 @@ def _table(summary: dict[str, Any]) -> str:
              f"{'e_th rad':>8} {'exec in D':>9} {'points':>7} {'last: strict':>12}"]
     fin, last = summary["policies"]["final"], summary["policies"]["last"]
     for p in POLICIES:
-        e, l = fin[p], last[p]
+        e, el = fin[p], last[p]
         lines.append(f"{LABELS[p]:<15} {100 * PAPER[p]['success']:>5.0f}% "
                      f"{100 * e['success_rate']['mean']:>6.0f}% "
                      f"{100 * e['end_pose_success_rate']['mean']:>5.0f}% "
                      f"{e['mean_position_error_m']['mean']:>7.3f} "
-                     f"{e['mean_heading_error_rad']['mean']:>8.3f} {e['n_executions_in_D']['mean']:>9.1f} "
-                     f"{e['n_points']['mean']:>7.0f} {100 * l['success_rate']['mean']:>11.0f}%")
+                     f"{e['mean_heading_error_rad']['mean']:>8.3f} "
+                     f"{e['n_executions_in_D']['mean']:>9.1f} "
+                     f"{e['n_points']['mean']:>7.0f} {100 * el['success_rate']['mean']:>11.0f}%")
     for c in summary["claims"]["final"]:
         lines.append(f"  [{'x' if c['holds'] else ' '}] {c['id']} {c['claim']}")
     return "\n".join(lines)

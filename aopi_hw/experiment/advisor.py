@@ -117,7 +117,7 @@ class ExecutionView:
     speeds: np.ndarray
 
     @classmethod
-    def from_execution(cls, ex: Execution) -> "ExecutionView":
+    def from_execution(cls, ex: Execution) -> ExecutionView:
         """The view of a loaded execution: path, speeds, goal -- not the observations."""
         return cls(ex.run_id, np.array(ex.info.goal, dtype=float), np.array(ex.points.t_s),
                    np.array(ex.points.poses), np.array(ex.points.actions))
@@ -291,7 +291,8 @@ def _runs(mask: np.ndarray, min_len: int = 1) -> list[tuple[int, int]]:
     """Half-open index runs where ``mask`` is true, at least ``min_len`` long."""
     m = np.concatenate([[False], np.asarray(mask, dtype=bool), [False]])
     edges = np.flatnonzero(m[1:] != m[:-1])
-    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2]) if e - s >= min_len]
+    return [(int(s), int(e)) for s, e in zip(edges[::2], edges[1::2], strict=True)
+            if e - s >= min_len]
 
 
 def _longest(runs: list[tuple[int, int]]) -> tuple[int, int] | None:

@@ -59,10 +59,18 @@ from aopi_hw.advise.core import Advising
 from aopi_hw.advise.practice import ExecutionRequest, PracticeLoop
 from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
-from aopi_hw.evaluation import (EXECUTION_RULES, TEACH_RULES, Evaluation, SimRealism,
-                                demonstration_goals, derive_policy, evaluate_policy,
-                                open_experiment_sim, record_synthetic_demonstrations,
-                                test_session_seed)
+from aopi_hw.evaluation import (
+    EXECUTION_RULES,
+    TEACH_RULES,
+    Evaluation,
+    SimRealism,
+    demonstration_goals,
+    derive_policy,
+    evaluate_policy,
+    open_experiment_sim,
+    record_synthetic_demonstrations,
+    test_session_seed,
+)
 from aopi_hw.evaluation import test_goals as seeded_test_goals
 from aopi_hw.experiment.advisor import AdvisorLike, ExecutionView, SyntheticAdvisor, commit_review
 from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals
@@ -279,7 +287,8 @@ def validation_score(cp: dict[str, Any]) -> tuple[float, float, float]:
     fewer points."""
     v = cp["validation"]
     return (round(v["success_rate"], 9),
-            -round(v["mean_position_error_m"] / 1.0 + v["mean_heading_error_rad"] / (math.pi / 2), 9),
+            -round(v["mean_position_error_m"] / 1.0
+                   + v["mean_heading_error_rad"] / (math.pi / 2), 9),
             -float(cp["n_points"]))
 
 
@@ -349,7 +358,7 @@ class _Effort:
     ops: dict[str, int] = field(default_factory=dict)
     rules: dict[str, int] = field(default_factory=dict)
 
-    def copy(self) -> "_Effort":
+    def copy(self) -> _Effort:
         return replace(self, ops=dict(self.ops), rules=dict(self.rules))
 
     def to_dict(self) -> dict[str, Any]:
@@ -434,7 +443,7 @@ class _StrategyState:
     since_best: int = 0
     stop_reason: str = ""
 
-    def fork(self, name: str, path: Path) -> "_StrategyState":
+    def fork(self, name: str, path: Path) -> _StrategyState:
         return _StrategyState(name, path, self.sigma_inv, [dict(c) for c in self.checkpoints],
                               self.improvements, self.practice_runs, self.effort.copy(),
                               [dict(x) for x in self.log], self.best, self.since_best)

@@ -175,7 +175,7 @@ def _late_successes(cps: list[dict[str, Any]]) -> dict[str, Any]:
     n = late = timeouts = succ = 0
     for cp in cps:
         t = cp["test"]
-        for ok, dur, end in zip(t["success"], t["duration_s"], t["end"]):
+        for ok, dur, end in zip(t["success"], t["duration_s"], t["end"], strict=True):
             n += 1
             succ += ok
             late += bool(ok and dur > 0.8 * limit)
@@ -215,8 +215,8 @@ def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
             raw[f"{a}-{b}"] = rd
         out["differences"][choice] = diffs
         out["claims"][choice] = _claims(diffs, raw)
-        out["time_limit"][choice] = {p: _late_successes([_policy_cp(r, p, choice) for r in per_seed])
-                                     for p in POLICIES}
+        out["time_limit"][choice] = {
+            p: _late_successes([_policy_cp(r, p, choice) for r in per_seed]) for p in POLICIES}
     for s in STRATEGIES:
         n_cp = min(len(r[s]["checkpoints"]) for r in per_seed)
         curve = []
@@ -225,7 +225,8 @@ def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
             row: dict[str, Any] = {}
             for key, _, where in METRICS:
                 row[key] = interval([_value(c, key, where) for c in cps])
-            row["validation_success_rate"] = interval([c["validation"]["success_rate"] for c in cps])
+            row["validation_success_rate"] = interval(
+                [c["validation"]["success_rate"] for c in cps])
             curve.append(row)
         out["curves"][s] = curve
         # effort up to the final and the last policy, and which rules/operators were used
@@ -244,10 +245,12 @@ def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
                 ops[k] = ops.get(k, 0) + v
             for k, v in r[s]["last"]["effort"]["rules"].items():
                 rules[k] = rules.get(k, 0) + v
-            per_exec += [len(x.get("advice", [])) for x in r[s]["practice"] if x["mode"] == "advice"]
+            per_exec += [len(x.get("advice", [])) for x in r[s]["practice"]
+                         if x["mode"] == "advice"]
         eff["ops"] = dict(sorted(ops.items(), key=lambda kv: int(kv[0])))
         eff["rules"] = dict(sorted(rules.items()))
-        eff["advice_per_reviewed_execution"] = {str(k): per_exec.count(k) for k in sorted(set(per_exec))}
+        eff["advice_per_reviewed_execution"] = {str(k): per_exec.count(k)
+                                                for k in sorted(set(per_exec))}
         out["effort"][s] = eff
     out["widths"] = _widths_table(per_seed)
     return out
@@ -257,7 +260,8 @@ def _widths_table(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
     """Kernel widths (m^2, rad, rad) per seed: baseline, and each strategy's final and last
     policy; how many sit at a bound of :data:`WIDTH_BOUNDS`."""
     rows = []
-    at_bound = {k: [0, 0, 0] for k in ("baseline", *[f"{s}_{c}" for s in STRATEGIES for c in CHOICES])}
+    at_bound = {k: [0, 0, 0]
+                for k in ("baseline", *[f"{s}_{c}" for s in STRATEGIES for c in CHOICES])}
     n = 0
     for r in per_seed:
         row = {"seed": r["seed"], "baseline": r["baseline"]["checkpoint"]["widths"]}
@@ -292,7 +296,8 @@ def _err(iv: dict[str, Any], scale: float = 1.0) -> np.ndarray:
     return scale * np.array([[iv["mean"] - iv["lo"]], [iv["hi"] - iv["mean"]]])
 
 
-def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]], out: Path) -> list[Path]:
+def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]],
+                  out: Path) -> list[Path]:
     """fig5_success.png, fig6_final_errors.png, fig7_intermediate.png, fig8_dataset_size.png."""
     plt = _plt()
     out.mkdir(parents=True, exist_ok=True)
@@ -305,13 +310,15 @@ def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]], o
     fig, ax = plt.subplots(figsize=(6.2, 3.3))
     w = 0.27
     for i, p in enumerate(POLICIES):
-        for k, (key, alpha, hatch, lab) in enumerate((("success_rate", 1.0, None, "ours, strict"),
-                                                      ("end_pose_success_rate", 0.55, "..", "ours, end pose"))):
+        for k, (key, alpha, hatch, lab) in enumerate((
+                ("success_rate", 1.0, None, "ours, strict"),
+                ("end_pose_success_rate", 0.55, "..", "ours, end pose"))):
             iv = pol[p][key]
             ax.bar(i + (k - 1) * w, 100 * iv["mean"], w, color=COLOURS[p], alpha=alpha, hatch=hatch,
                    yerr=_err(iv, 100), capsize=2, label=lab if i == 0 else None, edgecolor="k",
                    linewidth=0.3)
-            ax.text(i + (k - 1) * w, 1, f"{100 * iv['mean']:.0f}", ha="center", va="bottom", fontsize=7)
+            ax.text(i + (k - 1) * w, 1, f"{100 * iv['mean']:.0f}", ha="center", va="bottom",
+                    fontsize=7)
         ax.bar(i + w, 100 * PAPER[p]["success"], w, color="w", hatch="//", edgecolor=COLOURS[p],
                linewidth=0.8, label="paper" if i == 0 else None)
         ax.text(i + w, 1, f"{100 * PAPER[p]['success']:.0f}", ha="center", va="bottom", fontsize=7)
@@ -341,7 +348,8 @@ def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]], o
     # Fig. 7: intermediate policies against practice executions, executions in D, points in D
     xs = (("practice_runs", "practice executions"),
           ("n_executions_in_D", "executions contributing to D"), ("n_points", "points in D"))
-    ys = (("mean_position_error_m", "mean e_xy (m)"), ("mean_heading_error_rad", "mean e_theta (rad)"),
+    ys = (("mean_position_error_m", "mean e_xy (m)"),
+          ("mean_heading_error_rad", "mean e_theta (rad)"),
           ("success_rate", "success, strict"))
     fig, axs = plt.subplots(len(ys), len(xs), figsize=(10.0, 7.5), sharey="row")
     for col, (xk, xl) in enumerate(xs):
@@ -378,7 +386,8 @@ def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]], o
             ax.plot([c["n_executions_in_D"] for c in cps], [c["n_points"] for c in cps], ".-",
                     color=COLOURS[s], alpha=0.2, lw=0.7, ms=2)
         curve = summary["curves"][s]
-        ax.plot([c["n_executions_in_D"]["mean"] for c in curve], [c["n_points"]["mean"] for c in curve],
+        ax.plot([c["n_executions_in_D"]["mean"] for c in curve],
+                [c["n_points"]["mean"] for c in curve],
                 "o-", color=COLOURS[s], lw=2, ms=3, label=LABELS[s])
     ax.set_xlabel("executions contributing to D")
     ax.set_ylabel("points in D")
@@ -437,22 +446,26 @@ def _final_table(pol: dict[str, Any], with_paper: bool) -> list[str]:
     return lines
 
 
-def _claims_table(claims_final: list[dict[str, Any]], claims_last: list[dict[str, Any]]) -> list[str]:
-    lines = ["| | claim | final policies: holds | mean difference [95% t] {bootstrap} | seeds better/equal/worse "
+def _claims_table(claims_final: list[dict[str, Any]],
+                 claims_last: list[dict[str, Any]]) -> list[str]:
+    lines = ["| | claim | final policies: holds | mean difference [95% t] {bootstrap} "
+             "| seeds better/equal/worse "
              "| holds without any one seed | last policies: holds | mean difference [95% t] |",
              "|---|---|---|---|---|---|---|---|"]
-    for c, l in zip(claims_final, claims_last):
+    for c, cl in zip(claims_final, claims_last, strict=True):  # both one row per CLAIMS entry
         sc, dg, unit = _claim_scale(c["metric"])
 
-        def cell(x: dict[str, Any], boot: bool) -> str:
+        def cell(x: dict[str, Any], boot: bool,
+                 sc: float = sc, dg: int = dg, unit: str = unit) -> str:
             s = _fmt({"mean": x["mean"], "lo": x["lo"], "hi": x["hi"]}, sc, dg, unit)
             if boot and x["boot_lo"] is not None:
                 s += f" {{{x['boot_lo'] * sc:.{dg}f}, {x['boot_hi'] * sc:.{dg}f}}}"
             return s
-        lines.append(f"| {c['id']} | {c['claim']} | {'yes' if c['holds'] else '**no**'} | {cell(c, True)} "
+        lines.append(f"| {c['id']} | {c['claim']} | {'yes' if c['holds'] else '**no**'} "
+                     f"| {cell(c, True)} "
                      f"| {c['seeds_better']}/{c['seeds_equal']}/{c['seeds_worse']} "
                      f"| {'yes' if c['holds_leaving_out_any_one_seed'] else 'no'} "
-                     f"| {'yes' if l['holds'] else '**no**'} | {cell(l, False)} |")
+                     f"| {'yes' if cl['holds'] else '**no**'} | {cell(cl, False)} |")
     return lines
 
 
@@ -466,7 +479,8 @@ def _verdict(final: list[dict[str, Any]], last: list[dict[str, Any]]) -> list[st
         lines.append(f"- On the {title}: **hold** -- "
                      + ("; ".join(f"{c['id']} {c['claim']}" for c in held) if held else "none")
                      + ". **Do not hold** -- "
-                     + ("; ".join(f"{c['id']} {c['claim']}" for c in not_held) if not_held else "none")
+                     + ("; ".join(f"{c['id']} {c['claim']}" for c in not_held)
+                        if not_held else "none")
                      + ".")
     fragile = [c["id"] for c in final if c["holds"] and not c["holds_leaving_out_any_one_seed"]]
     if fragile:
@@ -488,7 +502,8 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
         "# A-OPI experiment on the emulated RMP: baseline, advised, hybrid, teleoperation",
         "",
         f"Seeds {', '.join(map(str, seeds))} ({len(seeds)} paired seeds"
-        + (f"; pre-registered {pre.get('written_utc', '')} in `preregistration.json`" if pre else "")
+        + (f"; pre-registered {pre.get('written_utc', '')} in `preregistration.json`"
+           if pre else "")
         + "). Means over seeds with a 95% t-interval in brackets. **Success is strict**: the "
         "execution ended with the robot brought to rest by the policy with e_xy < 1 m and "
         "e_theta < pi/2 (ground truth); a run still moving at the "
@@ -529,11 +544,12 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
                                             for c in s["curves"][STRATEGIES[0]]) + " |",
               "|---|" + "---|" * len(s["curves"][STRATEGIES[0]])]
     for st in STRATEGIES:
-        cells = [f"{100 * c['success_rate']['mean']:.0f}% / {c['mean_heading_error_rad']['mean']:.2f} / "
+        cells = [f"{100 * c['success_rate']['mean']:.0f}% / "
+                 f"{c['mean_heading_error_rad']['mean']:.2f} / "
                  f"{c['n_points']['mean']:.0f}" for c in s["curves"][st]]
         lines.append(f"| {LABELS[st]} | " + " | ".join(cells) + " |")
-    lines += ["", "Cells: strict success / mean e_theta (rad) / points in D, after that many practice "
-              "executions (Fig. 7 plots these against executions and points in D).", ""]
+    lines += ["", "Cells: strict success / mean e_theta (rad) / points in D, after that many "
+              "practice executions (Fig. 7 plots these against executions and points in D).", ""]
     # effort
     lines += ["## Teacher effort", "",
               "| strategy | policy | reviews | operator applications | advised points "
@@ -542,14 +558,16 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
         for choice in CHOICES:
             e = s["effort"][st][choice]
             lines.append(f"| {LABELS[st]} | {choice} | {_fmt(e['reviews'], 1, 1)} "
-                         f"| {_fmt(e['operator_applications'], 1, 1)} | {_fmt(e['advised_points'], 1, 0)} "
+                         f"| {_fmt(e['operator_applications'], 1, 1)} "
+                         f"| {_fmt(e['advised_points'], 1, 0)} "
                          f"| {_fmt(e['teleop_demos'], 1, 1)} | {_fmt(e['teleop_s'], 1, 0)} |")
     lines += ["", "Operators used (all seeds, to the end of the budget; op: applications) and "
               "pieces of advice per reviewed execution:", ""]
     for st in ("advised", "hybrid"):
         e = s["effort"][st]
         lines.append(f"- {LABELS[st]}: ops {json.dumps(e['ops'])}; pieces per execution "
-                     f"{json.dumps(e['advice_per_reviewed_execution'])}; rules {json.dumps(e['rules'])}")
+                     f"{json.dumps(e['advice_per_reviewed_execution'])}; "
+                     f"rules {json.dumps(e['rules'])}")
     lines += [""]
     # widths
     wt = s["widths"]
@@ -558,7 +576,8 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
               f"{wt['bounds']} (docs/learning.md); advice never moves them, so the advised "
               "strategy keeps the baseline's widths. Per seed: baseline, then each strategy's "
               "final / last policy.", "",
-              "| seed | baseline | advised final / last | hybrid final / last | teleoperation final / last |",
+              "| seed | baseline | advised final / last | hybrid final / last "
+              "| teleoperation final / last |",
               "|---|---|---|---|---|"]
 
     def h(v: list[float]) -> str:
@@ -567,11 +586,12 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
         lines.append(f"| {row['seed']} | {h(row['baseline'])} | "
                      + " | ".join(f"{h(row[f'{st}_final'])} / {h(row[f'{st}_last'])}"
                                   for st in STRATEGIES) + " |")
-    lines += ["", f"At a bound (seeds, per dimension z0/z1/z2): "
+    lines += ["", "At a bound (seeds, per dimension z0/z1/z2): "
               + "; ".join(f"{k} {v}" for k, v in wt["at_bound"].items()), ""]
     # per seed
     lines += ["## Per seed (final policies; test set)", "",
-              "| seed | " + " | ".join(f"{LABELS[p]} strict / end pose / e_theta / points" for p in POLICIES)
+              "| seed | " + " | ".join(f"{LABELS[p]} strict / end pose / e_theta / points"
+                                       for p in POLICIES)
               + " |", "|---|" + "---|" * len(POLICIES)]
     pf = s["policies"]["final"]
     for i, seed in enumerate(seeds):
@@ -642,8 +662,8 @@ def write_outputs(per_seed: Sequence[dict[str, Any]], config: dict[str, Any], ru
     results = _jsonable({"config": config, "seeds": [r["seed"] for r in per_seed],
                          "paper": PAPER, "claims": [list(c) for c in CLAIMS],
                          "summary": aggregate(per_seed), "per_seed": list(per_seed)})
-    (out / "results.json").write_text(json.dumps(results, sort_keys=True, separators=(",", ":")) + "\n",
-                                      encoding="utf-8")
+    (out / "results.json").write_text(
+        json.dumps(results, sort_keys=True, separators=(",", ":")) + "\n", encoding="utf-8")
     (out / "run.json").write_text(json.dumps(_jsonable(run), indent=1, sort_keys=True) + "\n",
                                   encoding="utf-8")
     figs = write_figures(results["summary"], results["per_seed"], out) if figures else []
@@ -679,12 +699,14 @@ def rewrite(outs: Path | Sequence[Path], dest: Path | None = None) -> Path:
     results["summary"] = _jsonable(aggregate(results["per_seed"]))  # this code's summary
     run = parts[0][1] if len(parts) == 1 else {
         "parts": [r for _, r in parts], "machine": parts[0][1].get("machine", {}),
-        "jobs": parts[0][1].get("jobs"), "wall_s": float(sum(r.get("wall_s", 0.0) for _, r in parts)),
+        "jobs": parts[0][1].get("jobs"),
+        "wall_s": float(sum(r.get("wall_s", 0.0) for _, r in parts)),
         "command": "\n".join(r.get("command", "") for _, r in parts)}
     dest.mkdir(parents=True, exist_ok=True)
-    (dest / "results.json").write_text(json.dumps(results, sort_keys=True, separators=(",", ":")) + "\n",
-                                       encoding="utf-8")
-    (dest / "run.json").write_text(json.dumps(run, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+    (dest / "results.json").write_text(
+        json.dumps(results, sort_keys=True, separators=(",", ":")) + "\n", encoding="utf-8")
+    (dest / "run.json").write_text(json.dumps(run, indent=1, sort_keys=True) + "\n",
+                                   encoding="utf-8")
     figs = write_figures(results["summary"], results["per_seed"], dest)
     return write_report(results, run, dest, figs)
 
@@ -694,7 +716,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     the report (several OUTs: merge batches of different seeds)."""
     import argparse
 
-    p = argparse.ArgumentParser(prog="python -m aopi_hw.experiment.report", description=main.__doc__)
+    p = argparse.ArgumentParser(prog="python -m aopi_hw.experiment.report",
+                                description=main.__doc__)
     p.add_argument("outs", nargs="+", type=Path, help="output directories of aopi experiment")
     p.add_argument("--to", type=Path, default=None, help="destination (default: the only OUT)")
     args = p.parse_args(argv)

@@ -15,7 +15,7 @@ def oracle(Z, A, s, z, wrap=True):
     """Eq. (1) written as obviously as possible (small data only)."""
     num = [0.0, 0.0]
     den = 0.0
-    for zi, ai in zip(Z, A):
+    for zi, ai in zip(Z, A, strict=True):
         d2 = 0.0
         for k in range(3):
             d = zi[k] - z[k]

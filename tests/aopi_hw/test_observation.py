@@ -4,7 +4,11 @@ import math
 
 import numpy as np
 import pytest
-from hypothesis import given, strategies as st
+from hypothesis import example as _example
+from hypothesis import given
+from hypothesis import given as _given
+from hypothesis import strategies as _st
+from hypothesis import strategies as st
 
 from aopi_hw.errors import InvalidGoalError
 from aopi_hw.observation import (
@@ -67,7 +71,7 @@ def test_observe_batch_matches_single() -> None:
     goal = np.array([1.0, -2.0, 0.7])
     z = observe_batch(poses, goal)
     assert z.shape == (20, 3)
-    for p, zi in zip(poses, z):
+    for p, zi in zip(poses, z, strict=True):
         np.testing.assert_allclose(observe(p, goal), zi)
 
 
@@ -102,10 +106,6 @@ def test_sample_goals_bounds_and_determinism() -> None:
     assert np.all(g1 >= b[:, 0]) and np.all(g1 <= b[:, 1])
     assert g1.shape == (500, 3)
 
-
-from hypothesis import example as _example
-from hypothesis import given as _given
-from hypothesis import strategies as _st
 
 _f = _st.floats(-50, 50, allow_nan=False)
 

@@ -3,12 +3,21 @@
 
 import numpy as np
 import pytest
-from hypothesis import given, settings, strategies as st
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from aopi_hw import operators as ops
 from aopi_hw.errors import OperatorError
 from aopi_hw.observation import observe_batch
-from aopi_hw.operators import OPERATORS, ActionLimits, OperatorSpec, Segment, apply, get, list_operators
+from aopi_hw.operators import (
+    OPERATORS,
+    ActionLimits,
+    OperatorSpec,
+    Segment,
+    apply,
+    get,
+    list_operators,
+)
 
 
 def seg(v, w, goal=(2.0, 1.0, 0.5)):

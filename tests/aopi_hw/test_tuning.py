@@ -121,8 +121,13 @@ def demo_dataset(tmp_path_factory):
     """4 synthetic demonstrations and one policy execution, recorded on the emulator."""
     from aopi_hw.dataset import Dataset
     from aopi_hw.episode import run_episode
-    from aopi_hw.evaluation import (EXECUTION_RULES, IDEAL_REALISM, demonstration_goals,
-                                    derive_policy, record_synthetic_demonstrations)
+    from aopi_hw.evaluation import (
+        EXECUTION_RULES,
+        IDEAL_REALISM,
+        demonstration_goals,
+        derive_policy,
+        record_synthetic_demonstrations,
+    )
     from aopi_hw.session import open_sim
     from aopi_hw.sources import PolicySource
 

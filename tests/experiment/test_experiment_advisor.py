@@ -12,8 +12,7 @@ from hypothesis import strategies as st
 
 from aopi_hw.advise.core import Advising
 from aopi_hw.dataset import Dataset
-from aopi_hw.experiment.advisor import (RULES, Advice, ExecutionView, SyntheticAdvisor,
-                                        commit_review)
+from aopi_hw.experiment.advisor import RULES, Advice, ExecutionView, SyntheticAdvisor, commit_review
 from aopi_hw.observation import observe_batch
 from aopi_hw.operators import OPERATORS
 
@@ -142,7 +141,7 @@ def test_advice_is_committed_through_the_advising_core(tmp_path, end) -> None:
         ids = commit_review(advising, ex, review)
         recs = ds.advice_list(run_id)
         assert ids and [r.id for r in recs] == ids
-        for rec, a in zip(recs, review.advice):
+        for rec, a in zip(recs, review.advice, strict=True):
             assert rec.op_number == a.op and rec.op_number in range(9)
             assert rec.advisor == advisor.name
             assert (rec.seg_start, rec.seg_end) == (a.selection.start, a.selection.end)

@@ -10,10 +10,20 @@ from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment import protocol
 from aopi_hw.experiment.advisor import SyntheticAdvisor
-from aopi_hw.experiment.protocol import (ProtocolConfig, TestBench, ValidationBench, _Runner,
-                                         _StrategyState, baseline_goals, evaluation_goals,
-                                         practice_goals, run_baseline, run_chain,
-                                         validation_goals, validation_score)
+from aopi_hw.experiment.protocol import (
+    ProtocolConfig,
+    TestBench,
+    ValidationBench,
+    _Runner,
+    _StrategyState,
+    baseline_goals,
+    evaluation_goals,
+    practice_goals,
+    run_baseline,
+    run_chain,
+    validation_goals,
+    validation_score,
+)
 from aopi_hw.observation import PAPER_GOAL_BOUNDS
 
 TINY = ProtocolConfig(n_demos=3, n_test_goals=2, n_validation_goals=2, budget=4, eval_every=2,
@@ -172,5 +182,5 @@ def test_batched_recording_stores_the_same_run(tmp_path) -> None:
     for field in ("t_s", "observations", "actions", "poses", "commanded", "measured"):
         assert np.array_equal(getattr(a, field), getattr(b, field)), field
     assert a.extra == b.extra
-    for x, y in zip(ta, tb):
+    for x, y in zip(ta, tb, strict=True):
         assert np.array_equal(x, y)

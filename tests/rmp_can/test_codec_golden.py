@@ -5,7 +5,14 @@ import math
 import pytest
 
 from rmp_can import codec, ids
-from rmp_can.messages import Attitude, BodyDisplacement, MotorTorque, Power, WheelDisplacement, WheelSpeeds
+from rmp_can.messages import (
+    Attitude,
+    BodyDisplacement,
+    MotorTorque,
+    Power,
+    WheelDisplacement,
+    WheelSpeeds,
+)
 from rmp_can.units import RMP200
 
 DEG = math.pi / 180

@@ -8,7 +8,13 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rmp_can import codec, ids
-from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, RMPError, UnknownMessageError
+from rmp_can.errors import (
+    CodecError,
+    CommandRangeError,
+    FrameLengthError,
+    RMPError,
+    UnknownMessageError,
+)
 from rmp_can.messages import LAYOUT_BY_ID, Command, WheelSpeeds
 from rmp_can.units import PROFILES, get_profile
 

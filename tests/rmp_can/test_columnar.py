@@ -1,6 +1,5 @@
 """The vectorised decoder agrees exactly with the scalar codec, column by column."""
 
-import numpy as np
 from hypothesis import given
 from hypothesis import strategies as st
 

@@ -393,7 +393,9 @@ def test_bus_errors_surface_as_transport_errors_with_the_cause(rig):
         with pytest.raises(TransportError) as info:
             d.poll()
         assert isinstance(info.value.__cause__, can.CanOperationError)
-    broken.shutdown(); a.shutdown(); b.shutdown()
+    broken.shutdown()
+    a.shutdown()
+    b.shutdown()
 
 
 def test_close_is_idempotent_and_owns_the_bus_only_when_told(cycle):
@@ -433,7 +435,8 @@ def test_bad_driver_options_are_configuration_errors():
         RMPDriver([])
     with pytest.raises(ConfigurationError):
         DriverLimits(max_linear_mps=math.nan)
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()
 
 
 def test_rmp100_profile_scales(rig, cycle):

@@ -6,8 +6,15 @@ import pytest
 
 from rmp_can import codec, ids, messages
 from rmp_can.messages import (
-    LAYOUT_BY_ID, LAYOUTS, NAMES, STATUS_WORD_1_BITS, STATUS_WORD_2_BITS, CUStatus, StatusWord1,
-    StatusWord2, both_sides,
+    LAYOUT_BY_ID,
+    LAYOUTS,
+    NAMES,
+    STATUS_WORD_1_BITS,
+    STATUS_WORD_2_BITS,
+    CUStatus,
+    StatusWord1,
+    StatusWord2,
+    both_sides,
 )
 from rmp_can.units import RMP200
 
@@ -113,7 +120,7 @@ def test_cycle_packers_equal_per_message_packers():
             for _ in range(50):
                 per = [values(LAYOUT_BY_ID[i]) for i in order]
                 flat = [x for v in per for f in v for x in (f if isinstance(f, tuple) else (f,))]
-                want = [(i, packer(i)(p, *v)) for i, v in zip(order, per)]
+                want = [(i, packer(i)(p, *v)) for i, v in zip(order, per, strict=True)]
                 assert pack(*flat) == want
             flat[0] = float("nan") if order[0] != ids.HEADER else -1
             with pytest.raises(CodecError):

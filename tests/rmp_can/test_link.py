@@ -30,12 +30,14 @@ def test_blocking_recv_wakes_on_send():
     a.send(can.Message(arbitration_id=0x401, data=bytes(8), is_extended_id=False))
     t.join(3)
     assert got and got[0].arbitration_id == 0x401
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()
 
 
 def test_send_after_shutdown_raises():
     a, b = make_link_pair()
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()
     with pytest.raises(can.CanOperationError):
         a.send(can.Message(arbitration_id=1))
 
@@ -114,4 +116,5 @@ def test_blocking_recv_wakes_on_a_batch():
     a.send_frames(_cycle(1), 3.0)
     t.join(3)
     assert got and got[0].arbitration_id == 0x400 and got[0].timestamp == 3.0
-    a.shutdown(); b.shutdown()
+    a.shutdown()
+    b.shutdown()

@@ -47,7 +47,7 @@ def test_block_stepping_matches_single_steps():
     a.advance(2000)
     for _ in range(2000):
         b.advance(1)
-    for x, y in zip(a.ground_truth, b.ground_truth):
+    for x, y in zip(a.ground_truth, b.ground_truth, strict=True):
         assert x == pytest.approx(y, abs=1e-5)   # pose: midpoint rule over 10 ms vs 1 ms
     assert a.encoder_counts()[2] == pytest.approx(b.encoder_counts()[2], abs=2)
 

@@ -6,7 +6,6 @@ import math
 import pytest
 
 from rmp_can import codec, ids
-from rmp_can.messages import Command
 from rmp_can.units import counter_delta32
 
 

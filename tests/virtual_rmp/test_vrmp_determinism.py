@@ -6,7 +6,14 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from rmp_can import codec, ids
-from rmp_can.messages import Attitude, BodyDisplacement, MotorTorque, Power, WheelDisplacement, WheelSpeeds
+from rmp_can.messages import (
+    Attitude,
+    BodyDisplacement,
+    MotorTorque,
+    Power,
+    WheelDisplacement,
+    WheelSpeeds,
+)
 from rmp_can.units import counter_delta32
 from virtual_rmp.faults import FaultConfig
 from virtual_rmp.params import Realism
@@ -58,7 +65,7 @@ def test_packers_equal_encode(a, b, c, d, frames, big):
                 codec.encode_fields(type(msg).CAN_ID, fields, p)
             except codec.CodecError:
                 continue
-            raise AssertionError(f"packer accepted {msg}")
+            raise AssertionError(f"packer accepted {msg}") from None
         assert codec.encode_fields(type(msg).CAN_ID, fields, p) == want
 
 

@@ -2,7 +2,7 @@
 
 import pytest
 
-from rmp_can import codec, ids
+from rmp_can import ids
 from virtual_rmp.faults import FaultConfig, FaultInjector, burst
 
 

@@ -120,8 +120,8 @@ def test_realism_validation():
         with pytest.raises(ValueError, match="Realism"):
             Realism(**bad)
     assert Realism().is_ideal and not Realism.indoor().is_ideal
-    from virtual_rmp.node import VirtualRMP
     from rmp_can.link import make_link_pair
+    from virtual_rmp.node import VirtualRMP
     a, b = make_link_pair()
     with pytest.raises(TypeError, match="Realism"):
         VirtualRMP(b, realism={"slip_fraction": 0.1})

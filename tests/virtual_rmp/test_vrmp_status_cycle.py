@@ -3,6 +3,7 @@
 import os
 import select
 import time
+from itertools import pairwise
 
 from rmp_can import codec, ids, usbframe
 from rmp_can.messages import Command, Header
@@ -33,7 +34,7 @@ def test_cycle_completes_with_0x407_at_10ms_spacing(host):
     host.node.step(0.105)
     closes = [m.timestamp for m in host.drain() if m.arbitration_id == ids.COMMAND_ECHO]
     assert len(closes) == 10
-    assert all(abs(b - a - 0.01) < 1e-9 for a, b in zip(closes, closes[1:]))
+    assert all(abs(b - a - 0.01) < 1e-9 for a, b in pairwise(closes))
     assert abs(host.node.now_s - 0.105) < 1e-9
 
 
