@@ -21,6 +21,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
+from functools import partial
 from typing import Any
 
 import numpy as np
@@ -29,7 +30,7 @@ from aopi_hw.episode import EpisodeResult, run_episode
 from aopi_hw.errors import AopiError, DatasetError, InvalidGoalError
 from aopi_hw.loop import TerminationRules
 from aopi_hw.observation import sample_goals
-from aopi_hw.policy import LWLPolicy
+from aopi_hw.policy import Fallback, LWLPolicy
 from aopi_hw.sources import PolicySource
 from aopi_hw.tuning import DEFAULT_SCHEME, TuningResult, TuningScheme, tune_dataset, widths
 
@@ -177,12 +178,12 @@ class DerivedPolicy:
 #: instead never moves from an unfamiliar start, and advice cannot correct an execution that
 #: never moved. So executions use the kernel estimate, flagged out-of-support in every tick's
 #: record, and the safety layer still bounds it. ``--out-of-support zero`` restores the stop.
-EXECUTION_FALLBACK = "kernel"
+EXECUTION_FALLBACK: Fallback = "kernel"
 
 
-def derive_policy(dataset: Any, *, sigma_inv: Sequence[float] | None = None,
+def derive_policy(dataset: Any, *, sigma_inv: Sequence[float] | np.ndarray | None = None,
                   scheme: TuningScheme = DEFAULT_SCHEME,
-                  fallback: str = EXECUTION_FALLBACK) -> DerivedPolicy:
+                  fallback: Fallback = EXECUTION_FALLBACK) -> DerivedPolicy:
     """The LWL policy of the dataset's current D. Sigma^-1 is ``sigma_inv`` when given, else
     tuned by ``scheme`` (default: LOEO CV on the demonstration points only, bounded widths;
     cached per process by the content of the demonstrations)."""
@@ -205,7 +206,7 @@ def derive_policy(dataset: Any, *, sigma_inv: Sequence[float] | None = None,
 
 def read_goals_csv(path: str) -> np.ndarray:
     """Goals from a CSV of ``x,y,theta`` rows (m, m, rad); a header row is allowed."""
-    goals = []
+    goals: list[list[float]] = []
     try:
         with open(path, newline="", encoding="utf-8") as fh:
             for lineno, row in enumerate(csv.reader(fh), 1):
@@ -292,8 +293,7 @@ def evaluate_policy(policy: Any, goals: np.ndarray, session_for: Callable[[int],
         with session_for(i) as session:
             ep = run_episode(session, PolicySource(policy), tuple(goal), dataset=dataset,
                              teacher="policy", rules=rules, limits=limits,
-                             on_tick=None if on_tick is None else
-                             (lambda rec, i=i: on_tick(i, rec)),
+                             on_tick=None if on_tick is None else partial(on_tick, i),
                              meta={**(meta or {}), "purpose": "evaluation", "goal_index": i})
         episodes.append(ep)
         if progress is not None:

@@ -40,6 +40,8 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
+#: A pose or goal given as three numbers (a sequence or a numpy array of shape (3,)).
+Triple = Sequence[float] | np.ndarray
 
 #: Below this distance to the goal (m) the bearing z1 is defined as 0.
 AT_GOAL_EPS_M = 1e-9
@@ -177,7 +179,7 @@ def observe_batch(poses: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
     return np.column_stack([d2, np.asarray(bearing, dtype=float), np.asarray(heading, dtype=float)])
 
 
-def observe(pose: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
+def observe(pose: Triple, goal: Goal | Triple) -> np.ndarray:
     """The observation (shape (3,)) of one pose ``[x_m, y_m, theta_rad]`` towards ``goal``.
 
     Scalar math (this runs every control tick); equal bit for bit to :func:`observe_batch`
@@ -199,7 +201,7 @@ def observe(pose: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
     return np.array((d2, bearing, _wrap_scalar(gth - th)))
 
 
-def pose_errors(goal: ArrayLike, pose: ArrayLike) -> tuple[float, float]:
+def pose_errors(goal: Triple, pose: Triple) -> tuple[float, float]:
     """The paper's accuracy (section IV-C): ``e_xy = |(xg - xr, yg - yr)|`` (m) and
     ``e_theta = |wrap(thg - thr)|`` (rad)."""
     return (math.hypot(goal[0] - pose[0], goal[1] - pose[1]),

@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, DTypeLike
 from scipy.spatial import cKDTree
 
 from aopi_hw.errors import OutOfSupportError, PolicyError
@@ -108,7 +108,7 @@ class Prediction:
 
 
 def per_dim_sq_diffs(
-    zq: np.ndarray, z: np.ndarray, wrap_angles: bool = True, dtype: type = np.float64
+    zq: np.ndarray, z: np.ndarray, wrap_angles: bool = True, dtype: DTypeLike = np.float64
 ) -> np.ndarray:
     """Unscaled squared per-dimension differences, shape (3, M, N), between zq (M,3) and z (N,3).
 
@@ -116,7 +116,7 @@ def per_dim_sq_diffs(
     wrapped to (-pi, pi]); ``d2 = sum_k sigma_inv[k] * out[k]`` is the squared Mahalanobis
     distance of the policy. ``dtype`` is the result's float type.
     """
-    out = np.empty((3, zq.shape[0], z.shape[0]), dtype=dtype)
+    out: np.ndarray = np.empty((3, zq.shape[0], z.shape[0]), dtype=dtype)
     for k in range(3):
         d = np.subtract(zq[:, k, None], z[None, :, k], out=out[k])
         if wrap_angles and k in ANGLE_DIMS:

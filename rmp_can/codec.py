@@ -21,7 +21,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import Any, cast
 
 from rmp_can import _codec_gen
 from rmp_can.errors import CodecError, CommandRangeError, FrameLengthError, UnknownMessageError
@@ -51,7 +51,14 @@ _DECODERS: dict[int, Any] = _codec_gen.DECODERS
 _ENCODERS: dict[type, Any] = _codec_gen.ENCODERS
 #: Status packers by CAN id, each ``(profile, *fields in message order) -> payload``.
 _PACKERS: dict[int, Callable[..., bytes]] = {
-    i: fn for i, fn in _codec_gen.PACKERS.items() if LAYOUT_BY_ID[i].sender == "RMP"}
+    i: fn for i, fn in cast("dict[int, Callable[..., bytes]]", _codec_gen.PACKERS).items()
+    if LAYOUT_BY_ID[i].sender == "RMP"}
+#: What a cycle packer is: ``(*values) -> [(can_id, payload), ...]``.
+_CyclePacker = Callable[..., list[tuple[int, bytes]]]
+#: The generated cycle-packer factories by id order, ``(profile) -> cycle packer``
+#: (``_codec_gen`` is untyped generated code: typed here).
+_CYCLE_FACTORIES = cast("dict[tuple[int, ...], Callable[[ModelProfile], _CyclePacker]]",
+                        _codec_gen.CYCLE_PACKER_FACTORIES)
 
 KNOWN_IDS: frozenset[int] = frozenset(_DECODERS)
 
@@ -126,7 +133,7 @@ def encode_frame(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> tuple
     return type(msg).CAN_ID, encode(msg, profile)
 
 
-_CYCLE_PACKERS: dict[tuple[tuple[int, ...], int], tuple[ModelProfile, Any]] = {}
+_CYCLE_PACKERS: dict[tuple[tuple[int, ...], int], tuple[ModelProfile, _CyclePacker]] = {}
 
 
 def cycle_packer(can_ids: Sequence[int], profile: ModelProfile = DEFAULT_PROFILE
@@ -142,15 +149,15 @@ def cycle_packer(can_ids: Sequence[int], profile: ModelProfile = DEFAULT_PROFILE
     key = (tuple(can_ids), id(profile))
     hit = _CYCLE_PACKERS.get(key)
     if hit is not None and hit[0] is profile:
-        return hit[1]  # type: ignore[no-any-return]
+        return hit[1]
     for i in key[0]:
         if i not in _PACKERS:
             raise UnknownMessageError(i if isinstance(i, int) else -1,
                                       f"no status packer for id {i!r}")
-    factory = _codec_gen.CYCLE_PACKER_FACTORIES.get(key[0])
+    factory = _CYCLE_FACTORIES.get(key[0])
     fn = factory(profile) if factory is not None else _composed_packer(key[0], profile)
     _CYCLE_PACKERS[key] = (profile, fn)
-    return fn  # type: ignore[no-any-return]
+    return fn
 
 
 def _composed_packer(can_ids: tuple[int, ...], profile: ModelProfile
@@ -242,7 +249,7 @@ def integrator_counts(msg: WheelDisplacement | BodyDisplacement,
 def to_dict(msg: Message, profile: ModelProfile = DEFAULT_PROFILE) -> dict[str, Any]:
     """A JSON-ready dict of the message's fields plus useful derived values."""
     out: dict[str, Any] = {}
-    for f in msg.__slots__:  # type: ignore[union-attr]
+    for f in msg.__slots__:
         v = getattr(msg, f)
         out[f] = list(v) if isinstance(v, tuple) else v
     if isinstance(msg, CUStatus):

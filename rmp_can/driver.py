@@ -114,7 +114,7 @@ class RMPDriver:
                  stale_after_s: float = 0.1, limits: MotionLimits | None = None,
                  plausibility: Plausibility | None = None, owns_bus: bool = False,
                  max_frames_per_poll: int = DEFAULT_MAX_FRAMES_PER_POLL) -> None:
-        buses = list(bus) if isinstance(bus, (list, tuple)) else [bus]
+        buses: list[Any] = list(bus) if isinstance(bus, (list, tuple)) else [bus]  # checked below
         if not buses or not all(isinstance(b, can.BusABC) for b in buses):
             raise ConfigurationError("RMPDriver needs a can.BusABC or a list of them")
         if not (math.isfinite(stale_after_s) and stale_after_s > 0):

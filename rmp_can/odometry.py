@@ -119,7 +119,7 @@ class IntegratorOffsets:
 
     def resolve(self, mask: int, raw_counts: tuple[int, int, int, int],
                 si_per_count: tuple[float, float, float, float],
-                tolerance: float | tuple[float, float, float, float] = 1e-3) -> bool:
+                tolerance: float | tuple[float, ...] = 1e-3) -> bool:
         """Decide after a reset: returns True when the hardware reset took effect (offsets
         cleared), False when the current raw values were adopted as offsets. ``tolerance``
         (m or rad): one for all four integrators, or one each (right, left, yaw, fore/aft)."""

@@ -33,6 +33,7 @@ caller never looked at is not lost):
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from dataclasses import fields as dataclass_fields
 from enum import Enum
@@ -368,7 +369,7 @@ class StatusAssembler:
         cycle, else None."""
         return self.build() if self.accept(can_id, data, t_s) else None
 
-    def accept(self, can_id: int, data: bytes, t_s: float) -> bool:
+    def accept(self, can_id: int, data: bytes | bytearray, t_s: float) -> bool:
         """Fold one frame without building the state; True if it completed a cycle. The
         driver's hot path: it builds the state once per poll (:meth:`build`)."""
         route = _ROUTES.get(can_id)
@@ -802,20 +803,22 @@ _I31 = 1 << 31
 #: round() of a float (decoded integrator values are floats) without round()'s method lookup
 _round = float.__round__
 
-_CHECKS = {
+_Check = Callable[[StatusAssembler, Any, float], None]
+_Handler = Callable[[StatusAssembler, Any], None]
+_CHECKS: dict[int, _Check] = {
     ids.ATTITUDE: StatusAssembler._check_attitude,
     ids.WHEEL_SPEEDS: StatusAssembler._check_wheel_speeds,
     ids.WHEEL_DISPLACEMENT: StatusAssembler._check_wheel_displacement,
     ids.BODY_DISPLACEMENT: StatusAssembler._check_body_displacement,
     ids.POWER: StatusAssembler._check_power,
 }
-_HANDLERS = {
+_HANDLERS: dict[int, _Handler] = {
     ids.WHEEL_SPEEDS: StatusAssembler._on_wheel_speeds,
     ids.BODY_DISPLACEMENT: StatusAssembler._on_body_displacement,
 }
 #: per state id, what accept does with it in one lookup: (required bit or 0, plausibility
 #: check on a new payload or None, handler of every frame of a required id or None)
-_ROUTES: dict[int, tuple[int, object, object]] = {
+_ROUTES: dict[int, tuple[int, _Check | None, _Handler | None]] = {
     cid: (_BIT.get(cid, 0), _CHECKS.get(cid), _HANDLERS.get(cid)) for cid in STATE_IDS}
 
 __all__ = ["IGNORED_IDS", "Plausibility", "REQUIRED_IDS", "RMPState", "STATE_IDS", "SensorFault",

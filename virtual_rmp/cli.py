@@ -178,8 +178,9 @@ def open_port(args: argparse.Namespace) -> tuple[Any, str]:
     if args.socketcand:
         from virtual_rmp.serve import SocketcandPort, parse_hostport
         host, p = parse_hostport(args.socketcand)
-        port = SocketcandPort(host, p, channel=args.socketcand_channel)
-        return port, f"socketcand {port.address[0]}:{port.address[1]} {args.socketcand_channel}"
+        sport = SocketcandPort(host, p, channel=args.socketcand_channel)
+        return sport, (f"socketcand {sport.address[0]}:{sport.address[1]} "
+                       f"{args.socketcand_channel}")
     import can
     kwargs: dict[str, Any] = {}
     if args.interface:

@@ -46,8 +46,9 @@ from __future__ import annotations
 import json
 import math
 import random
+from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, ClassVar, NamedTuple
 
 from rmp_can import ids
 
@@ -72,7 +73,7 @@ def burst(start_s: float, duration_s: float) -> Burst:
     return Burst(start, duration)
 
 
-def _any_active(bursts: list[Burst], t_s: float) -> bool:
+def _any_active(bursts: Sequence[Burst], t_s: float) -> bool:
     for b in bursts:
         if b.start_s <= t_s < b.start_s + b.duration_s:
             return True
@@ -154,6 +155,9 @@ class FaultConfig:
     estop_bursts: list[Burst] = field(default_factory=list)
     motors_off: bool = False
     motors_off_bursts: list[Burst] = field(default_factory=list)
+    if TYPE_CHECKING:
+        #: set per instance by __setattr__, not a dataclass field (so declared for mypy only)
+        version: ClassVar[int]
 
     def __post_init__(self) -> None:
         self.validate()
@@ -318,7 +322,7 @@ class FaultInjector:
         """Delayed frames whose time has come (appended to ``out``)."""
         out = [] if out is None else out
         if self._delayed:
-            keep = []
+            keep: list[Outgoing] = []
             for f in self._delayed:
                 (out if f.t_s <= t_s + 1e-12 else keep).append(f)
             self._delayed = keep

@@ -365,7 +365,7 @@ class Firmware:
         elif sens.latch is not None:
             sens.latch = None
         # clipped to what the int16 fields hold (73 rad, 98 m/s): a saturated reading
-        head = (BUILD_ID, HEADER_WORDS[0], HEADER_WORDS[1], hc,
+        head: tuple[int | float, ...] = (BUILD_ID, HEADER_WORDS[0], HEADER_WORDS[1], hc,
                 73.0 if th > 73.0 else (-73.0 if th < -73.0 else th),
                 73.0 if om > 73.0 else (-73.0 if om < -73.0 else om), 0.0, 0.0)
         if self.ui_heartbeat:

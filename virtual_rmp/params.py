@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 from rmp_can.units import STANDARD_GRAVITY_MPS2, ModelProfile, get_profile
 
@@ -95,7 +96,7 @@ class RMPParams:
         return self.body_pitch_inertia_kgm2 + self.total_mass_kg * self.com_height_m ** 2
 
 
-def params_for(profile: ModelProfile | str = "rmp200", **overrides: float) -> RMPParams:
+def params_for(profile: ModelProfile | str = "rmp200", **overrides: Any) -> RMPParams:
     """Default parameters for a model (track from its profile), with field overrides.
 
     The RMP 50/100 share the physical defaults except the track (0.464 m, from the profile);

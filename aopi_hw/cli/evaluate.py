@@ -15,7 +15,7 @@ import argparse
 import csv
 import os
 import sys
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -93,7 +93,8 @@ def run(args: argparse.Namespace) -> int:
     if args.plot is not None:
         from aopi_hw.runview import PathSeries, plot_paths
         plot_paths([PathSeries(np.array(paths.get(i, []), dtype=float).reshape(-1, 3),
-                               tuple(e.result.goal), e.success, str(i))
+                               cast("tuple[float, float, float]", tuple(e.result.goal)),
+                               e.success, str(i))
                     for i, e in enumerate(ev.episodes)], args.plot,
                    title=f"{len(ev.episodes)} test goals: strict success "
                          f"{100 * ev.success_rate:.0f}%")

@@ -405,7 +405,7 @@ def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, Any]:
     path = out / "baseline.db"
     if path.exists():
         raise AopiError(f"{path} exists; give an empty output directory")
-    demos = []
+    demos: list[dict[str, Any]] = []
     with Dataset.open(path) as ds:
         for ep in record_synthetic_demonstrations(_BatchedDataset(ds),
                                                   baseline_goals(seed, cfg.n_demos), seed,

@@ -99,7 +99,7 @@ _BIGGER_BETTER = {"success_rate", "end_pose_success_rate"}
 BOOTSTRAP_RESAMPLES = 10_000
 
 
-def interval(values: Sequence[float], confidence: float = 0.95) -> dict[str, Any]:
+def interval(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> dict[str, Any]:
     """Mean, the two-sided t-interval of the mean (``lo``/``hi``) and the percentile
     bootstrap interval (``boot_lo``/``boot_hi``); None where one value cannot give them."""
     x = np.asarray(values, dtype=float)
