@@ -21,6 +21,8 @@ jobs:
           if ip link show vcan0 && ip link show vcan1; then
             echo "AOPI_REQUIRE_VCAN=1" >> "$GITHUB_ENV"
           fi
+      - name: Lint (import-linter contracts, ruff, mypy)
+        run: make lint PYTHON=python
       - name: Test suite
         env:
           CI: "1"
