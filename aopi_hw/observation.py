@@ -22,8 +22,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw.errors import InvalidGoalError
-from rmp_can.angles import angle_diff, wrap_array
-from rmp_can.angles import wrap_mod as _wrap_scalar  # bit for bit wrap_array, in scalar math
+from rmp_can.angles import angle_diff, wrap_array, wrap_mod
 
 __all__ = [
     "AT_GOAL_EPS_M",
@@ -83,7 +82,7 @@ def wrap_angle(a: ArrayLike) -> np.ndarray | float:
     Vectorised over numpy arrays; a Python/numpy scalar in gives a Python float out.
     ``wrap_angle(pi) == pi`` and ``wrap_angle(-pi) == pi``.
     """
-    r = wrap_array(a)  # (a + pi) mod 2 pi - pi: the bits of _wrap_scalar (rmp_can.angles)
+    r = wrap_array(a)  # (a + pi) mod 2 pi - pi: the bits of wrap_mod (rmp_can.angles)
     if r.ndim == 0:
         return float(r)
     return r
@@ -197,8 +196,8 @@ def observe(pose: Triple, goal: Goal | Triple) -> np.ndarray:
     d2 = xv * xv + yv * yv
     # np.arctan2, not math.atan2: numpy's loop can differ from libm by an ulp
     bearing = (0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M
-               else _wrap_scalar(float(np.arctan2(yv, xv)) - th))
-    return np.array((d2, bearing, _wrap_scalar(gth - th)))
+               else wrap_mod(float(np.arctan2(yv, xv)) - th))
+    return np.array((d2, bearing, wrap_mod(gth - th)))  # wrap_mod: observe_batch's bits
 
 
 def pose_errors(goal: Triple, pose: Triple) -> tuple[float, float]:

@@ -42,8 +42,7 @@ from numpy.typing import ArrayLike, DTypeLike
 from scipy.spatial import cKDTree
 
 from aopi_hw.errors import OutOfSupportError, PolicyError
-from rmp_can.angles import wrap as _wrap_scalar  # exact: the identity on a wrapped query
-from rmp_can.angles import wrap_array as _wrap_array
+from rmp_can.angles import wrap, wrap_array
 
 __all__ = [
     "ANGLE_DIMS",
@@ -183,7 +182,7 @@ class LWLPolicy:
         if wrap_angles:
             z = z.copy()
             for k in ANGLE_DIMS:
-                z[:, k] = _wrap_array(z[:, k])
+                z[:, k] = wrap_array(z[:, k])
         self._z = z
         self._a = np.ascontiguousarray(a)
         self._a.setflags(write=False)
@@ -268,8 +267,8 @@ class LWLPolicy:
             raise PolicyError(f"a query observation must be finite, got {[q0, q1, q2]}")
         r = self._root_s
         if self.wrap_angles:
-            q1 = (_wrap_scalar(q1) + math.pi) * r[1]
-            q2 = (_wrap_scalar(q2) + math.pi) * r[2]
+            q1 = (wrap(q1) + math.pi) * r[1]  # exact: the identity on a wrapped observation
+            q2 = (wrap(q2) + math.pi) * r[2]
             # wrap_scalar's (-pi, pi] maps to (0, L]; the tree wants [0, L).
             if q1 >= self._period[1]:
                 q1 = 0.0
@@ -403,7 +402,7 @@ class LWLPolicy:
         zq_w = q.copy()
         if self.wrap_angles:
             for k in ANGLE_DIMS:
-                zq_w[:, k] = _wrap_array(zq_w[:, k])
+                zq_w[:, k] = wrap_array(zq_w[:, k])
         s = self.sigma_inv
         rows = max(1, _BLOCK_ELEMS // n)
         for start in range(0, m, rows):

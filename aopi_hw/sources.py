@@ -57,7 +57,7 @@ import numpy as np
 
 from aopi_hw.loop import SourceAction, TickInput
 from aopi_hw.safety import SafetyLimits
-from rmp_can.angles import wrap_mod as _wrap  # the observation's bits, in scalar math
+from rmp_can.angles import wrap_mod  # the observation's bits, in scalar math
 
 
 @dataclass(frozen=True, slots=True)
@@ -109,8 +109,8 @@ def pose_law(pose: tuple[float, float, float], goal: tuple[float, float, float],
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
     e = math.hypot(dx, dy)
     psi = math.atan2(dy, dx) if e > 1e-9 else pose[2]
-    alpha = _wrap(psi - pose[2])
-    phi = _wrap(psi - goal[2])
+    alpha = wrap_mod(psi - pose[2])
+    phi = wrap_mod(psi - goal[2])
     v = style.gamma * math.cos(alpha) * e
     sinc = math.cos(alpha) * (math.sin(alpha) / alpha if abs(alpha) > 1e-9 else 1.0)
     w = style.k * alpha + style.gamma * sinc * (alpha + style.h * phi)
@@ -182,20 +182,20 @@ class SyntheticTeacher:
         self._view = [self._ou(self._view[0], p.view_sigma_m, p.view_tau_s),
                       self._ou(self._view[1], p.view_sigma_m, p.view_tau_s),
                       self._ou(self._view[2], p.view_sigma_rad, p.view_tau_s)]
-        return (true[0] + self._view[0], true[1] + self._view[1], _wrap(true[2] + self._view[2]))
+        return (true[0] + self._view[0], true[1] + self._view[1], wrap_mod(true[2] + self._view[2]))
 
     def act(self, tick: TickInput) -> SourceAction:
         p, st, lim, dt = self.p, self.style, self.limits, self.period_s
         pose = self.seen_pose(tick)
         e = math.hypot(self._goal[0] - pose[0], self._goal[1] - pose[1])
-        e_th = abs(_wrap(self._goal[2] - pose[2]))
+        e_th = abs(wrap_mod(self._goal[2] - pose[2]))
         if e < p.tolerance_m and e_th < p.tolerance_rad:
             self._arrived = True
         if self._arrived:
             target = (0.0, 0.0)
         else:
-            bearing = (_wrap(math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0])
-                             - pose[2])
+            bearing = (wrap_mod(math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0])
+                                - pose[2])
                        if e > 1e-9 else 0.0)
             if st.turn_first and e > 3 * p.tolerance_m:
                 if abs(bearing) > p.turn_first_rad:

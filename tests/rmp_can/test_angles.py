@@ -209,8 +209,9 @@ def test_the_old_names_are_the_new_helpers() -> None:
     from rmp_can import odometry
 
     assert odometry.wrap_angle is wrap
-    assert policy._wrap_scalar is wrap and policy._wrap_array is wrap_array
-    assert observation._wrap_scalar is wrap_mod
-    assert sources._wrap is wrap_mod
+    assert policy.wrap is wrap and policy.wrap_array is wrap_array
+    assert observation.wrap_mod is wrap_mod and sources.wrap_mod is wrap_mod
+    # the two old _wrap_scalar (policy: remainder; observation: mod) are gone by that name
+    assert not hasattr(policy, "_wrap_scalar") and not hasattr(observation, "_wrap_scalar")
     assert isinstance(observation.wrap_angle(1.0), float)
     assert isinstance(observation.wrap_angle([1.0, 2.0]), np.ndarray)
