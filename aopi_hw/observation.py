@@ -15,13 +15,14 @@ deterministic. Actions are ``(translational_mps, rotational_radps)``, CCW-positi
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw.errors import InvalidGoalError
+from rmp_can.angles import angle_diff, wrap_array, wrap_mod
 
 __all__ = [
     "AT_GOAL_EPS_M",
@@ -38,6 +39,8 @@ __all__ = [
 ]
 
 TWO_PI = 2.0 * math.pi
+#: A pose or goal given as three numbers (a sequence or a numpy array of shape (3,)).
+Triple = Sequence[float] | np.ndarray
 
 #: Below this distance to the goal (m) the bearing z1 is defined as 0.
 AT_GOAL_EPS_M = 1e-9
@@ -57,7 +60,7 @@ WORKSPACE_LIMIT_M = 50.0
 HEADING_LIMIT_RAD = TWO_PI
 
 
-def check_workspace(goal: "Goal | ArrayLike", where: str = "goal") -> "Goal":
+def check_workspace(goal: Goal | ArrayLike, where: str = "goal") -> Goal:
     """``goal`` as a :class:`Goal` if finite and within the sane range (|x_m|, |y_m| <=
     :data:`WORKSPACE_LIMIT_M`, |theta_rad| <= :data:`HEADING_LIMIT_RAD`), else
     :class:`~aopi_hw.errors.InvalidGoalError` naming ``where`` and the range."""
@@ -79,9 +82,7 @@ def wrap_angle(a: ArrayLike) -> np.ndarray | float:
     Vectorised over numpy arrays; a Python/numpy scalar in gives a Python float out.
     ``wrap_angle(pi) == pi`` and ``wrap_angle(-pi) == pi``.
     """
-    arr = np.asarray(a, dtype=float)
-    r = np.mod(arr + math.pi, TWO_PI) - math.pi  # in [-pi, pi)
-    r = np.where(r <= -math.pi, r + TWO_PI, r)
+    r = wrap_array(a)  # (a + pi) mod 2 pi - pi: the bits of wrap_mod (rmp_can.angles)
     if r.ndim == 0:
         return float(r)
     return r
@@ -111,13 +112,14 @@ class Goal:
         return np.array([self.x_m, self.y_m, self.theta_rad], dtype=float)
 
     @classmethod
-    def from_any(cls, goal: "Goal | ArrayLike") -> "Goal":
+    def from_any(cls, goal: Goal | ArrayLike) -> Goal:
         """Accept a :class:`Goal` or any length-3 sequence/array of numbers."""
         if isinstance(goal, Goal):
             return goal
         arr = np.asarray(goal, dtype=float) if not isinstance(goal, str) else None
         if arr is None or arr.shape != (3,):
-            raise InvalidGoalError(f"a goal needs exactly 3 numbers (x_m, y_m, theta_rad), got {goal!r}")
+            raise InvalidGoalError(
+                f"a goal needs exactly 3 numbers (x_m, y_m, theta_rad), got {goal!r}")
         return cls(float(arr[0]), float(arr[1]), float(arr[2]))
 
 
@@ -132,10 +134,11 @@ def parse_goal(text: str) -> Goal:
     fields = [f.strip() for f in text.split(",")]
     if len(fields) != 3:
         raise InvalidGoalError(
-            f"goal must be 'X,Y,THETA' (metres, metres, radians), got {len(fields)} field(s) in {text!r}"
+            f"goal must be 'X,Y,THETA' (metres, metres, radians), got {len(fields)} field(s) "
+            f"in {text!r}"
         )
     values: list[float] = []
-    for name, field in zip(("X", "Y", "THETA"), fields):
+    for name, field in zip(("X", "Y", "THETA"), fields, strict=True):
         try:
             v = float(field)
         except ValueError as exc:
@@ -146,7 +149,7 @@ def parse_goal(text: str) -> Goal:
     return Goal(*values)
 
 
-def _goal_array(goal: "Goal | ArrayLike") -> np.ndarray:
+def _goal_array(goal: Goal | ArrayLike) -> np.ndarray:
     if isinstance(goal, Goal):
         return goal.as_array()
     g = np.asarray(goal, dtype=float)
@@ -157,7 +160,7 @@ def _goal_array(goal: "Goal | ArrayLike") -> np.ndarray:
     return g
 
 
-def observe_batch(poses: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
+def observe_batch(poses: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
     """Observations for poses of shape (N, 3) ``[x_m, y_m, theta_rad]`` towards one goal.
 
     Returns an (N, 3) float array ``[z0 (m**2), z1 (rad), z2 (rad)]``; see the module doc.
@@ -175,12 +178,7 @@ def observe_batch(poses: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
     return np.column_stack([d2, np.asarray(bearing, dtype=float), np.asarray(heading, dtype=float)])
 
 
-def _wrap_scalar(a: float) -> float:
-    r = (a + math.pi) % TWO_PI - math.pi   # Python's float % is numpy's mod: same bits
-    return r + TWO_PI if r <= -math.pi else r
-
-
-def observe(pose: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
+def observe(pose: Triple, goal: Goal | Triple) -> np.ndarray:
     """The observation (shape (3,)) of one pose ``[x_m, y_m, theta_rad]`` towards ``goal``.
 
     Scalar math (this runs every control tick); equal bit for bit to :func:`observe_batch`
@@ -197,15 +195,16 @@ def observe(pose: ArrayLike, goal: "Goal | ArrayLike") -> np.ndarray:
     xv, yv = gx - x, gy - y
     d2 = xv * xv + yv * yv
     # np.arctan2, not math.atan2: numpy's loop can differ from libm by an ulp
-    bearing = 0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M else _wrap_scalar(float(np.arctan2(yv, xv)) - th)
-    return np.array((d2, bearing, _wrap_scalar(gth - th)))
+    bearing = (0.0 if d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M
+               else wrap_mod(float(np.arctan2(yv, xv)) - th))
+    return np.array((d2, bearing, wrap_mod(gth - th)))  # wrap_mod: observe_batch's bits
 
 
-def pose_errors(goal: ArrayLike, pose: ArrayLike) -> tuple[float, float]:
+def pose_errors(goal: Triple, pose: Triple) -> tuple[float, float]:
     """The paper's accuracy (section IV-C): ``e_xy = |(xg - xr, yg - yr)|`` (m) and
     ``e_theta = |wrap(thg - thr)|`` (rad)."""
     return (math.hypot(goal[0] - pose[0], goal[1] - pose[1]),
-            abs(_wrap_scalar(float(goal[2]) - float(pose[2]))))
+            abs(angle_diff(float(goal[2]), float(pose[2]))))
 
 
 def sample_goals(

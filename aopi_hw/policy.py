@@ -38,10 +38,11 @@ from dataclasses import dataclass
 from typing import Literal, Protocol
 
 import numpy as np
-from numpy.typing import ArrayLike
+from numpy.typing import ArrayLike, DTypeLike
 from scipy.spatial import cKDTree
 
 from aopi_hw.errors import OutOfSupportError, PolicyError
+from rmp_can.angles import wrap, wrap_array
 
 __all__ = [
     "ANGLE_DIMS",
@@ -105,18 +106,8 @@ class Prediction:
     n_evaluated: int
 
 
-def _wrap_scalar(a: float) -> float:
-    r = math.remainder(a, TWO_PI)  # in [-pi, pi]
-    return r + TWO_PI if r <= -math.pi else r
-
-
-def _wrap_array(a: np.ndarray) -> np.ndarray:
-    r = np.mod(a + math.pi, TWO_PI) - math.pi
-    return np.where(r <= -math.pi, r + TWO_PI, r)
-
-
 def per_dim_sq_diffs(
-    zq: np.ndarray, z: np.ndarray, wrap_angles: bool = True, dtype: type = np.float64
+    zq: np.ndarray, z: np.ndarray, wrap_angles: bool = True, dtype: DTypeLike = np.float64
 ) -> np.ndarray:
     """Unscaled squared per-dimension differences, shape (3, M, N), between zq (M,3) and z (N,3).
 
@@ -124,7 +115,7 @@ def per_dim_sq_diffs(
     wrapped to (-pi, pi]); ``d2 = sum_k sigma_inv[k] * out[k]`` is the squared Mahalanobis
     distance of the policy. ``dtype`` is the result's float type.
     """
-    out = np.empty((3, zq.shape[0], z.shape[0]), dtype=dtype)
+    out: np.ndarray = np.empty((3, zq.shape[0], z.shape[0]), dtype=dtype)
     for k in range(3):
         d = np.subtract(zq[:, k, None], z[None, :, k], out=out[k])
         if wrap_angles and k in ANGLE_DIMS:
@@ -191,7 +182,7 @@ class LWLPolicy:
         if wrap_angles:
             z = z.copy()
             for k in ANGLE_DIMS:
-                z[:, k] = _wrap_array(z[:, k])
+                z[:, k] = wrap_array(z[:, k])
         self._z = z
         self._a = np.ascontiguousarray(a)
         self._a.setflags(write=False)
@@ -240,8 +231,10 @@ class LWLPolicy:
 
     # ------------------------------------------------------------------ construction
     @classmethod
-    def from_dataset(cls, source: "TrainingSource", sigma_inv: ArrayLike, **kwargs: object) -> "LWLPolicy":
-        """Build from a store's current training set (``source.training_set() -> (Z, A, groups)``)."""
+    def from_dataset(cls, source: TrainingSource, sigma_inv: ArrayLike,
+                     **kwargs: object) -> LWLPolicy:
+        """Build from a store's current training set
+        (``source.training_set() -> (Z, A, groups)``)."""
         z, a, _groups = source.training_set()
         return cls(z, a, sigma_inv, **kwargs)  # type: ignore[arg-type]
 
@@ -274,8 +267,8 @@ class LWLPolicy:
             raise PolicyError(f"a query observation must be finite, got {[q0, q1, q2]}")
         r = self._root_s
         if self.wrap_angles:
-            q1 = (_wrap_scalar(q1) + math.pi) * r[1]
-            q2 = (_wrap_scalar(q2) + math.pi) * r[2]
+            q1 = (wrap(q1) + math.pi) * r[1]  # exact: the identity on a wrapped observation
+            q2 = (wrap(q2) + math.pi) * r[2]
             # wrap_scalar's (-pi, pi] maps to (0, L]; the tree wants [0, L).
             if q1 >= self._period[1]:
                 q1 = 0.0
@@ -360,7 +353,7 @@ class LWLPolicy:
         assert isinstance(p, Prediction)
         return p
 
-    def along_trajectory(self, margin: float = 1.0) -> "TrajectoryQueries":
+    def along_trajectory(self, margin: float = 1.0) -> TrajectoryQueries:
         """A query session for consecutive, nearby observations (one execution): the same
         answers as :meth:`predict_flagged` within the tree path's tolerance, cheaper on large
         data sets (see :class:`TrajectoryQueries`). Not thread-safe; make one per run."""
@@ -381,8 +374,9 @@ class LWLPolicy:
         if oos and self.fallback == "raise":
             p = self.predict_with_info(z)
             raise OutOfSupportError(
-                f"query {np.asarray(z).tolist()} is {p.nearest_distance:.3g} Mahalanobis units from the "
-                f"nearest of {self.n_points} points (support radius {self.support_radius:g})"
+                f"query {np.asarray(z).tolist()} is {p.nearest_distance:.3g} Mahalanobis units "
+                f"from the nearest of {self.n_points} points "
+                f"(support radius {self.support_radius:g})"
             )
         return action
 
@@ -408,7 +402,7 @@ class LWLPolicy:
         zq_w = q.copy()
         if self.wrap_angles:
             for k in ANGLE_DIMS:
-                zq_w[:, k] = _wrap_array(zq_w[:, k])
+                zq_w[:, k] = wrap_array(zq_w[:, k])
         s = self.sigma_inv
         rows = max(1, _BLOCK_ELEMS // n)
         for start in range(0, m, rows):
@@ -450,9 +444,10 @@ class TrajectoryQueries:
     it is at least as close to brute force). A query farther than ``margin`` from ``c``
     refills the cache around itself. A robot moves ~0.1-0.2 units per 30 Hz tick, so one
     ball query serves several ticks; a query more than ``margin / 3`` from the previous one
-    (kernels so narrow that each tick jumps) is answered by the policy's own path instead. A brute-force policy of at least
-    :data:`TRAJECTORY_TREE_MIN_POINTS` points gets its own tree here (built once per
-    session, ~10 ms at 10,000 points); smaller ones are queried directly.
+    (kernels so narrow that each tick jumps) is answered by the policy's own path instead.
+    A brute-force policy of at least :data:`TRAJECTORY_TREE_MIN_POINTS` points gets its own
+    tree here (built once per session, ~10 ms at 10,000 points); smaller ones are queried
+    directly.
     """
 
     def __init__(self, policy: LWLPolicy, margin: float = 1.0) -> None:
@@ -528,7 +523,8 @@ class PolicyCache:
     ``policy_kwargs`` are passed to :class:`LWLPolicy`.
     """
 
-    def __init__(self, source: TrainingSource, sigma_inv: ArrayLike, **policy_kwargs: object) -> None:
+    def __init__(self, source: TrainingSource, sigma_inv: ArrayLike,
+                 **policy_kwargs: object) -> None:
         self._source = source
         self._sigma_inv = np.asarray(sigma_inv, dtype=float)
         self._kwargs = policy_kwargs

@@ -56,12 +56,8 @@ from typing import Any
 import numpy as np
 
 from aopi_hw.loop import SourceAction, TickInput
-from aopi_hw.observation import wrap_angle
 from aopi_hw.safety import SafetyLimits
-
-
-def _wrap(a: float) -> float:
-    return float(wrap_angle(a))
+from rmp_can.angles import wrap_mod  # the observation's bits, in scalar math
 
 
 @dataclass(frozen=True, slots=True)
@@ -113,8 +109,8 @@ def pose_law(pose: tuple[float, float, float], goal: tuple[float, float, float],
     dx, dy = goal[0] - pose[0], goal[1] - pose[1]
     e = math.hypot(dx, dy)
     psi = math.atan2(dy, dx) if e > 1e-9 else pose[2]
-    alpha = _wrap(psi - pose[2])
-    phi = _wrap(psi - goal[2])
+    alpha = wrap_mod(psi - pose[2])
+    phi = wrap_mod(psi - goal[2])
     v = style.gamma * math.cos(alpha) * e
     sinc = math.cos(alpha) * (math.sin(alpha) / alpha if abs(alpha) > 1e-9 else 1.0)
     w = style.k * alpha + style.gamma * sinc * (alpha + style.h * phi)
@@ -154,7 +150,8 @@ class SyntheticTeacher:
         p, lim, rng = self.p, self.limits, self.rng
         g = np.exp(rng.normal(0.0, p.gain_spread, 3)) if p.gain_spread > 0 else np.ones(3)
         pace = math.exp(rng.normal(0.0, p.gain_spread / 2)) if p.gain_spread > 0 else 1.0
-        lag = p.lag_s + (rng.uniform(-p.lag_spread_s, p.lag_spread_s) if p.lag_spread_s > 0 else 0.0)
+        lag = p.lag_s + (rng.uniform(-p.lag_spread_s, p.lag_spread_s)
+                         if p.lag_spread_s > 0 else 0.0)
         turn_first = bool(rng.random() < p.turn_first_prob)
         return DemoStyle(p.gamma * float(g[0]), p.k * float(g[1]), p.h * float(g[2]),
                          min(lim.max_linear_mps, p.speed_fraction * pace * lim.max_linear_mps),
@@ -185,20 +182,21 @@ class SyntheticTeacher:
         self._view = [self._ou(self._view[0], p.view_sigma_m, p.view_tau_s),
                       self._ou(self._view[1], p.view_sigma_m, p.view_tau_s),
                       self._ou(self._view[2], p.view_sigma_rad, p.view_tau_s)]
-        return (true[0] + self._view[0], true[1] + self._view[1], _wrap(true[2] + self._view[2]))
+        return (true[0] + self._view[0], true[1] + self._view[1], wrap_mod(true[2] + self._view[2]))
 
     def act(self, tick: TickInput) -> SourceAction:
         p, st, lim, dt = self.p, self.style, self.limits, self.period_s
         pose = self.seen_pose(tick)
         e = math.hypot(self._goal[0] - pose[0], self._goal[1] - pose[1])
-        e_th = abs(_wrap(self._goal[2] - pose[2]))
+        e_th = abs(wrap_mod(self._goal[2] - pose[2]))
         if e < p.tolerance_m and e_th < p.tolerance_rad:
             self._arrived = True
         if self._arrived:
             target = (0.0, 0.0)
         else:
-            bearing = _wrap(math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0]) - pose[2]) \
-                if e > 1e-9 else 0.0
+            bearing = (wrap_mod(math.atan2(self._goal[1] - pose[1], self._goal[0] - pose[0])
+                                - pose[2])
+                       if e > 1e-9 else 0.0)
             if st.turn_first and e > 3 * p.tolerance_m:
                 if abs(bearing) > p.turn_first_rad:
                     self._turning_first = True

@@ -21,16 +21,9 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from rmp_can.angles import wrap as wrap_angle  # re-exported: the exact wrap onto (-pi, pi]
 from rmp_can.messages import RESET_FORE_AFT, RESET_LEFT_WHEEL, RESET_RIGHT_WHEEL, RESET_YAW
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile, counter_delta32
-
-_TWO_PI = 2.0 * math.pi
-
-
-def wrap_angle(theta_rad: float) -> float:
-    """Wrap an angle onto (-pi, pi]."""
-    t = math.remainder(theta_rad, _TWO_PI)
-    return math.pi if t == -math.pi else t
 
 
 @dataclass(frozen=True, slots=True)
@@ -126,7 +119,7 @@ class IntegratorOffsets:
 
     def resolve(self, mask: int, raw_counts: tuple[int, int, int, int],
                 si_per_count: tuple[float, float, float, float],
-                tolerance: float | tuple[float, float, float, float] = 1e-3) -> bool:
+                tolerance: float | tuple[float, ...] = 1e-3) -> bool:
         """Decide after a reset: returns True when the hardware reset took effect (offsets
         cleared), False when the current raw values were adopted as offsets. ``tolerance``
         (m or rad): one for all four integrators, or one each (right, left, yaw, fore/aft)."""

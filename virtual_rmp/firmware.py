@@ -16,7 +16,13 @@ from dataclasses import dataclass
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError, ConfigurationError
 from rmp_can.messages import (
-    CONFIG_COMMANDS, MODES, MOTOR_TORQUE_WORDS, Command, StatusWord1, StatusWord2, both_sides,
+    CONFIG_COMMANDS,
+    MODES,
+    MOTOR_TORQUE_WORDS,
+    Command,
+    StatusWord1,
+    StatusWord2,
+    both_sides,
 )
 from rmp_can.units import ModelProfile
 from virtual_rmp.dynamics import Dynamics
@@ -359,7 +365,7 @@ class Firmware:
         elif sens.latch is not None:
             sens.latch = None
         # clipped to what the int16 fields hold (73 rad, 98 m/s): a saturated reading
-        head = (BUILD_ID, HEADER_WORDS[0], HEADER_WORDS[1], hc,
+        head: tuple[int | float, ...] = (BUILD_ID, HEADER_WORDS[0], HEADER_WORDS[1], hc,
                 73.0 if th > 73.0 else (-73.0 if th < -73.0 else th),
                 73.0 if om > 73.0 else (-73.0 if om < -73.0 else om), 0.0, 0.0)
         if self.ui_heartbeat:

@@ -41,6 +41,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, fields, replace
+from typing import Any
 
 from rmp_can.units import STANDARD_GRAVITY_MPS2, ModelProfile, get_profile
 
@@ -95,7 +96,7 @@ class RMPParams:
         return self.body_pitch_inertia_kgm2 + self.total_mass_kg * self.com_height_m ** 2
 
 
-def params_for(profile: ModelProfile | str = "rmp200", **overrides: float) -> RMPParams:
+def params_for(profile: ModelProfile | str = "rmp200", **overrides: Any) -> RMPParams:
     """Default parameters for a model (track from its profile), with field overrides.
 
     The RMP 50/100 share the physical defaults except the track (0.464 m, from the profile);
@@ -151,7 +152,7 @@ class Realism:
                     or self.yaw_drift_radps)
 
     @classmethod
-    def indoor(cls) -> "Realism":
+    def indoor(cls) -> Realism:
         """Plausible magnitudes for an RMP 200 on an indoor floor (see docs/emulator.md,
         "Realism"): 1 % longitudinal slip, 5 % turn slip, 2 % slip noise, 0.003 rad/s drift."""
         return cls(slip_fraction=0.01, slip_noise=0.02, turn_slip_fraction=0.05,
