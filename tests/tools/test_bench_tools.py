@@ -72,3 +72,16 @@ def test_bench_emulator_cases_run_and_check_their_work():
                           "driver_poll", "policy_query", "recording", "loop_tick_rest"}
     assert all(v >= 0 for k, v in parts.items() if k != "loop_tick_rest")
     assert bench.reference_mloops_per_s(10_000) > 0
+
+
+def test_profile_lockstep_assigns_every_part_of_the_path():
+    prof = _load("profile_lockstep")
+    assert prof.component("/x/virtual_rmp/dynamics.py", "_block").startswith("emulator")
+    assert prof.component("/x/rmp_can/_codec_gen.py", "pack_cycle").startswith("codec")
+    assert prof.component("/x/rmp_can/status.py", "accept").startswith("driver")
+    assert prof.component("/x/can/message.py", "__init__").startswith("link")
+    assert prof.component("/x/aopi_hw/policy.py", "predict").startswith("policy")
+    assert prof.component("/x/aopi_hw/dataset.py", "append").startswith("recording")
+    assert prof.component("~", "<method 'execute' of 'sqlite3.Connection' objects>") \
+        .startswith("recording")
+    assert prof.component("/x/aopi_hw/loop.py", "_tick").startswith("loop")
