@@ -129,8 +129,9 @@ def test_aopi_run_over_vcan0_end_to_end(vcan0, robot, run_cli, demos, tmp_path):
         points = ds.points(out["run_id"])
     assert run.kind == "execution" and run.teacher == "policy"
     assert run.n_points == out["ticks"] == out["loop"]["ticks"] > 0
-    # (a safety stop is stored as aborted until the dataset schema has its own status)
-    assert run.status == ("aborted" if out["status"] == "safety_stop" else out["status"])
+    # stored as it ended (schema 2: a safety stop is its own status, not "aborted")
+    assert run.status == out["status"]
+    assert (run.status == "safety_stop") == (out["end_reason"] == "safety_stop")
     # the far side of the wire: what the loop recorded as commanded is what went out, and
     # the last command left the robot at rest
     sent = [codec.decode(ids.COMMAND, bytes(m.data)) for m in can.LogReader(str(wire))
