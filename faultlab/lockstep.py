@@ -360,9 +360,7 @@ def run_lockstep(spec: LockstepSpec, workdir: str | None = None) -> Result:
                stop_detail=spec.stop_detail, zero_within_s=spec.zero_within_s)
     except Exception as exc:  # a scenario that crashes is a failed scenario
         log.exception("scenario %s", spec.name)
-        res.error = f"{type(exc).__name__}: {exc}"
-        res.survived = False
-        res.failures.append(f"the scenario crashed: {res.error}")
+        res.crashed(exc)
     finally:
         uncap()
         if session is not None:

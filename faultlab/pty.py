@@ -379,9 +379,7 @@ def _attempt(spec: PtySpec, workdir: str | None) -> tuple[Result, str | None]:
             void = _void(res, first, second, onset)
     except Exception as exc:
         log.exception("scenario %s", spec.name)
-        res.error = f"{type(exc).__name__}: {exc}"
-        res.survived = False
-        res.failures.append(f"the scenario crashed: {res.error}")
+        res.crashed(exc)
     finally:
         uncap()
         if cable is not None:

@@ -126,6 +126,12 @@ class Result:
     wall_s: float = 0.0
     error: str | None = None
 
+    def crashed(self, exc: BaseException) -> None:
+        """The scenario itself raised: it failed, with the exception as its error."""
+        self.error = f"{type(exc).__name__}: {exc}"
+        self.survived = False
+        self.failures.append(f"the scenario crashed: {self.error}")
+
     @property
     def reported(self) -> bool:
         return bool(self.messages)
