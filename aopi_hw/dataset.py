@@ -29,7 +29,10 @@ Checks and safety:
   readable: :meth:`Dataset.salvage`) and is never written.
 * WAL mode while written, every write one transaction. Points are committed per tick with
   ``synchronous=NORMAL``: in WAL mode a committed transaction survives a crash of the process
-  (SIGKILL included); only a power cut may lose the last few ticks. Ending a run, advice and
+  (SIGKILL included); only a power cut may lose the last few ticks. A recorder may commit
+  every ``commit_every`` ticks instead (:meth:`Dataset.begin_run`): lockstep simulations do
+  (:func:`aopi_hw.episode.run_episode`), since a crashed simulated run is re-run from its
+  seed; a robot's run commits every tick. Ending a run, advice and
   run edits (a person's decisions) are committed with ``synchronous=FULL``. The last writer
   to close puts the file back into rollback-journal mode, so that read-only opens need no
   -wal/-shm files.
@@ -127,22 +130,42 @@ def _now() -> str:
     return now_utc()
 
 
+#: ``json.dumps(x, allow_nan=False)`` without building an encoder per call (per tick)
+_encode_extra = json.JSONEncoder(allow_nan=False).encode
+
+
+def _check_commit_every(commit_every: int | None) -> None:
+    if commit_every is not None and (type(commit_every) is not int or commit_every < 1):
+        raise DatasetError(f"commit_every must be an int >= 1 or None, got {commit_every!r}")
+
+
 class RunRecorder:
-    """Appends the points of one run, committing each tick; ends it exactly once.
+    """Appends the points of one run, committing every ``commit_every`` ticks (1: each tick,
+    a robot's default; None: once, when the run ends); ends it exactly once. Every point is
+    checked when appended (bad input raises at once, whatever the batch); ticks not yet
+    committed are committed by :meth:`flush`, :meth:`finish` and the context manager's exit.
 
     Used as a context manager, an exception inside the block ends the run as ``aborted``
     (and a normal exit as ``complete`` if still recording).
     """
 
-    def __init__(self, dataset: Dataset, run_id: int) -> None:
+    def __init__(self, dataset: Dataset, run_id: int, commit_every: int | None = 1) -> None:
+        _check_commit_every(commit_every)
         self._ds = dataset
         self.run_id = run_id
+        self.commit_every = commit_every
         self._next_idx = 0
+        self._pending: list[tuple[Any, ...]] = []
         self._open = True
 
     @property
     def n_points(self) -> int:
-        """Points appended so far."""
+        """Points appended so far (committed or waiting for their batch's commit)."""
+        return self._next_idx + len(self._pending)
+
+    @property
+    def committed_points(self) -> int:
+        """Points committed to the file so far."""
         return self._next_idx
 
     def _row(
@@ -157,37 +180,54 @@ class RunRecorder:
         p = _vec(pose, 3, "pose")
         c: Sequence[float | None] = _vec(commanded, 2, "commanded", True) or [None, None]
         m: Sequence[float | None] = _vec(measured, 2, "measured", True) or [None, None]
-        ex = None if extra is None else json.dumps(extra, allow_nan=False)
+        ex = None if extra is None else _encode_extra(extra)
         return (self.run_id, idx, float(t_s), *z, *a, *p, *c, *m, ex)
 
     def append(
         self, t_s: float, obs: ArrayLike, action: ArrayLike, pose: ArrayLike,
         commanded: ArrayLike | None = None, measured: ArrayLike | None = None, extra: Any = None,
     ) -> int:
-        """Record one tick and commit it; returns its idx (0, 1, ...).
+        """Record one tick (committed now, or with its batch: ``commit_every``); returns its
+        idx (0, 1, ...).
 
         ``t_s`` s since the run's start; ``obs`` (3,); ``action`` (2,) the learning target;
         ``pose`` (3,); ``commanded`` / ``measured`` (2,) or None; ``extra`` JSON-able or None.
         """
-        return self.append_many([(t_s, obs, action, pose, commanded, measured, extra)])[-1]
-
-    def append_many(self, ticks: Iterable[Sequence[Any]]) -> list[int]:
-        """Record several ticks (tuples in :meth:`append`'s argument order) in one commit."""
         if not self._open:
             raise DatasetError(f"run {self.run_id} is finished; no more points can be appended")
+        idx = self._next_idx + len(self._pending)
+        self._pending.append(self._row(t_s, obs, action, pose, commanded, measured, extra,
+                                       idx=idx))
+        every = self.commit_every
+        if every is not None and len(self._pending) >= every:
+            self.flush()
+        return idx
+
+    def append_many(self, ticks: Iterable[Sequence[Any]]) -> list[int]:
+        """Record several ticks (tuples in :meth:`append`'s argument order) and commit them,
+        with any still waiting, in one transaction."""
+        if not self._open:
+            raise DatasetError(f"run {self.run_id} is finished; no more points can be appended")
+        first = self.n_points
         rows = []
         for k, tick in enumerate(ticks):
             t_s, obs, action, pose, commanded, measured, extra = (
                 list(tick) + [None] * (7 - len(tick)))[:7]
             rows.append(self._row(t_s, obs, action, pose, commanded, measured, extra,
-                                  idx=self._next_idx + k))
+                                  idx=first + k))
+        self._pending += rows
+        self.flush()
+        return list(range(first, first + len(rows)))
+
+    def flush(self) -> None:
+        """Commit the ticks appended but not yet committed (one transaction)."""
+        rows = self._pending
         if not rows:
-            return []
+            return
         with self._ds._write(durable=False) as con:
             con.executemany("INSERT INTO points VALUES (" + ",".join("?" * 16) + ")", rows)
-        first = self._next_idx
         self._next_idx += len(rows)
-        return list(range(first, self._next_idx))
+        self._pending = []
 
     def finish(self, status: RunStatus = "complete", *, end: RunEnd | None = None,
                final_pose: ArrayLike | None = None, final_pose_source: str | None = None,
@@ -215,6 +255,7 @@ class RunRecorder:
                   _opt_error(position_error_m, "position_error_m"),
                   _opt_error(heading_error_rad, "heading_error_rad"),
                   _opt_bool(success), _opt_bool(end_pose_success), self.run_id)
+        self.flush()  # the points first: a run never ends with ticks still waiting
         with self._ds._write(durable=True) as con:
             cur = con.execute(
                 "UPDATE runs SET status = ?, ended_utc = ?, end_reason = ?, end_detail = ?,"
@@ -560,11 +601,14 @@ class Dataset(RunEdits):
         software_version: str = __version__,
         notes: str = "",
         meta: dict[str, Any] | None = None,
+        commit_every: int | None = 1,
     ) -> RunRecorder:
         """Start recording a run; returns its :class:`RunRecorder` (status 'recording').
 
         ``goal`` and ``start_pose`` are (x_m, y_m, theta_rad); ``model`` the robot model name.
+        ``commit_every``: ticks per commit (1, the default: every tick; None: at the end).
         """
+        _check_commit_every(commit_every)
         if kind not in _KINDS:
             raise DatasetError(f"run kind must be one of {_KINDS}, got {kind!r}")
         if teacher not in _TEACHERS:
@@ -583,7 +627,7 @@ class Dataset(RunEdits):
                  json.dumps(writer_identity())),
             )
             run_id = int(cur.lastrowid or 0)
-        return RunRecorder(self, run_id)
+        return RunRecorder(self, run_id, commit_every)
 
     def _run_info(self, row: tuple[Any, ...]) -> RunInfo:
         final = None if row[18] is None else (row[18], row[19], row[20])

@@ -4,8 +4,9 @@ and the value checks its writers share."""
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, overload
+from typing import Any, Literal, cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -134,6 +135,25 @@ def _vec(x: ArrayLike | None, n: int, name: str, allow_none: bool = False) -> li
         if allow_none:
             return None
         raise DatasetError(f"{name} is required")
+    # the recorder's hot path (five vectors a tick): a flat tuple, list or float array of
+    # the right length needs no numpy round trip; the same floats as the general path
+    tx = type(x)
+    if tx is tuple or tx is list:
+        seq = cast("Sequence[Any]", x)
+        vals: list[float] | None = None
+        if len(seq) == n:
+            try:
+                vals = [float(v) for v in seq]
+            except (TypeError, ValueError):
+                vals = None  # the general path says what is wrong
+        if vals is not None and all(map(math.isfinite, vals)):
+            return vals
+    elif tx is np.ndarray:
+        arr0 = cast("np.ndarray", x)
+        if arr0.shape == (n,) and arr0.dtype == np.float64:
+            floats: list[float] = arr0.tolist()
+            if all(map(math.isfinite, floats)):
+                return floats
     arr = np.asarray(x, dtype=float).reshape(-1)
     if arr.shape != (n,):
         raise DatasetError(f"{name} must have {n} values, got shape {np.shape(x)}")

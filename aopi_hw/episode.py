@@ -40,6 +40,11 @@ from aopi_hw.safety import SafetyLimits
 
 log = logging.getLogger(__name__)
 
+#: Ticks per commit of a lockstep simulated run (one simulated second at 30 Hz). A robot's
+#: run commits every tick (a crash loses nothing); a crashed simulation is re-run from its
+#: seed, and one commit per tick was a third of a simulated execution's cost.
+LOCKSTEP_COMMIT_TICKS = 30
+
 #: The paper's success rule (section IV-C): e_xy < 1.0 m and e_theta < pi/2.
 SUCCESS_POSITION_M = 1.0
 SUCCESS_HEADING_RAD = math.pi / 2
@@ -119,10 +124,17 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 on_loop: Callable[[ControlLoop], None] | None = None,
                 on_recorder: Callable[[Any], None] | None = None,
                 record_if: Callable[[TickRecord], bool] | None = None,
-                on_tick: Callable[[TickRecord], None] | None = None) -> EpisodeResult:
+                on_tick: Callable[[TickRecord], None] | None = None,
+                commit_every: int | str | None = "auto") -> EpisodeResult:
     """Run ``source`` to ``goal`` on ``session``; record into ``dataset`` when given.
     ``record_if``: store only the ticks it accepts (teleop: from the pad's start button).
-    ``on_tick``: called with every tick after it was recorded (a live path, a plot)."""
+    ``on_tick``: called with every tick after it was recorded (a live path, a plot).
+    ``commit_every``: ticks per commit; ``"auto"``: every tick, except
+    :data:`LOCKSTEP_COMMIT_TICKS` in a lockstep simulation; None: once, at the run's end."""
+    if commit_every == "auto":
+        commit_every = LOCKSTEP_COMMIT_TICKS if getattr(session, "lockstep", False) else 1
+    elif commit_every is not None and not isinstance(commit_every, int):
+        raise ValueError(f"commit_every must be 'auto', an int or None, got {commit_every!r}")
     kind = getattr(source, "kind", "execution")
     state = session.driver.poll()
     start = (float(state.x_m), float(state.y_m), float(state.theta_rad))
@@ -139,7 +151,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
             meta.setdefault("can_log_timebase", "clock" if getattr(session, "lockstep", False)
                             else "wall")
         recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
-                                     start, session.model, meta=meta)
+                                     start, session.model, meta=meta, commit_every=commit_every)
     demo = kind == "demonstration"
     if recorder is not None and on_recorder is not None:
         on_recorder(recorder)

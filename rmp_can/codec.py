@@ -19,7 +19,7 @@ command range check are :mod:`rmp_can.wirecheck`.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, cast
 
@@ -39,7 +39,7 @@ from rmp_can.messages import (
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile
 from rmp_can.wirecheck import _q, check_command
 
-__all__ = ["FRAME_LEN", "KNOWN_IDS", "check_command", "command_linear_mps",
+__all__ = ["DECODERS", "FRAME_LEN", "KNOWN_IDS", "check_command", "command_linear_mps",
            "command_yaw_rate_radps", "cycle_packer", "decode", "decode_message", "encode",
            "encode_fields", "encode_frame", "generated_source", "integrator_counts",
            "make_config_command", "make_velocity_command", "packer", "to_dict", "turn_counts",
@@ -61,6 +61,10 @@ _CYCLE_FACTORIES = cast("dict[tuple[int, ...], Callable[[ModelProfile], _CyclePa
                         _codec_gen.CYCLE_PACKER_FACTORIES)
 
 KNOWN_IDS: frozenset[int] = frozenset(_DECODERS)
+#: The generated decoders by id, ``(payload: 8 bytes, profile, strict) -> message``: what
+#: :func:`decode` calls after its id and length checks (for a caller that has made them,
+#: such as the status assembler's per-poll path).
+DECODERS: Mapping[int, Callable[[bytes, ModelProfile, bool], Message]] = _DECODERS
 
 
 def generated_source() -> str:

@@ -233,15 +233,11 @@ class RMPDriver:
         limit = self.max_frames_per_poll
         restarts = status.counters.counter_restarts
         if type(bus) is LinkBus:
-            # our own in-process link: batch frames come as (id, data, t) tuples, no
-            # can.Message per frame (anything sent with send() is still a message)
-            accept = status.accept
-            items = bus.drain(limit)
-            for item in items:
-                if type(item) is tuple:
-                    accept(item[0], item[1], t)
-                else:
-                    self._take(item, t)  # type: ignore[arg-type]
+            # our own in-process link: batch frames come as the (id, data) pairs the
+            # emulator sent, no can.Message per frame (anything sent with send() is still a
+            # message, for _take)
+            items = bus.drain_frames(limit)
+            status.accept_frames(items, t, self._take)
             count = len(items)
         else:
             receive, matches = _recv_parts(bus)
@@ -342,10 +338,15 @@ class RMPDriver:
     def _send(self, can_id: int, data: bytes) -> None:
         if self._closed:
             raise TransportError("the RMP driver is closed")
-        msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
+        msg: can.Message | None = None
         failures: list[tuple[can.BusABC, can.CanError]] = []
         for bus in self.buses:  # every bus, even after one fails: stop() must reach the RMP
             try:
+                if type(bus) is LinkBus:  # our in-process link: the frame, no can.Message
+                    bus.send_frames(((can_id, data),), self.clock.now())
+                    continue
+                if msg is None:
+                    msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)
                 bus.send(msg)
             except can.CanError as exc:
                 failures.append((bus, exc))

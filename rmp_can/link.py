@@ -14,7 +14,9 @@ Two additions make the lockstep pair cheap, for peers that know they are on a li
   (``(can_id, payload)`` pairs, one timestamp: e.g. one status cycle) as one deque entry;
   no ``can.Message`` is built unless the receiver asks for one;
 - :meth:`LinkBus.drain` takes everything waiting at once: batch frames as plain
-  ``(can_id, payload, timestamp)`` tuples, anything sent with ``send`` as its message.
+  ``(can_id, payload, timestamp)`` tuples, anything sent with ``send`` as its message
+  (:meth:`LinkBus.drain_frames`: the ``(can_id, payload)`` pairs as sent, for a receiver
+  that stamps frames with its own clock).
 
 ``recv`` on the far side of ``send_frames`` builds the ``can.Message`` then (same ID, data,
 timestamp, DLC; standard ID, data frame), so the two ways of receiving see the same frames
@@ -150,8 +152,18 @@ class LinkBus(can.BusABC):
         """Everything waiting (at most ``max_frames``), filtered, without blocking: frames
         sent with :meth:`send_frames` as ``(can_id, payload, timestamp_s)`` tuples, messages
         sent with ``send`` as themselves, in the order they were sent."""
+        return self._drain(max_frames, True)
+
+    def drain_frames(self, max_frames: int | None = None
+                     ) -> list[tuple[int, bytes] | can.Message]:
+        """As :meth:`drain`, for a receiver that stamps frames itself (the driver: its own
+        clock): batch frames as the ``(can_id, payload)`` pairs they were sent as (not
+        copied), messages sent with ``send`` as themselves."""
+        return self._drain(max_frames, False)
+
+    def _drain(self, max_frames: int | None, stamped: bool) -> list[Any]:
         limit = max_frames if max_frames is not None else 1 << 62
-        out: list[Drained] = []
+        out: list[Any] = []
         filtered = self._filters is not None
         match = self._matches_filters
         rx = self._rx
@@ -163,9 +175,11 @@ class LinkBus(can.BusABC):
                 self._batch_pos = end
                 part = batch[pos:end] if pos or end < len(batch) else batch
                 if filtered:
-                    out += [(i, d, t) for i, d in part if self._id_matches(i)]
-                else:
+                    part = [f for f in part if self._id_matches(f[0])]
+                if stamped:
                     out += [(i, d, t) for i, d in part]
+                else:
+                    out += part
                 continue
             if not rx:
                 break
@@ -174,8 +188,13 @@ class LinkBus(can.BusABC):
                 self._batch_t, self._batch = item
                 self._batch_pos = 0
             elif not filtered or match(item):  # type: ignore[arg-type]
-                out.append(item)  # type: ignore[arg-type]
+                out.append(item)
         return out
+
+    def waiting(self) -> bool:
+        """Whether anything waits to be received on this end (cheaper than :attr:`pending`:
+        a lockstep peer asks every emulator step)."""
+        return bool(self._rx) or self._batch_pos < len(self._batch)
 
     @property
     def pending(self) -> int:

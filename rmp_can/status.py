@@ -33,7 +33,7 @@ caller never looked at is not lost):
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass
 from dataclasses import fields as dataclass_fields
 from enum import Enum
@@ -72,18 +72,6 @@ RESTART_MIN_BACKSTEP = 16
 #: How fast the robot-clock baseline may creep up (s per s): 1000 ppm, 20x a cheap crystal's
 #: drift, so drift never reads as lag, while a backlog of 0.1 s takes 100 s to be absorbed.
 _BASE_CREEP = 1e-3
-
-
-def _oldest_of(msg_t: dict[int, float]) -> int:
-    """The required id received longest ago (the first such in REQUIRED_IDS order on a tie,
-    as ``min(REQUIRED_IDS, key=msg_t.__getitem__)``)."""
-    a, b, c, d, e, f, g = REQUIRED_IDS
-    best, t = a, msg_t[a]
-    for cid in (b, c, d, e, f, g):
-        tc = msg_t[cid]
-        if tc < t:
-            best, t = cid, tc
-    return best
 
 
 def message_label(can_id: int) -> str:
@@ -409,6 +397,56 @@ class StatusAssembler:
             return self._on_cycle_end(t_s)
         return False
 
+    def accept_frames(self, frames: Sequence[Any], t_s: float,
+                      other: Callable[[Any, float], object] | None = None) -> None:
+        """Fold ``(can_id, payload)`` pairs all received at ``t_s``, exactly as :meth:`accept`
+        folds each, in order; an item that is not a pair (a ``can.Message`` on the link) goes
+        to ``other(item, t_s)``. The driver's hot path on a link: one call per poll, and an
+        unchanged payload (a cached message) costs a few dict reads."""
+        routes = _ROUTES
+        raw = self._raw
+        latest = self._latest
+        msg_t = self._msg_t
+        accept = self.accept
+        decoders = _DECODERS
+        profile = self.profile
+        for item in frames:
+            if type(item) is not tuple:
+                if other is None:
+                    raise TypeError(f"not a (can_id, payload) pair: {item!r}")
+                other(item, t_s)
+                continue
+            can_id, data = item
+            route = routes.get(can_id)
+            if route is None:
+                accept(can_id, data, t_s)  # not a state id: counted by the whole rule
+                continue
+            if raw.get(can_id) != data:
+                # a new payload: what accept does, without its lookups; anything unusual
+                # (not 8 bytes of bytes, a payload the codec refuses) takes accept itself
+                if type(data) is not bytes or len(data) != 8:
+                    accept(can_id, data, t_s)
+                    continue
+                try:
+                    m = decoders[can_id](data, profile, True)
+                except CodecError:
+                    accept(can_id, data, t_s)
+                    continue
+                raw[can_id] = data
+                latest[can_id] = m
+                check = route[1]
+                if check is not None:
+                    check(self, m, t_s)
+            bit = route[0]
+            if bit:
+                self._seen |= bit
+                msg_t[can_id] = t_s
+                handler = route[2]
+                if handler is not None:
+                    handler(self, latest[can_id])
+            elif can_id == _COMMAND_ECHO:
+                self._on_cycle_end(t_s)
+
     def note_error_frame(self, description: str) -> None:
         """Count a bus error frame (described by the driver)."""
         self.counters.error_frames += 1
@@ -600,7 +638,13 @@ class StatusAssembler:
         elif self._missing:
             self._missing = ()
         msg_t = self._msg_t
-        oldest = _oldest_of(msg_t)
+        # the required id received longest ago, the first in REQUIRED_IDS order on a tie
+        a, b, c, d, e, f, g = REQUIRED_IDS
+        oldest, t_old = a, msg_t[a]
+        for cid in (b, c, d, e, f, g):
+            tc = msg_t[cid]
+            if tc < t_old:
+                oldest, t_old = cid, tc
         data_t = self._data_time(t_s)
         if data_t < msg_t[oldest]:
             self._oldest = None   # the whole cycle is behind the robot's clock
@@ -796,6 +840,7 @@ class StatusAssembler:
 
 
 _decode = codec.decode
+_DECODERS = codec.DECODERS
 _COMMAND_ECHO = ids.COMMAND_ECHO
 #: every RMPState field at its default: the size-ready dict _build fills
 _STATE_TEMPLATE: dict[str, Any] = {f.name: f.default for f in dataclass_fields(RMPState)}

@@ -30,24 +30,31 @@ untimed, for instruction counts under valgrind (see docs/emulator.md, "Lockstep 
 
 from __future__ import annotations
 
-import argparse
-import math
 import os
-import platform
-import statistics
-import struct
-import sys
-import tempfile
-import time
-from collections.abc import Callable, Sequence
-from typing import Any
 
-import can
+# One BLAS thread, as in the experiment's joblib (loky) workers, which limit each of n_jobs
+# workers to cpu_count // n_jobs: an idle OpenBLAS pool spins on the other core, which the
+# CPU-time figures (*_cpu_x) counted as this process's cost. Before numpy is imported.
+for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_var, "1")
 
-from rmp_can import codec
-from rmp_can.clock import FakeClock
-from rmp_can.link import make_link_pair
-from virtual_rmp.node import VirtualRMP
+import argparse  # noqa: E402
+import math  # noqa: E402
+import platform  # noqa: E402
+import statistics  # noqa: E402
+import struct  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+import time  # noqa: E402
+from collections.abc import Callable, Sequence  # noqa: E402
+from typing import Any  # noqa: E402
+
+import can  # noqa: E402
+
+from rmp_can import codec  # noqa: E402
+from rmp_can.clock import FakeClock  # noqa: E402
+from rmp_can.link import make_link_pair  # noqa: E402
+from virtual_rmp.node import VirtualRMP  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit, make_policy  # noqa: E402  (tools/ is not a package)

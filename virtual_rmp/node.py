@@ -81,12 +81,16 @@ class CanPort:
         self._send = bus.send
         self._recv = bus.recv
         self._batch = bus.send_frames if isinstance(bus, LinkBus) else None
+        self._waiting = bus.waiting if isinstance(bus, LinkBus) else None
         self.sent = 0
 
     def poll(self) -> list[tuple[int, bytes]]:
         host_ids = ids.HOST_IDS
-        out = []
-        if self._batch is not None:           # a link end: take what waits in one call
+        out: list[tuple[int, bytes]] = []
+        waiting = self._waiting
+        if waiting is not None:               # a link end: take what waits in one call
+            if not waiting():                 # the usual step: no command since the last
+                return out
             for item in self.bus.drain():     # type: ignore[attr-defined]
                 if type(item) is tuple:
                     if item[0] in host_ids:

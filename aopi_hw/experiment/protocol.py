@@ -305,48 +305,6 @@ def _copy_db(src: Path, dst: Path) -> None:
         s.close()
 
 
-# ----------------------------------------------------------------------------- recording
-class _BatchedRecorder:
-    """A run recorder that commits the run's ticks in one transaction when the run ends.
-
-    The dataset's own recorder commits every tick (a crash loses nothing on a robot); the
-    experiment re-creates every dataset from its seeds, and one commit per tick was ~8% of
-    its CPU time. The points and the run record are the same either way."""
-
-    def __init__(self, recorder: Any) -> None:
-        self._rec = recorder
-        self.run_id = recorder.run_id
-        self._ticks: list[tuple[Any, ...]] = []
-
-    @property
-    def n_points(self) -> int:
-        return self._rec.n_points + len(self._ticks)
-
-    def append(self, *tick: Any) -> int:
-        self._ticks.append(tick)
-        return self.n_points - 1
-
-    def finish(self, status: str = "complete", **end: Any) -> None:
-        """Commit the ticks, then end the run as :meth:`RunRecorder.finish` does."""
-        if self._ticks:
-            ticks, self._ticks = self._ticks, []
-            self._rec.append_many(ticks)
-        self._rec.finish(status, **end)
-
-
-class _BatchedDataset:
-    """A dataset whose runs are recorded by :class:`_BatchedRecorder`; all else as is."""
-
-    def __init__(self, dataset: Dataset) -> None:
-        self._ds = dataset
-
-    def begin_run(self, *args: Any, **kwargs: Any) -> _BatchedRecorder:
-        return _BatchedRecorder(self._ds.begin_run(*args, **kwargs))
-
-    def __getattr__(self, name: str) -> Any:
-        return getattr(self._ds, name)
-
-
 # ----------------------------------------------------------------------------- effort
 @dataclass
 class _Effort:
@@ -408,7 +366,7 @@ def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, Any]:
         raise AopiError(f"{path} exists; give an empty output directory")
     demos: list[dict[str, Any]] = []
     with Dataset.open(path) as ds:
-        for ep in record_synthetic_demonstrations(_BatchedDataset(ds),
+        for ep in record_synthetic_demonstrations(ds,
                                                   baseline_goals(seed, cfg.n_demos), seed,
                                                   model=cfg.model, meta={"purpose": "baseline"},
                                                   realism=cfg.realism, limits=LIMITS):
@@ -515,7 +473,7 @@ class _Runner:
         with open_experiment_sim(_practice_session_seed(self.seed, j), self.cfg.model,
                                  self.cfg.realism) as s:
             ep = run_episode(s, PolicySource(req.policy), req.goal,
-                             dataset=_BatchedDataset(req.dataset),
+                             dataset=req.dataset,
                              teacher="policy", rules=EXECUTION_RULES, limits=LIMITS,
                              on_loop=req.on_loop,
                              meta={"purpose": "practice", "strategy": st.name, "practice_index": j,
@@ -577,7 +535,7 @@ class _Runner:
         with open_experiment_sim(sseed, self.cfg.model, self.cfg.realism) as s:
             ep = run_episode(s, SyntheticTeacher(seed=sseed, pose_provider=s.ground_truth,
                                                  limits=LIMITS), goal,
-                             dataset=_BatchedDataset(ds), teacher="synthetic", rules=TEACH_RULES,
+                             dataset=ds, teacher="synthetic", rules=TEACH_RULES,
                              limits=LIMITS,
                              meta={"purpose": "teleoperation", "strategy": strategy,
                                    "practice_index": j, "seed": self.seed})

@@ -182,6 +182,72 @@ def test_recorder_rules(tmp_path):
         assert len(ds.runs(kind="execution")) == 3 and len(ds.runs(status="complete")) == 1
 
 
+def test_batched_commits(tmp_path):
+    """commit_every=N: a tick is checked when appended, committed with its batch; what a
+    second reader sees (what a crash would leave) is every full batch; finish, flush and an
+    aborting exit commit the rest."""
+    path = tmp_path / "d.db"
+
+    def on_disk(run_id):
+        con = sqlite3.connect(path)
+        try:
+            return con.execute("SELECT count(*) FROM points WHERE run_id = ?", (run_id,)).fetchone()[0]
+        finally:
+            con.close()
+
+    with Dataset(path) as ds:
+        with pytest.raises(DatasetError, match="commit_every"):
+            ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200", commit_every=0)
+        assert ds.runs() == []  # refused before the run was written
+        rec = ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200", commit_every=3)
+        for i in range(5):
+            assert rec.append(i / 30, [i, 0, 0], [0.1, 0], [0, 0, 0]) == i
+            assert on_disk(rec.run_id) == rec.committed_points == 3 * ((i + 1) // 3)
+        assert rec.n_points == 5
+        with pytest.raises(DatasetError, match="finite"):  # refused at once, not at the commit
+            rec.append(0.2, [0, float("nan"), 0], [0, 0], [0, 0, 0])
+        assert rec.append_many([(0.3, [5, 0, 0], [0, 0], [0, 0, 0])]) == [5]
+        assert on_disk(rec.run_id) == 6  # append_many commits what waited too
+        rec.append(0.4, [6, 0, 0], [0, 0], [0, 0, 0])
+        rec.finish()
+        assert ds.run(rec.run_id).n_points == 7
+        assert ds.points(rec.run_id).observations[:, 0].tolist() == list(range(7))
+        once = ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200",
+                            commit_every=None)
+        for i in range(40):
+            once.append(i / 30, [i, 0, 0], [0, 0], [0, 0, 0])
+        assert on_disk(once.run_id) == 0
+        once.flush()
+        assert on_disk(once.run_id) == 40
+        with pytest.raises(RuntimeError):
+            with ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200",
+                              commit_every=None) as r3:
+                r3.append(0.0, [1, 0, 0], [0, 0], [0, 0, 0])
+                raise RuntimeError("e-stop")
+        assert ds.run(r3.run_id).status == "aborted" and ds.run(r3.run_id).n_points == 1
+
+
+def test_recorder_vectors_fast_path_matches_numpy(tmp_path):
+    """Tuples, lists and float arrays (the recorder's fast path) store exactly what the
+    general numpy path stores; anything else still gets its clear error."""
+    with Dataset(tmp_path / "d.db") as ds:
+        rec = ds.begin_run("execution", "policy", (0, 0, 0), (0, 0, 0), "rmp200")
+        forms = [(0.1, 2, -3.5), [0.1, 2, -3.5], np.array([0.1, 2, -3.5]),
+                 np.array([0.1, 2, -3.5], dtype=np.float32), [[0.1], [2], [-3.5]],
+                 (np.float64(0.1), np.int64(2), -3.5), ("0.1", "2", "-3.5"), (True, 2, -3.5)]
+        for k, z in enumerate(forms):
+            rec.append(k, z, [0, 0], [0, 0, 0])
+        for bad, msg in (((1, 2), "3 values"), ((1, "x", 2), "could not convert|must"),
+                         ((1, float("inf"), 2), "finite"), ([1, None, 2], "finite|must|float"),
+                         (np.array([1.0, np.nan, 2.0]), "finite")):
+            with pytest.raises((DatasetError, ValueError, TypeError), match=msg):
+                rec.append(9, bad, [0, 0], [0, 0, 0])
+        rec.finish()
+        got = ds.points(rec.run_id).observations
+        want = np.array([np.asarray(z, dtype=float).reshape(-1) for z in forms])
+        assert np.array_equal(got, want)
+
+
 def test_close_is_idempotent(tmp_path):
     ds = Dataset(tmp_path / "d.db")
     ds.close()

@@ -163,24 +163,26 @@ def test_the_held_out_benches_record_nothing(monkeypatch, tmp_path) -> None:
 
 
 def test_batched_recording_stores_the_same_run(tmp_path) -> None:
-    """The experiment commits a run's ticks at its end: the stored run is the same."""
+    """Lockstep runs commit every LOCKSTEP_COMMIT_TICKS ticks (or once, at the end): the
+    stored run is the same as with a robot's commit per tick."""
     from aopi_hw.episode import run_episode
     from aopi_hw.evaluation import TEACH_RULES
-    from aopi_hw.experiment.protocol import _BatchedDataset
     from aopi_hw.session import open_sim
     from aopi_hw.sources import SyntheticTeacher
 
     stored = []
-    for name, wrap in (("plain", lambda ds: ds), ("batched", _BatchedDataset)):
+    for name, every in (("tick", 1), ("auto", "auto"), ("end", None), ("seven", 7)):
         with Dataset.open(tmp_path / f"{name}.db") as ds, open_sim(seed=4) as s:
             ep = run_episode(s, SyntheticTeacher(seed=4, pose_provider=s.ground_truth),
-                             (1.5, -1.0, -0.5), dataset=wrap(ds), teacher="synthetic",
-                             rules=TEACH_RULES)
+                             (1.5, -1.0, -0.5), dataset=ds, teacher="synthetic",
+                             rules=TEACH_RULES, commit_every=every)
+            assert ep.points_stored == ds.run(ep.run_id).n_points > 30
             stored.append((ds.run(ep.run_id).status, ds.points(ep.run_id), ds.training_set()))
-    (st_a, a, ta), (st_b, b, tb) = stored
-    assert st_a == st_b == "complete"
-    for field in ("t_s", "observations", "actions", "poses", "commanded", "measured"):
-        assert np.array_equal(getattr(a, field), getattr(b, field)), field
-    assert a.extra == b.extra
-    for x, y in zip(ta, tb, strict=True):
-        assert np.array_equal(x, y)
+    (st_a, a, ta) = stored[0]
+    for st_b, b, tb in stored[1:]:
+        assert st_a == st_b == "complete"
+        for field in ("t_s", "observations", "actions", "poses", "commanded", "measured"):
+            assert np.array_equal(getattr(a, field), getattr(b, field)), field
+        assert a.extra == b.extra
+        for x, y in zip(ta, tb, strict=True):
+            assert np.array_equal(x, y)

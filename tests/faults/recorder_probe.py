@@ -62,8 +62,9 @@ def record(db: str, seed: int) -> None:
         for i, goal in enumerate(GOALS):
             with open_sim(seed=seed + i) as s:
                 teacher = SyntheticTeacher(seed=seed + i, pose_provider=s.ground_truth)
+                # commit_every=1: a robot's per-tick commits (lockstep would batch them)
                 run_episode(s, teacher, goal, dataset=rds, teacher="synthetic",
-                            rules=TEACH_RULES, meta={"seed": seed, "index": i})
+                            rules=TEACH_RULES, meta={"seed": seed, "index": i}, commit_every=1)
 
 
 def advice(db: str, run_id: int, n: int) -> None:

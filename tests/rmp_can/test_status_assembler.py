@@ -21,8 +21,10 @@ class Robot:
     """A far side in frames: a robot driving straight at ``speed_mps``, one cycle per 10 ms,
     with knobs to break each part of the cycle."""
 
-    def __init__(self, asm: StatusAssembler, speed_mps: float = 0.5) -> None:
+    def __init__(self, asm: StatusAssembler, speed_mps: float = 0.5,
+                 batched: bool = False) -> None:
         self.asm = asm
+        self.batched = batched  # a cycle's frames in one accept_frames call (the link path)
         self.speed = speed_mps
         self.t = 0.0
         self.servo = 100
@@ -43,10 +45,13 @@ class Robot:
             v = self.speed if self.frozen_speed is None else self.frozen_speed
             kw = dict(left_counts=c, right_counts=c, fore_aft_counts=c, left_mps=v, right_mps=v)
             kw.update(self.overrides)
-            for cid, data in build_cycle(self.servo, **kw):
-                if cid in self.drop:
-                    continue
-                self.asm.accept(cid, self.patch.get(cid, data), self.t)
+            frames = [(cid, self.patch.get(cid, data))
+                      for cid, data in build_cycle(self.servo, **kw) if cid not in self.drop]
+            if self.batched:
+                self.asm.accept_frames(frames, self.t)
+            else:
+                for cid, data in frames:
+                    self.asm.accept(cid, data, self.t)
             if (k + 1) % poll_every == 0:
                 self.states.append(self.asm.build())
 
@@ -55,9 +60,11 @@ class Robot:
         return self.asm.state
 
 
-@pytest.fixture
-def robot() -> Robot:
-    return Robot(StatusAssembler("rmp200"))
+@pytest.fixture(params=["accept", "accept_frames"])
+def robot(request) -> Robot:
+    """Every test of this file runs on both ways in: frame by frame, and a poll's frames in
+    one call."""
+    return Robot(StatusAssembler("rmp200"), batched=request.param == "accept_frames")
 
 
 def test_a_healthy_drive_is_fresh_and_fault_free(robot):
@@ -308,3 +315,63 @@ def test_a_silent_bus_is_reported_as_silence_not_as_a_backlog(robot):
     reason = s.stale_reason(now)
     assert reason.startswith("no complete status cycle for 120 ms"), reason
     assert "backlog" not in reason
+
+
+def test_accept_frames_folds_exactly_as_accept_on_a_hostile_stream():
+    """The driver's per-poll path (accept_frames) against the frame-by-frame rule on the
+    emulator's cycles damaged at random: dropped, repeated and truncated frames, bytearray
+    payloads, unknown and ignored ids, a payload the codec refuses, polls that split cycles.
+    Every state and counter must be the same."""
+    import random
+
+    import can
+
+    from rmp_can.link import make_link_pair
+    from virtual_rmp.node import VirtualRMP
+
+    near, far = make_link_pair("diff")
+    node = VirtualRMP(far, seed=3)
+    rng = random.Random(7)
+    cycles = []
+    node.update_faults({"implausible_bursts": [[4.0, 2.0]], "report_pitch_rad": 0.9,
+                        "frozen_encoders_bursts": [[9.0, 2.0]], "reorder_fraction": 0.02})
+    for k in range(1500):
+        if k % 5 == 0:
+            near.send(can.Message(arbitration_id=ids.COMMAND, is_extended_id=False,
+                                  data=bytes.fromhex("00a0001000000000")))
+        node.step(node.now_s + 0.01)
+        cycles.append([(i, d) for i, d, _ in near.drain()])
+    frames = []
+    for cyc in cycles:
+        for cid, data in cyc:
+            r = rng.random()
+            if r < 0.02:
+                continue                                   # lost
+            if r < 0.04:
+                data = data[:7]                            # truncated: undecodable
+            elif r < 0.06:
+                data = bytearray(data)
+            elif r < 0.07:
+                data = b"\xff\xff" + data[2:] if cid == ids.POWER else data
+            frames.append((cid, data))
+            if r > 0.99:
+                frames.append((cid, data))                 # repeated
+            if r > 0.995:
+                frames.append((0x123, bytes(8)))           # unknown id
+    one, many = StatusAssembler("rmp200"), StatusAssembler("rmp200")
+    pos, t = 0, 0.0
+    while pos < len(frames):
+        n = rng.randint(1, 40)
+        t += 0.01 * rng.randint(1, 4)
+        chunk = frames[pos:pos + n]
+        pos += n
+        for cid, data in chunk:
+            one.accept(cid, data, t)
+        many.accept_frames(chunk, t)
+        a, b = one.build().to_dict(), many.build().to_dict()
+        assert a == b, (pos, {k: (a[k], b[k]) for k in a if a[k] != b[k]})
+        assert one.counters == many.counters
+    assert one.state.sensor_faults and one.counters.bad_frames > 0  # the stream was hostile
+    node.close()
+    near.shutdown()
+    far.shutdown()
