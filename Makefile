@@ -44,6 +44,8 @@ bench: $(STAMP)
 	$(PY) tools/bench_codec.py --out out/bench_codec.json
 	$(PY) tools/bench_policy.py --out out/bench_policy.json
 	$(PY) tools/bench_emulator.py --out out/bench_emulator.json
+	if command -v valgrind >/dev/null; then $(PY) tools/bench_instructions.py --out out/bench_instructions.json; \
+	else echo "valgrind not installed: tools/bench_instructions.py skipped"; fi
 	$(PY) tools/bench_loop.py --duration $(BENCH_LOOP_S) --out out/bench_loop.json
 
 # FUZZ_N: inputs for the long fuzz (the suite runs a short hypothesis version of it)

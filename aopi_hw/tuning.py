@@ -25,7 +25,6 @@ from __future__ import annotations
 import hashlib
 import logging
 import math
-import os
 from collections import OrderedDict
 from collections.abc import Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -280,7 +279,10 @@ def tune_sigma_inv(
     (positive); by default ``initial * exp(+-log_span)``. ``max_evals`` caps the objective
     evaluations (each one is O(N**2)); ``ftol`` is the relative change of E at which the
     search stops (1e-5: differences that small are far below CV's own noise). ``workers``
-    threads share the row blocks (default: the CPU count; 1 = no threads). ``max_targets``:
+    threads share the row blocks (default 1, no threads: the blocks of 64k elements release
+    the GIL too briefly for a thread pool to pay; measured on 2 cores, idle, N = 3,000 and
+    24,000, two threads took 1.3x the wall time and 1.5x the CPU of one; the result is the
+    same bit for bit, the blocks are summed in order either way). ``max_targets``:
     hold out at most about this many points as CV targets (every k-th point in group order,
     each still predicted from *all* points outside its group), so the cost grows as
     N * max_targets instead of N**2; None = every point. ``prior_widths`` (3,) and
@@ -317,8 +319,7 @@ def tune_sigma_inv(
     stride = 1 if max_targets is None else max(1, math.ceil(z.shape[0] / max(1, int(max_targets))))
     problem = _CVProblem(z, a, g, wrap_angles, np.float32, stride)
 
-    n_workers = max(1, min(workers if workers is not None else (os.cpu_count() or 1),
-                           len(problem.blocks)))
+    n_workers = max(1, min(workers if workers is not None else 1, len(problem.blocks)))
     with ThreadPoolExecutor(max_workers=n_workers) if n_workers > 1 else nullcontext() as pool:
         if grid > 1:
             if bounds is None:

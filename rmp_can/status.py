@@ -410,6 +410,7 @@ class StatusAssembler:
         accept = self.accept
         decoders = _DECODERS
         profile = self.profile
+        ignored = IGNORED_IDS
         for item in frames:
             if type(item) is not tuple:
                 if other is None:
@@ -419,7 +420,8 @@ class StatusAssembler:
             can_id, data = item
             route = routes.get(can_id)
             if route is None:
-                accept(can_id, data, t_s)  # not a state id: counted by the whole rule
+                if can_id not in ignored:  # 0x688 every cycle: nothing to do
+                    accept(can_id, data, t_s)  # not a state id: counted by the whole rule
                 continue
             if raw.get(can_id) != data:
                 # a new payload: what accept does, without its lookups; anything unusual

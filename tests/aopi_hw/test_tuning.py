@@ -226,3 +226,15 @@ def test_target_subsampling_keeps_the_gradient_exact():
     e_sub = cv_error(Z, A, s, G, max_targets=len(z) // 7 + 1)
     assert e_sub == pytest.approx(problem.evaluate(s, False)[0])
     assert abs(e_sub - full.evaluate(s, False)[0]) < 0.5 * full.evaluate(s, False)[0]
+
+
+def test_threads_give_the_same_bandwidths_bit_for_bit():
+    """workers > 1 shares the row blocks on a thread pool (off by default: it loses here);
+    the blocks are summed in order, so the result does not depend on it."""
+    Z, A, G = correlated_runs()
+    one = tune_sigma_inv(Z, A, G, scheme="loeo", workers=1, grid=2,
+                         bounds=[(0.1, 50.0), (0.1, 50.0), (0.1, 50.0)])
+    two = tune_sigma_inv(Z, A, G, scheme="loeo", workers=3, grid=2,
+                         bounds=[(0.1, 50.0), (0.1, 50.0), (0.1, 50.0)])
+    assert np.array_equal(one.sigma_inv, two.sigma_inv)
+    assert one.cv_error == two.cv_error and one.n_evals == two.n_evals

@@ -25,19 +25,28 @@ def _load(name: str):
 
 
 class FlakyLink:
-    """Wraps a link end: every ``every``-th send fails as a starved pty's write timeout."""
+    """Wraps a link end: every ``every``-th send fails as a starved pty's write timeout
+    (both ways in: ``send`` and the driver's ``send_frames``)."""
 
     def __init__(self, bus, every: int) -> None:
         self.bus, self.every, self.sends = bus, every, 0
-        real_send = bus.send
+        real_send, real_frames = bus.send, bus.send_frames
 
-        def send(msg, timeout=None):
+        def fail_now() -> None:
             self.sends += 1
             if self.sends % every == 0:
                 raise can.CanOperationError("Write timeout")
+
+        def send(msg, timeout=None):
+            fail_now()
             real_send(msg, timeout)
 
+        def send_frames(frames, timestamp_s):
+            fail_now()
+            real_frames(frames, timestamp_s)
+
         bus.send = send
+        bus.send_frames = send_frames
 
 
 def test_bench_loop_counts_transport_write_timeouts_and_finishes():
@@ -72,6 +81,13 @@ def test_bench_emulator_cases_run_and_check_their_work():
                           "driver_poll", "policy_query", "recording", "loop_tick_rest"}
     assert all(v >= 0 for k, v in parts.items() if k != "loop_tick_rest")
     assert bench.reference_mloops_per_s(10_000) > 0
+
+
+def test_bench_instructions_refuses_bad_options(capsys):
+    bench = _load("bench_instructions")
+    assert bench.main(["--cases", "nope"]) == 2
+    assert "unknown case" in capsys.readouterr().err
+    assert bench.main(["--from-s", "3", "--to-s", "1"]) == 2
 
 
 def test_profile_lockstep_assigns_every_part_of_the_path():
