@@ -25,8 +25,6 @@ from rmp_can.angles import wrap as wrap_angle  # re-exported: the exact wrap ont
 from rmp_can.messages import RESET_FORE_AFT, RESET_LEFT_WHEEL, RESET_RIGHT_WHEEL, RESET_YAW
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile, counter_delta32
 
-_I31 = 1 << 31
-
 
 @dataclass(frozen=True, slots=True)
 class Pose:
@@ -78,9 +76,8 @@ class Odometry:
         if ref is None:
             self._ref_yaw = yaw_counts
             return
-        # counter_delta32, inline (once per status cycle: the call cost more than the sum)
-        d = (((fore_aft_counts - ref + _I31) & 0xFFFFFFFF) - _I31) * self._m_per_count
-        dth = (((yaw_counts - self._ref_yaw + _I31) & 0xFFFFFFFF) - _I31) * self._rad_per_count
+        d = counter_delta32(fore_aft_counts, ref) * self._m_per_count
+        dth = counter_delta32(yaw_counts, self._ref_yaw) * self._rad_per_count
         self._ref_yaw = yaw_counts
         th = self.theta_rad
         if d:

@@ -74,6 +74,18 @@ RESTART_MIN_BACKSTEP = 16
 _BASE_CREEP = 1e-3
 
 
+def _oldest_of(msg_t: dict[int, float]) -> int:
+    """The required id received longest ago (the first such in REQUIRED_IDS order on a tie,
+    as ``min(REQUIRED_IDS, key=msg_t.__getitem__)``)."""
+    a, b, c, d, e, f, g = REQUIRED_IDS
+    best, t = a, msg_t[a]
+    for cid in (b, c, d, e, f, g):
+        tc = msg_t[cid]
+        if tc < t:
+            best, t = cid, tc
+    return best
+
+
 def message_label(can_id: int) -> str:
     """``"attitude (0x401)"``: how messages are named in reasons and errors."""
     label = _LABELS.get(can_id)
@@ -359,58 +371,23 @@ class StatusAssembler:
 
     def accept(self, can_id: int, data: bytes | bytearray, t_s: float) -> bool:
         """Fold one frame without building the state; True if it completed a cycle. The
-        driver's hot path: it builds the state once per poll (:meth:`build`)."""
-        route = _ROUTES.get(can_id)
-        if route is None:
-            n = self.counters
-            if can_id == ids.SHUTDOWN:
-                n.shutdown_frames += 1  # UI box on, motor power off (ACFR-DRV)
-            elif can_id not in IGNORED_IDS:
-                n.unknown_frames += 1
-                self._dirty = True
-            return False
-        bit, check, handler = route
-        raw = self._raw
-        if raw.get(can_id) == data:  # unchanged payload: same message (pure codec)
-            m = self._latest[can_id]
-        else:
-            try:
-                m = _decode(can_id, data, self.profile)
-            except CodecError as exc:
-                self.counters.bad_frames += 1
-                self._dirty = True
-                if bit:
-                    self._fault(SensorFaultKind.UNDECODABLE,
-                                f"{message_label(can_id)}: {exc}", t_s)
-                return False
-            raw[can_id] = data if type(data) is bytes else bytes(data)
-            self._latest[can_id] = m
-            if check is not None:
-                check(self, m, t_s)
-        if bit:
-            self._seen |= bit
-            self._msg_t[can_id] = t_s
-            if handler is not None:
-                handler(self, m)
-            return False
-        if can_id == _COMMAND_ECHO:
-            return self._on_cycle_end(t_s)
-        return False
+        driver's hot path off our link (it builds the state once per poll, :meth:`build`);
+        one frame of :meth:`accept_frames`."""
+        return self.accept_frames(((can_id, data),), t_s) > 0
 
     def accept_frames(self, frames: Sequence[Any], t_s: float,
-                      other: Callable[[Any, float], object] | None = None) -> None:
-        """Fold ``(can_id, payload)`` pairs all received at ``t_s``, exactly as :meth:`accept`
-        folds each, in order; an item that is not a pair (a ``can.Message`` on the link) goes
-        to ``other(item, t_s)``. The driver's hot path on a link: one call per poll, and an
-        unchanged payload (a cached message) costs a few dict reads."""
+                      other: Callable[[Any, float], object] | None = None) -> int:
+        """Fold ``(can_id, payload)`` pairs all received at ``t_s``, in order; an item that is
+        not a pair (a ``can.Message`` on the link) goes to ``other(item, t_s)``. Returns how
+        many cycles they completed. The driver's hot path on a link: one call per poll, and
+        an unchanged payload (the cached message: the codec is pure) costs a few dict reads."""
         routes = _ROUTES
         raw = self._raw
         latest = self._latest
         msg_t = self._msg_t
-        accept = self.accept
         decoders = _DECODERS
         profile = self.profile
-        ignored = IGNORED_IDS
+        completed = 0
         for item in frames:
             if type(item) is not tuple:
                 if other is None:
@@ -420,34 +397,39 @@ class StatusAssembler:
             can_id, data = item
             route = routes.get(can_id)
             if route is None:
-                if can_id not in ignored:  # 0x688 every cycle: nothing to do
-                    accept(can_id, data, t_s)  # not a state id: counted by the whole rule
+                if can_id == ids.SHUTDOWN:
+                    self.counters.shutdown_frames += 1  # UI box on, motor power off (ACFR-DRV)
+                elif can_id not in IGNORED_IDS:
+                    self.counters.unknown_frames += 1
+                    self._dirty = True
                 continue
-            if raw.get(can_id) != data:
-                # a new payload: what accept does, without its lookups; anything unusual
-                # (not 8 bytes of bytes, a payload the codec refuses) takes accept itself
-                if type(data) is not bytes or len(data) != 8:
-                    accept(can_id, data, t_s)
+            bit, check, handler = route
+            if raw.get(can_id) == data:
+                m = latest[can_id]
+            else:
+                try:  # 8 bytes: the generated decoder at once; else the codec's own checks
+                    m = (decoders[can_id](data, profile, True)
+                         if type(data) is bytes and len(data) == 8
+                         else _decode(can_id, data, profile))
+                except CodecError as exc:
+                    self.counters.bad_frames += 1
+                    self._dirty = True
+                    if bit:
+                        self._fault(SensorFaultKind.UNDECODABLE,
+                                    f"{message_label(can_id)}: {exc}", t_s)
                     continue
-                try:
-                    m = decoders[can_id](data, profile, True)
-                except CodecError:
-                    accept(can_id, data, t_s)
-                    continue
-                raw[can_id] = data
+                raw[can_id] = data if type(data) is bytes else bytes(data)
                 latest[can_id] = m
-                check = route[1]
                 if check is not None:
                     check(self, m, t_s)
-            bit = route[0]
             if bit:
                 self._seen |= bit
                 msg_t[can_id] = t_s
-                handler = route[2]
                 if handler is not None:
-                    handler(self, latest[can_id])
-            elif can_id == _COMMAND_ECHO:
-                self._on_cycle_end(t_s)
+                    handler(self, m)
+            elif can_id == _COMMAND_ECHO and self._on_cycle_end(t_s):
+                completed += 1
+        return completed
 
     def note_error_frame(self, description: str) -> None:
         """Count a bus error frame (described by the driver)."""
@@ -640,13 +622,7 @@ class StatusAssembler:
         elif self._missing:
             self._missing = ()
         msg_t = self._msg_t
-        # the required id received longest ago, the first in REQUIRED_IDS order on a tie
-        a, b, c, d, e, f, g = REQUIRED_IDS
-        oldest, t_old = a, msg_t[a]
-        for cid in (b, c, d, e, f, g):
-            tc = msg_t[cid]
-            if tc < t_old:
-                oldest, t_old = cid, tc
+        oldest = _oldest_of(msg_t)
         data_t = self._data_time(t_s)
         if data_t < msg_t[oldest]:
             self._oldest = None   # the whole cycle is behind the robot's clock

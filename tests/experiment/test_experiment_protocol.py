@@ -186,3 +186,44 @@ def test_batched_recording_stores_the_same_run(tmp_path) -> None:
         assert a.extra == b.extra
         for x, y in zip(ta, tb, strict=True):
             assert np.array_equal(x, y)
+
+
+def test_auto_commits_every_tick_off_lockstep_and_every_second_in_it(tmp_path) -> None:
+    """The data claim behind the lockstep batching: a session that is not lockstep (a robot,
+    the real-time simulation) commits every tick; only a lockstep one batches. Checked at the
+    file, from a second connection, at every tick."""
+    import sqlite3
+
+    from aopi_hw.episode import LOCKSTEP_COMMIT_TICKS, run_episode
+    from aopi_hw.evaluation import TEACH_RULES
+    from aopi_hw.session import open_sim
+    from aopi_hw.sources import SyntheticTeacher
+
+    for lockstep in (False, True):
+        path = tmp_path / f"lockstep-{lockstep}.db"
+        seen: list[tuple[int, int]] = []   # (points appended before this tick, on disk)
+        holder: list = []
+
+        def on_tick(rec, path=path, seen=seen, holder=holder) -> None:
+            if holder:
+                con = sqlite3.connect(path)
+                try:
+                    on_disk = con.execute("SELECT count(*) FROM points").fetchone()[0]
+                finally:
+                    con.close()
+                seen.append((holder[0].n_points, on_disk))
+
+        with Dataset.open(path) as ds, open_sim(seed=4) as s:
+            s.lockstep = lockstep          # as a robot's session says of itself
+            ep = run_episode(s, SyntheticTeacher(seed=4, pose_provider=s.ground_truth),
+                             (1.5, -1.0, -0.5), dataset=ds, teacher="synthetic",
+                             rules=TEACH_RULES, on_recorder=holder.append, on_tick=on_tick)
+            assert ds.run(ep.run_id).n_points == ep.points_stored > 2 * LOCKSTEP_COMMIT_TICKS
+        assert len(seen) > 2 * LOCKSTEP_COMMIT_TICKS
+        if lockstep:
+            assert holder[0].commit_every == LOCKSTEP_COMMIT_TICKS
+            assert all(d == n - n % LOCKSTEP_COMMIT_TICKS for n, d in seen)
+            assert any(d < n for n, d in seen)
+        else:
+            assert holder[0].commit_every == 1
+            assert all(d == n for n, d in seen)   # every tick already on disk
