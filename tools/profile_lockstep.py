@@ -9,20 +9,28 @@ link / python-can, driver, policy, recording, loop. Prints (and writes to ``--ou
 component's milliseconds per simulated second and its share. The profiler slows everything
 several times: compare shares and versions measured the same way, not absolute speeds (those
 are tools/bench_emulator.py's). docs/emulator.md, "Lockstep speed", holds a before/after.
+
+cProfile sees Python functions only, so this profiles the pure-Python build (it sets
+``AOPI_HW_PURE=1`` before anything is imported); the compiled build's split is
+``tools/bench_emulator.py --breakdown``'s.
 """
 
 from __future__ import annotations
 
-import argparse
-import contextlib
-import cProfile
-import io
 import os
-import pstats
-import sys
-import tempfile
-from collections.abc import Sequence
-from typing import Any
+
+# the reference (pure-Python) build: compiled functions are invisible to cProfile
+os.environ["AOPI_HW_PURE"] = "1"
+
+import argparse  # noqa: E402
+import contextlib  # noqa: E402
+import cProfile  # noqa: E402
+import io  # noqa: E402
+import pstats  # noqa: E402
+import sys  # noqa: E402
+import tempfile  # noqa: E402
+from collections.abc import Sequence  # noqa: E402
+from typing import Any  # noqa: E402
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit  # noqa: E402  (tools/ is not a package)
