@@ -71,6 +71,6 @@ fuzz: $(STAMP)
 	$(PY) tools/fuzz.py --iterations $(FUZZ_N)
 
 clean:
-	rm -rf $(VENV) out .pytest_cache .hypothesis build
+	rm -rf $(VENV) out .pytest_cache .hypothesis build/temp.* build/lib.*
 	rm -f rmp_can/*.c virtual_rmp/*.c aopi_hw/*.c rmp_can/*.sha256 virtual_rmp/*.sha256 \
 	  aopi_hw/*.sha256 rmp_can/*.so virtual_rmp/*.so aopi_hw/*.so
