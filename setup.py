@@ -7,7 +7,7 @@ The ``.py`` files are installed too and are the fallback:
 
 - ``AOPI_HW_PURE=1`` at build time: no compilation at all (a pure-Python install);
 - no Cython, or no working C compiler: a warning, and the pure-Python install;
-- ``AOPI_HW_REQUIRE_COMPILED=1``: a failed compilation fails the build instead (CI, benchmarks).
+- ``AOPI_HW_REQUIRE_COMPILED=1``: a failed compilation fails the build instead (CI).
 
     python setup.py build_ext --inplace      # what make runs after an edit (incremental)
 """
@@ -36,7 +36,7 @@ def _accel():  # type: ignore[no-untyped-def]
 
 
 accel = _accel()
-REQUIRE = os.environ.get("AOPI_HW_REQUIRE_COMPILED", "").strip() not in ("", "0")
+REQUIRE = accel.env_flag(accel.REQUIRE_ENV)
 
 
 def _warn(msg: str) -> None:
@@ -55,13 +55,8 @@ def extensions() -> list:  # type: ignore[type-arg]
         _warn("Cython is not installed")
         return []
     sources = [os.path.join(*name.split(".")) + ".py" for name in accel.COMPILED_MODULES]
-    # Cython regenerates a .c only when its .py is newer; a .c.sha256 marker records the
-    # digest of the .py each .c came from, and a .c whose marker does not match is removed
-    # first, so an older-dated source (a copy, a restored file) is compiled too.
-    for src in sources:
-        c_file = src[:-3] + ".c"
-        if os.path.exists(c_file) and not accel.is_current(c_file, src):
-            os.remove(c_file)
+    for src in sources:  # a .c from another version of its source goes (see the helper)
+        accel.discard_stale_c(src)
     digests = {src: accel.source_digest(src) for src in sources}
     try:
         exts = cythonize(
@@ -84,8 +79,8 @@ def extensions() -> list:  # type: ignore[type-arg]
             # default on targets with FMA, e.g. aarch64), so the compiled float arithmetic
             # rounds exactly as Python's does; -w: generated code's warnings are Cython's.
             ext.extra_compile_args += ["-ffp-contract=off", "-w"]
-    for src, digest in digests.items():
-        with open(accel.sidecar_path(src[:-3] + ".c"), "w", encoding="ascii") as f:
+    for src, digest in digests.items():  # each .c's marker: the source it was generated from
+        with open(accel.sidecar_path(accel.generated_c(src)), "w", encoding="ascii") as f:
             f.write(digest + "\n")
     return exts
 

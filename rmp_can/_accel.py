@@ -81,8 +81,12 @@ EXTENSION_TYPES: dict[str, tuple[str, ...]] = {
     "aopi_hw.sources": ("PolicySource",),
 }
 
-#: ``AOPI_HW_PURE=1``: import every module from its ``.py`` source, compiled or not.
+#: ``AOPI_HW_PURE=1``: import every module from its ``.py`` source, compiled or not (and, at
+#: build time, compile nothing).
 PURE_ENV = "AOPI_HW_PURE"
+#: ``AOPI_HW_REQUIRE_COMPILED=1``: a failed compilation fails the build (setup.py), and the
+#: suite checks that every hot-path module runs compiled (CI).
+REQUIRE_ENV = "AOPI_HW_REQUIRE_COMPILED"
 #: The sidecar's suffix, appended to the extension module's file name.
 SIDECAR_SUFFIX = ".sha256"
 
@@ -123,9 +127,30 @@ def is_current(extension_path: str, source_path: str) -> bool:
         return False
 
 
-def pure_requested(environ: dict[str, str] | os._Environ[str] | None = None) -> bool:
-    env = os.environ if environ is None else environ
-    return env.get(PURE_ENV, "").strip() not in ("", "0")
+def generated_c(source: str) -> str:
+    """The C file Cython generates beside a module's ``.py``."""
+    return os.path.splitext(source)[0] + ".c"
+
+
+def discard_stale_c(source: str) -> bool:
+    """Build step (setup.py): remove the generated ``.c`` beside ``source`` unless its
+    ``.c.sha256`` marker records the source (and ``.pxd``) as they are now; True if removed.
+    Cython regenerates a ``.c`` only when its ``.py`` is newer, so a source older-dated than
+    its ``.c`` (a copy, a restored file, a checkout) would otherwise be built from old C."""
+    c_file = generated_c(source)
+    if os.path.exists(c_file) and not is_current(c_file, source):
+        os.remove(c_file)
+        return True
+    return False
+
+
+def env_flag(name: str) -> bool:
+    """Whether the environment variable ``name`` is set to something other than "" or "0"."""
+    return os.environ.get(name, "").strip() not in ("", "0")
+
+
+def pure_requested() -> bool:
+    return env_flag(PURE_ENV)
 
 
 class _FallbackExtensionLoader(importlib.machinery.ExtensionFileLoader):

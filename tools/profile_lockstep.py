@@ -10,27 +10,23 @@ component's milliseconds per simulated second and its share. The profiler slows 
 several times: compare shares and versions measured the same way, not absolute speeds (those
 are tools/bench_emulator.py's). docs/emulator.md, "Lockstep speed", holds a before/after.
 
-cProfile sees Python functions only, so this profiles the pure-Python build (it sets
-``AOPI_HW_PURE=1`` before anything is imported); the compiled build's split is
-``tools/bench_emulator.py --breakdown``'s.
+cProfile sees Python functions only, so this profiles the pure-Python build (run as a
+program it sets ``AOPI_HW_PURE=1`` before anything of ours is imported); the compiled
+build's split is ``tools/bench_emulator.py --breakdown``'s.
 """
 
 from __future__ import annotations
 
+import argparse
+import contextlib
+import cProfile
+import io
 import os
-
-# the reference (pure-Python) build: compiled functions are invisible to cProfile
-os.environ["AOPI_HW_PURE"] = "1"
-
-import argparse  # noqa: E402
-import contextlib  # noqa: E402
-import cProfile  # noqa: E402
-import io  # noqa: E402
-import pstats  # noqa: E402
-import sys  # noqa: E402
-import tempfile  # noqa: E402
-from collections.abc import Sequence  # noqa: E402
-from typing import Any  # noqa: E402
+import pstats
+import sys
+import tempfile
+from collections.abc import Sequence
+from typing import Any
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit  # noqa: E402  (tools/ is not a package)
@@ -114,4 +110,7 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
+    # the reference (pure-Python) build: compiled functions are invisible to cProfile. Set
+    # here, not at import, so that loading this module (the tests do) changes no environment.
+    os.environ["AOPI_HW_PURE"] = "1"
     sys.exit(main())

@@ -252,7 +252,7 @@ def check_rt_limits(p: SystemProbe) -> list[Check]:
 
 
 def check_compiled_build(p: SystemProbe) -> list[Check]:
-    """The compiled hot path (setup.py): lockstep simulation is ~1.6x faster with it; a
+    """The compiled hot path (setup.py): lockstep simulation is 1.4-2.1x faster with it; a
     robot runs the same either way (its loop waits on the bus, not the CPU)."""
     from rmp_can import _accel
     state = p.compiled_build()

@@ -111,6 +111,23 @@ def test_pure_request_and_a_missing_build(tmp_path, monkeypatch):
     assert _accel._status["probe_bare.mod"] == _accel.NOT_BUILT
 
 
+def test_the_build_regenerates_a_c_file_made_from_another_source(tmp_path):
+    """Cython goes by dates; the build's marker goes by content: a .c from an older (or any
+    other) version of the source, or with no marker, is removed before Cython runs."""
+    src = tmp_path / "mod.py"
+    src.write_text("X = 1\n")
+    c_file = tmp_path / "mod.c"
+    assert not _accel.discard_stale_c(str(src))            # nothing generated yet
+    c_file.write_text("/* generated */")
+    assert _accel.discard_stale_c(str(src)) and not c_file.exists()   # no marker
+    c_file.write_text("/* generated */")
+    Path(_accel.sidecar_path(c_file)).write_text(_accel.source_digest(src) + "\n")
+    assert not _accel.discard_stale_c(str(src)) and c_file.exists()   # current: kept
+    src.write_text("X = 2\n")   # an edit that keeps or goes back in date: content decides
+    os.utime(src, (0, 0))
+    assert _accel.discard_stale_c(str(src)) and not c_file.exists()
+
+
 def test_the_finder_leaves_every_other_module_alone(tmp_path):
     finder = _accel._CompiledOrSourceFinder(["x.y"])
     assert finder.find_spec("json", None) is None
@@ -132,7 +149,7 @@ def test_the_installed_build_is_what_runs():
         else:
             assert module.__file__.endswith(".py"), (name, state)
     started_pure = _accel.PURE in _accel.status().values()  # (the fixture unset the request)
-    if os.environ.get("AOPI_HW_REQUIRE_COMPILED", "").strip() not in ("", "0") and not started_pure:
+    if _accel.env_flag(_accel.REQUIRE_ENV) and not started_pure:
         summary = _accel.summary()
         assert summary["compiled"] == len(_accel.COMPILED_MODULES), summary
 
