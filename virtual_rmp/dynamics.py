@@ -98,9 +98,35 @@ def pendulum_model(p: RMPParams) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
+#: Significant digits kept of every constant derived through LAPACK/BLAS (the LQR gain from
+#: the Riccati solution, the ZOH matrices from ``expm``). Those routines' last bits depend on
+#: the CPU's OpenBLAS kernel (the gain's 12th digit moves between Haswell and Sandybridge
+#: kernels, ~4e-14 relative); rounded once, correctly, to 10 digits, every machine starts
+#: from the same floats, and everything after is plain IEEE arithmetic in a fixed order.
+DERIVED_DIGITS = 10
+
+
+def machine_independent(values: np.ndarray, digits: int = DERIVED_DIGITS) -> np.ndarray:
+    """``values`` rounded to ``digits`` significant digits (decimal, correctly rounded by
+    Python's float formatting, so the result is the same on every platform)."""
+    flat = [float(f"{float(v):.{digits - 1}e}") for v in np.ravel(values)]
+    return np.array(flat, dtype=float).reshape(np.shape(values))
+
+
+def _matmul(a: list[list[float]], b: list[list[float]]) -> list[list[float]]:
+    """Plain-Python matrix product, summed in index order (no BLAS, no fused multiply-add)."""
+    cols = list(zip(*b, strict=True))
+    return [[sum([x * y for x, y in zip(row, col, strict=True)], 0.0) for col in cols]
+            for row in a]
+
+
 def design_balance_controller(p: RMPParams, dt_s: float = 0.001,
                               max_block: int = 10) -> BalanceDesign:
-    """LQR balance controller and its exact ZOH discretisation at ``dt_s`` (s)."""
+    """LQR balance controller and its exact ZOH discretisation at ``dt_s`` (s).
+
+    ``K``, ``Ad`` and ``Bd`` come from LAPACK (``solve_continuous_are``, ``expm``) and are
+    rounded to :data:`DERIVED_DIGITS` significant digits; the block maps ``F`` are built from
+    them in plain Python, so the design is the same floats on every CPU."""
     A, B = pendulum_model(p)
     Q = np.diag(p.lqr_q)
     R = np.array([[p.lqr_r]])
@@ -110,31 +136,36 @@ def design_balance_controller(p: RMPParams, dt_s: float = 0.001,
     else:   # no position hold: design on the [v, pitch, pitch_rate] subsystem, K_x = 0
         P = scipy.linalg.solve_continuous_are(A[1:, 1:], B[1:], Q[1:, 1:], R)
         K = np.hstack([[[0.0]], np.linalg.solve(R, B[1:].T @ P)])
+    K = machine_independent(K)
     # exact ZOH: expm([[A, B], [0, 0]] dt)
     M = np.zeros((5, 5))
     M[:4, :4], M[:4, 4:] = A, B
-    E = scipy.linalg.expm(M * dt_s)
+    E = machine_independent(scipy.linalg.expm(M * dt_s))
     Ad, Bd = E[:4, :4], E[:4, 4]
-    k0, k1, k2, k3 = K[0]
+    k0, k1, k2, k3 = (float(v) for v in K[0])
     # Feedforward for a ramping reference: the steady lean and torque that give a constant
-    # acceleration a with no pitch acceleration (v' = a, pitch'' = 0), per unit a.
-    th_per_a, tau_per_a = np.linalg.solve(np.array([[A[1, 2], B[1, 0]], [A[3, 2], B[3, 0]]]),
-                                          np.array([1.0, 0.0]))
-    Kz = np.array([-k0, -k1, -k2, -k3, k1, p.lqr_feedforward * (k2 * th_per_a + tau_per_a)])
-    F1 = np.zeros((6, 6))
-    F1[:4, :4] = Ad
-    F1[:4, :] += np.outer(Bd, Kz)
-    F1[0, 4] -= dt_s             # e = x - x_ref; x_ref advances by v_ref dt + a dt^2 / 2
-    F1[0, 5] -= 0.5 * dt_s ** 2
-    F1[4, 4], F1[4, 5] = 1.0, dt_s
-    F1[5, 5] = 1.0
-    pows, Fn = [], np.eye(6)
+    # acceleration a with no pitch acceleration (v' = a, pitch'' = 0), per unit a: the 2x2
+    # system [[A12, B1], [A32, B3]] [th, tau] = [1, 0], by Cramer's rule.
+    a12, b1, a32, b3 = float(A[1, 2]), float(B[1, 0]), float(A[3, 2]), float(B[3, 0])
+    det = a12 * b3 - b1 * a32
+    th_per_a, tau_per_a = b3 / det, -a32 / det
+    Kz = [-k0, -k1, -k2, -k3, k1, p.lqr_feedforward * (k2 * th_per_a + tau_per_a)]
+    bd = [float(v) for v in Bd]
+    F1 = [[0.0] * 6 for _ in range(6)]
+    for i in range(4):
+        for j in range(6):
+            F1[i][j] = (float(Ad[i, j]) if j < 4 else 0.0) + bd[i] * Kz[j]
+    F1[0][4] -= dt_s             # e = x - x_ref; x_ref advances by v_ref dt + a dt^2 / 2
+    F1[0][5] -= 0.5 * dt_s ** 2
+    F1[4][4], F1[4][5] = 1.0, dt_s
+    F1[5][5] = 1.0
+    pows: list[tuple[float, ...]] = []
+    Fn = [[float(i == j) for j in range(6)] for i in range(6)]
     for _ in range(max_block):
-        Fn = F1 @ Fn
-        pows.append(tuple(float(v) for v in Fn[:4, :].ravel()))
-    poles = np.linalg.eigvals(A - B @ K)
-    return BalanceDesign(A, B, K, Ad, Bd, poles, (tuple(),) + tuple(pows),
-                         tuple(float(v) for v in Kz), dt_s)
+        Fn = _matmul(F1, Fn)
+        pows.append(tuple(v for row in Fn[:4] for v in row))
+    poles = np.linalg.eigvals(A - B @ K)   # for inspection only; nothing steps with them
+    return BalanceDesign(A, B, K, Ad, Bd, poles, (tuple(),) + tuple(pows), tuple(Kz), dt_s)
 
 
 class GroundTruth(NamedTuple):

@@ -38,9 +38,12 @@ def transcript_digest(host_factory, realism):
     return hashlib.sha256(blob + repr(tuple(h.node.ground_truth)).encode()).hexdigest()
 
 
-#: the default emulator's frames and ground truth for a fixed run, from the code before
-#: Realism existed: the default must stay bit-identical (README and experiment figures)
-DEFAULT_DIGEST = "170e7541465055d2c90c613d3fda89aacdb770fa03a6728b55ca8d0dd2794346"
+#: the default emulator's frames and ground truth for a fixed run: the default Realism must
+#: stay bit-identical to no Realism, and the whole transcript the same on every CPU (the
+#: LAPACK-derived design is rounded once: virtual_rmp.dynamics.DERIVED_DIGITS). CI checks
+#: this digest under several OpenBLAS kernels and numpy SIMD settings (make test-determinism).
+#: It changes only when the emulator's behaviour does: then regenerate it, and say why.
+DEFAULT_DIGEST = "614dc1e03d9667bc168ef67d1f9227259d5664d9ce88449d3e57594d93ebcb12"
 
 
 def test_default_is_bit_identical(host_factory):
