@@ -2,8 +2,7 @@
 
 Checks: python-can, SocketCAN (AF_CAN), CAN interfaces (up, bitrate 500000, restart-ms,
 txqueuelen; via ``ip -details -json link``), RMP USB devices (FTDI 0403:e729) and their
-permissions and latency timer, the udev rule, the real-time limits (rtprio, memlock), and
-whether the lockstep hot path runs compiled (rmp_can/_accel.py).
+permissions and latency timer, the udev rule and the real-time limits (rtprio, memlock).
 Each check prints OK, WARN or FAIL with the fix; the exit status is 1 if any check FAILs.
 
 With bus options (``-i rmp_usb -c /tmp/rmp``, ``-i socketcan -c can0``, or python-can's
@@ -111,10 +110,6 @@ class SystemProbe:
 
     def rlimit(self, which: int) -> tuple[int, int]:
         return resource.getrlimit(which)
-
-    def compiled_build(self) -> dict[str, str]:
-        from rmp_can import _accel
-        return _accel.build_state()
 
     def is_root(self) -> bool:
         return os.geteuid() == 0
@@ -251,23 +246,6 @@ def check_rt_limits(p: SystemProbe) -> list[Check]:
     return out
 
 
-def check_compiled_build(p: SystemProbe) -> list[Check]:
-    """The compiled hot path (setup.py): lockstep simulation is 1.4-2.1x faster with it; a
-    robot runs the same either way (its loop waits on the bus, not the CPU)."""
-    from rmp_can import _accel
-    state = p.compiled_build()
-    n = sum(v == _accel.COMPILED for v in state.values())
-    if n == len(state):
-        return [Check(OK, "compiled hot path", f"{n}/{len(state)} modules compiled")]
-    why = sorted({v for v in state.values() if v != _accel.COMPILED})
-    return [Check(WARN, "compiled hot path",
-                  f"{n}/{len(state)} modules compiled; the rest run from their .py: "
-                  + "; ".join(why),
-                  "unset AOPI_HW_PURE, or install a C compiler and the Python headers "
-                  "(Debian: apt install gcc python3-dev) and reinstall (make, or pip install "
-                  "--force-reinstall --no-deps .); the results are the same either way")]
-
-
 def _describe(args: argparse.Namespace) -> str:
     chans = ",".join(str(c) for c in (args.channel or [])) or "(configured channel)"
     return f"{args.interface or '(configured interface)'} {chans}"
@@ -309,7 +287,6 @@ def run_checks(probe: SystemProbe, connection: list[Check] | None = None) -> lis
     checks += can_checks + usb_checks
     checks += check_udev(probe)
     checks += check_rt_limits(probe)
-    checks += check_compiled_build(probe)
     reached = False
     if connection is not None:
         checks += connection

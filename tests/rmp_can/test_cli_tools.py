@@ -10,7 +10,7 @@ import select
 import can
 import pytest
 
-from rmp_can import _accel, codec, ids
+from rmp_can import codec, ids
 from rmp_can.cli import doctor, main
 from rmp_can.cli.send import STOP_REPEATS, stream
 from rmp_can.clock import FakeClock
@@ -139,9 +139,8 @@ def test_monitor_prints_a_line_per_cycle(pty_pair, cycle_player, capsys):
 
 class FakeProbe(doctor.SystemProbe):
     def __init__(self, *, af_can=None, links=(), ports=(), rw=True, files=None, rtprio=0,
-                 memlock=64 * 1024, root=False, exists=(), build=None):
+                 memlock=64 * 1024, root=False, exists=()):
         self._af, self._links, self._ports, self._rw = af_can, list(links), list(ports), rw
-        self._build = build or {name: _accel.COMPILED for name in _accel.COMPILED_MODULES}
         self._files = files or {}
         self._rl = {doctor.resource.RLIMIT_RTPRIO: (rtprio, rtprio),
                     doctor.resource.RLIMIT_MEMLOCK: (memlock, memlock)}
@@ -159,7 +158,6 @@ class FakeProbe(doctor.SystemProbe):
         return [p for p in self._files if p.startswith(d + "/") and p.endswith(".rules")]
     def rlimit(self, which): return self._rl[which]
     def is_root(self): return self._root
-    def compiled_build(self): return dict(self._build)
 
 
 RMP_PORT = doctor.SerialPort("/dev/ttyUSB0", 0x0403, 0xE729, "Robotic Mobile Platform")
@@ -191,19 +189,6 @@ def test_doctor_usb_permissions_and_udev():
                                          memlock=doctor.resource.RLIM_INFINITY,
                                          exists={"/dev/segway_rmp"}))
     assert all(c.level == "OK" for c in checks if c.name != "SocketCAN"), checks
-
-
-def test_doctor_says_when_the_hot_path_runs_from_source():
-    assert levels(doctor.run_checks(FakeProbe()))["compiled hot path"] == "OK"
-    build = {name: _accel.COMPILED for name in _accel.COMPILED_MODULES}
-    build["rmp_can.status"] = _accel.STALE
-    (check,) = [c for c in doctor.run_checks(FakeProbe(build=build))
-                if c.name == "compiled hot path"]
-    assert check.level == "WARN" and f"{len(build) - 1}/{len(build)}" in check.detail and "stale" in check.detail
-    assert "apt install gcc" in check.fix
-    # the real probe reads the files the import would choose from
-    real = doctor.SystemProbe().compiled_build()
-    assert set(real) == set(_accel.COMPILED_MODULES)
 
 
 def test_doctor_can_interface_settings():
