@@ -14,8 +14,6 @@ noisy moment hits all cases alike; the figure is the best round):
   lockstep session, the 30 Hz ControlLoop with its safety layer, an LWL policy of 3,000
   points, and the dataset recorder writing every tick to SQLite (``run_episode``).
 
-``build`` says which build ran (the compiled hot path or the pure-Python modules:
-rmp_can/_accel.py; ``AOPI_HW_PURE=1`` measures the pure one).
 ``*_x`` is simulated seconds per wall second (best round; ``*_x_range`` the worst and best),
 ``*_cpu_x`` per CPU second of this process (what the code costs, whatever else the machine
 runs). ``reference`` is a fixed pure-Python workload (float arithmetic, tuple packing, dict and

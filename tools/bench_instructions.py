@@ -12,10 +12,9 @@ counts, repeat exactly.
 JSON out: per case ``M instructions per simulated s`` and ``k instructions per 10 ms status
 cycle``. Needs ``valgrind`` on PATH (Debian: ``apt install valgrind``). Under valgrind numpy
 may take its generic (non-SIMD) loops, so the policy's share is overstated here; the
-Python-level parts (emulator, driver, loop) are what this measures well. The compiled build
-(setup.py) saves far more time than instructions: it removes the interpreter's dispatch,
-whose branches cost cycles rather than instructions, so compare builds by wall time
-(tools/bench_emulator.py) and use these counts within one build.
+Python-level parts (emulator, driver, loop) are what this measures well. Instructions are not
+cycles (a mispredicted branch or a cache miss costs cycles, not instructions): confirm a gain
+by wall time too (tools/bench_emulator.py).
 """
 
 from __future__ import annotations

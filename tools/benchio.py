@@ -8,20 +8,8 @@ import os
 from typing import Any
 
 
-def build_info() -> dict[str, Any]:
-    """Which build of the hot path this process ran: every benchmark figure says whether it
-    is the compiled one (rmp_can/_accel.py); the modules are imported here if not yet."""
-    import importlib
-
-    from rmp_can import _accel
-    for name in _accel.COMPILED_MODULES:
-        importlib.import_module(name)
-    return _accel.summary()
-
-
 def emit(result: dict[str, Any], out: str | None) -> None:
-    """Print (and write to ``out``) a benchmark's JSON, with the build it measured."""
-    result.setdefault("build", build_info())
+    """Print (and write to ``out``) a benchmark's JSON."""
     text = json.dumps(result, indent=2)
     print(text)
     if out:

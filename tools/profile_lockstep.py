@@ -9,10 +9,6 @@ link / python-can, driver, policy, recording, loop. Prints (and writes to ``--ou
 component's milliseconds per simulated second and its share. The profiler slows everything
 several times: compare shares and versions measured the same way, not absolute speeds (those
 are tools/bench_emulator.py's). docs/emulator.md, "Lockstep speed", holds a before/after.
-
-cProfile sees Python functions only, so this profiles the pure-Python build (run as a
-program it sets ``AOPI_HW_PURE=1`` before anything of ours is imported); the compiled
-build's split is ``tools/bench_emulator.py --breakdown``'s.
 """
 
 from __future__ import annotations
@@ -110,7 +106,4 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    # the reference (pure-Python) build: compiled functions are invisible to cProfile. Set
-    # here, not at import, so that loading this module (the tests do) changes no environment.
-    os.environ["AOPI_HW_PURE"] = "1"
     sys.exit(main())

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import importlib.util
 import math
-import os
 import sys
 from pathlib import Path
 
@@ -89,14 +88,6 @@ def test_bench_instructions_refuses_bad_options(capsys):
     assert bench.main(["--cases", "nope"]) == 2
     assert "unknown case" in capsys.readouterr().err
     assert bench.main(["--from-s", "3", "--to-s", "1"]) == 2
-
-
-def test_loading_profile_lockstep_leaves_the_environment_alone():
-    """It profiles the pure build when run as a program; loading it (as these tests do) must
-    not switch the rest of this process, or its children, to the pure build."""
-    before = os.environ.get("AOPI_HW_PURE")
-    _load("profile_lockstep")
-    assert os.environ.get("AOPI_HW_PURE") == before
 
 
 def test_profile_lockstep_assigns_every_part_of_the_path():
