@@ -7,8 +7,4 @@ advice-operators of Fig. 3) and :mod:`aopi_hw.dataset` (the SQLite store of D).
 See ``docs/learning.md`` for the mathematics.
 """
 
-# first: rmp_can installs the rule that picks a hot-path module's compiled copy or its .py
-# (rmp_can._accel), before any of them is imported
-import rmp_can  # noqa: F401
-
 __version__ = "0.1.0"

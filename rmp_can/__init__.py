@@ -11,24 +11,15 @@ Layers (each importable without the ones above it):
 - :mod:`rmp_can.candump`  candump text-line parsing (pure)
 - :mod:`rmp_can.clock`    injected clocks (monotonic and fake)
 - :mod:`rmp_can.link`     a light in-process python-can bus pair for lockstep simulation
-
-The lockstep hot path (:data:`rmp_can._accel.COMPILED_MODULES`, in all three packages) is
-compiled with Cython when the install finds a C compiler, from the same ``.py`` files, which
-stay the fallback and the reference (``AOPI_HW_PURE=1``); :mod:`rmp_can._accel`.
 """
 
-# First: which of a hot-path module's files is imported, its compiled copy or its .py
-from rmp_can import _accel
-
-_accel.install()
-
-from rmp_can.errors import (  # noqa: E402, F401
+from rmp_can.errors import (  # noqa: F401
     CodecError,
     CommandRangeError,
     FrameLengthError,
     RMPError,
     UnknownMessageError,
 )
-from rmp_can.units import DEFAULT_PROFILE, ModelProfile, get_profile  # noqa: E402, F401
+from rmp_can.units import DEFAULT_PROFILE, ModelProfile, get_profile  # noqa: F401
 
 __version__ = "0.1.0"

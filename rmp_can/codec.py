@@ -70,8 +70,7 @@ DECODERS: Mapping[int, Callable[[bytes, ModelProfile, bool], Message]] = _DECODE
 def generated_source() -> str:
     """The Python source of every generated decoder (``_d``), packer (``_p``), encoder
     (``_e``) and cycle packer, for reading and debugging (``rmp_can/_codec_gen.py``)."""
-    # the .py beside the module: when the compiled build is imported, __file__ is its .so
-    return Path(_codec_gen.__file__).with_name("_codec_gen.py").read_text(encoding="utf-8")
+    return Path(_codec_gen.__file__).read_text(encoding="utf-8")
 
 
 # --- decoding --------------------------------------------------------------------------------

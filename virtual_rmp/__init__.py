@@ -12,9 +12,6 @@ with balancing dynamics, the firmware's modes and watchdog, and fault injection.
 - :mod:`virtual_rmp.cli`      the ``virtual-rmp`` command
 """
 
-# first: rmp_can installs the rule that picks a hot-path module's compiled copy or its .py
-# (rmp_can._accel), before any of them is imported
-import rmp_can  # noqa: F401
 from virtual_rmp.faults import FaultConfig, burst  # noqa: F401
 from virtual_rmp.node import RealTimeRunner, VirtualRMP  # noqa: F401
 from virtual_rmp.params import Realism, RMPParams, params_for  # noqa: F401

@@ -124,19 +124,14 @@ def test_campaign_is_deterministic_in_lockstep():
 # --- the judge catches a stack that breaks the rules -------------------------------------
 
 
-# The broken stacks are subclasses put where the stack builds its parts (the loop builds the
-# safety layer, the driver the status assembler): in the compiled build these classes are
-# extension types, whose methods cannot be replaced on the class itself (rmp_can/_accel.py).
-
 def test_the_judge_fails_a_stop_that_does_not_latch(monkeypatch):
     """The old behaviour: zero while the E-stop is open, then the source resumes."""
-    from aopi_hw import loop, safety
+    from aopi_hw import safety
 
-    class TransientStop(safety.SafetyLayer):
-        def _latch(self, fault, detail, now_s):
-            self.last = safety.SafetyDecision(0.0, 0.0, stopped=True, reason=fault.value)
-            return self.last
-    monkeypatch.setattr(loop, "SafetyLayer", TransientStop)
+    def transient(self, fault, detail, now_s):
+        self.last = safety.SafetyDecision(0.0, 0.0, stopped=True, reason=fault.value)
+        return self.last
+    monkeypatch.setattr(safety.SafetyLayer, "_latch", transient)
     r = faultlab.run_scenario("estop")
     assert not r.survived and r.outcome == "goal"
     assert r.nonzero_after_stop > 10
@@ -144,13 +139,9 @@ def test_the_judge_fails_a_stop_that_does_not_latch(monkeypatch):
 
 
 def test_the_judge_fails_a_stack_blind_to_frozen_encoders(monkeypatch):
-    from rmp_can import driver
     from rmp_can.status import StatusAssembler
 
-    class BlindToStalls(StatusAssembler):
-        def _judge_stall(self, t_s):
-            return None
-    monkeypatch.setattr(driver, "StatusAssembler", BlindToStalls)
+    monkeypatch.setattr(StatusAssembler, "_judge_stall", lambda self, t_s: None)
     r = faultlab.run_scenario("frozen_encoders")
     assert not r.survived and r.safety_fault is None
 
