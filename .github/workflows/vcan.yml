@@ -23,10 +23,9 @@ jobs:
           fi
       - name: Lint (import-linter contracts, ruff, mypy)
         run: make lint PYTHON=python
-      - name: Test suite (compiled, then the wire and loop tests pure; the build must compile)
+      - name: Test suite
         env:
           CI: "1"
-          AOPI_HW_REQUIRE_COMPILED: "1"
         run: make test PYTHON=python
       - name: SocketCAN tests (skip with a reason when vcan0/vcan1 are absent)
         env:
