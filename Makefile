@@ -57,5 +57,9 @@ fuzz: $(STAMP)
 	  || echo "atheris did not install: fuzzing with the random/mutation engine"
 	$(PY) tools/fuzz.py --iterations $(FUZZ_N)
 
+# (the *.so/*.c/*.sha256 beside the sources: leftovers of the compiled build that issue 26
+# removed; Python would import such a .so ahead of its .py)
 clean:
 	rm -rf $(VENV) out .pytest_cache .hypothesis build/lib build/bdist.*
+	rm -f rmp_can/*.so virtual_rmp/*.so aopi_hw/*.so rmp_can/*.c virtual_rmp/*.c aopi_hw/*.c \
+	  rmp_can/*.sha256 virtual_rmp/*.sha256 aopi_hw/*.sha256
