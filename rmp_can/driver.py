@@ -4,9 +4,9 @@ One tick, one thread: the caller calls :meth:`RMPDriver.poll` (drains what the b
 never blocks), reads the returned :class:`RMPState`, and sends a command. Time comes from an
 injected :class:`rmp_can.clock.Clock`, so the same code runs in real time and in lockstep.
 
-The driver keeps the I/O: draining the buses (python-can's public ``recv(0)``, or the
-backend hook of python-can's template ``recv`` on buses that keep it), sending commands,
-and the command builders. Folding frames into a state — the cycle rule, per-message
+The driver keeps the I/O: draining the buses (python-can's public ``recv(timeout=0)``; a
+bus that hands over its frames in batches, :class:`FrameBatchBus`, in one call), sending
+commands, and the command builders. Folding frames into a state — the cycle rule, per-message
 freshness, odometry, the integrator-reset fallback, plausibility and stall detection — is
 the pure :class:`rmp_can.status.StatusAssembler`; every frame is stamped with the clock
 time of the poll that received it.
@@ -25,7 +25,7 @@ import logging
 import math
 from collections.abc import Sequence
 from dataclasses import asdict
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import can
 
@@ -33,7 +33,6 @@ from rmp_can import codec, ids
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.errors import CommandRangeError, ConfigurationError, TransportError
 from rmp_can.limits import MotionLimits
-from rmp_can.link import LinkBus
 from rmp_can.messages import CONFIG_IDS, GAIN_VALUES, MODE_VALUES, RESET_ALL, Command
 from rmp_can.odometry import IntegratorOffsets, Odometry
 from rmp_can.status import (
@@ -61,8 +60,9 @@ _CONTROLLER_DETAILS: tuple[tuple[int, str], ...] = (
 )
 
 DEFAULT_MAX_FRAMES_PER_POLL = 2000
-__all__ = ["DEFAULT_MAX_FRAMES_PER_POLL", "DriverLimits", "RESET_SETTLE_S", "RESET_TOLERANCE",
-           "RESTART_MIN_BACKSTEP", "RMPDriver", "RMPState", "describe_error_frame"]
+__all__ = ["DEFAULT_MAX_FRAMES_PER_POLL", "DriverLimits", "FrameBatchBus", "RESET_SETTLE_S",
+           "RESET_TOLERANCE", "RESTART_MIN_BACKSTEP", "RMPDriver", "RMPState",
+           "describe_error_frame"]
 
 
 def describe_error_frame(msg: can.Message) -> str:
@@ -75,17 +75,22 @@ def describe_error_frame(msg: can.Message) -> str:
     return f"{what} on {msg.channel}" if msg.channel is not None else what
 
 
-def _recv_parts(bus: can.BusABC) -> tuple[Any, Any]:
-    """``(receive, matches)`` for draining a bus without blocking: ``receive(0)`` returns
-    ``(msg | None, already_filtered)``. When the bus keeps python-can's template ``recv``, this
-    is its ``_recv_internal`` (the backend hook) and the caller applies ``matches`` itself:
-    that skips ~0.6 us of timing and logging per frame in ``BusABC.recv`` and, unlike
-    ``BusABC.recv(0)``, does not stop early at a filtered-out frame. A bus that overrides
-    ``recv`` keeps its own."""
-    if type(bus).recv is not can.BusABC.recv:
-        recv = bus.recv
-        return (lambda timeout: (recv(timeout), True)), None
-    return bus._recv_internal, bus._matches_filters
+@runtime_checkable
+class FrameBatchBus(Protocol):
+    """A bus that also moves standard 11-bit data frames in batches, without a
+    ``can.Message`` per frame: :class:`rmp_can.link.LinkBus`, the in-process lockstep link
+    (a poll of it is one call, not one ``recv`` per frame). The driver uses these two methods
+    on any bus that has them, and python-can's ``recv``/``send`` on every other."""
+
+    def drain_frames(self, max_frames: int | None = None
+                     ) -> Sequence[tuple[int, bytes] | can.Message]:
+        """Everything waiting (at most ``max_frames``), filtered, without blocking: batch
+        frames as ``(can_id, payload)`` pairs, anything sent as a message as itself."""
+        ...
+
+    def send_frames(self, frames: Sequence[tuple[int, bytes]], timestamp_s: float) -> None:
+        """Send ``(can_id, payload)`` standard data frames stamped ``timestamp_s``."""
+        ...
 
 
 #: The driver's command limits are the session's :class:`~rmp_can.limits.MotionLimits`
@@ -122,6 +127,9 @@ class RMPDriver:
         if max_frames_per_poll < 1:
             raise ConfigurationError("max_frames_per_poll must be >= 1")
         self.buses: list[can.BusABC] = buses
+        #: per bus, itself if it moves frames in batches (FrameBatchBus), else None
+        self._batch_buses: list[FrameBatchBus | None] = [
+            b if isinstance(b, FrameBatchBus) else None for b in buses]
         self.profile = get_profile(profile)
         self.clock: Clock = clock if clock is not None else MonotonicClock()
         self.stale_after_s = float(stale_after_s)
@@ -209,7 +217,7 @@ class RMPDriver:
             raise TransportError("the RMP driver is closed")
         failure: BaseException | None = None
         try:
-            self._drain_primary(self.buses[0])
+            self._drain_primary(self.buses[0], self._batch_buses[0])
             for bus in self.buses[1:]:
                 self._drain_secondary(bus)
         except can.CanError as exc:
@@ -225,31 +233,28 @@ class RMPDriver:
             raise TransportError(f"receiving from the RMP failed: {failure}") from failure
         return status.state
 
-    def _drain_primary(self, bus: can.BusABC) -> None:
+    def _drain_primary(self, bus: can.BusABC, batch_bus: FrameBatchBus | None) -> None:
         # The hot path (~10 frames per 10 ms cycle): keep per-frame work to a few attribute
         # reads beyond the assembler; no logging here.
         status = self.status
         t = self.clock.now()
         limit = self.max_frames_per_poll
         restarts = status.counters.counter_restarts
-        if type(bus) is LinkBus:
-            # our own in-process link: batch frames come as the (id, data) pairs the
-            # emulator sent, no can.Message per frame (anything sent with send() is still a
-            # message, for _take)
-            items = bus.drain_frames(limit)
-            status.accept_frames(items, t, self._take)
-            count = len(items)
+        if batch_bus is not None:
+            # the pairs fold in one call; a message (sent with send()) goes to _take
+            frames = batch_bus.drain_frames(limit)
+            status.accept_frames(frames, t, self._take)
+            count = len(frames)
         else:
-            receive, matches = _recv_parts(bus)
             take = self._take
             count = 0
             while count < limit:
-                msg, already_filtered = receive(0)
+                # python-can's recv(0) returns None at a frame its software filters refuse
+                # even when more wait: those wait for the next poll
+                msg = bus.recv(timeout=0)
                 if msg is None:
                     break
                 count += 1
-                if not already_filtered and not matches(msg):
-                    continue
                 take(msg, t)
         self._frames += count
         if status.counters.counter_restarts != restarts:
@@ -273,13 +278,10 @@ class RMPDriver:
 
     def _drain_secondary(self, bus: can.BusABC) -> None:
         status = self.status
-        receive, matches = _recv_parts(bus)
         for _ in range(self.max_frames_per_poll):
-            msg, already_filtered = receive(0)
+            msg = bus.recv(timeout=0)
             if msg is None:
                 break
-            if not already_filtered and not matches(msg):
-                continue
             if msg.is_error_frame:
                 status.note_error_frame(describe_error_frame(msg))
             else:
@@ -340,10 +342,11 @@ class RMPDriver:
             raise TransportError("the RMP driver is closed")
         msg: can.Message | None = None
         failures: list[tuple[can.BusABC, can.CanError]] = []
-        for bus in self.buses:  # every bus, even after one fails: stop() must reach the RMP
+        # every bus, even after one fails: stop() must reach the RMP
+        for bus, batch_bus in zip(self.buses, self._batch_buses, strict=True):
             try:
-                if type(bus) is LinkBus:  # our in-process link: the frame, no can.Message
-                    bus.send_frames(((can_id, data),), self.clock.now())
+                if batch_bus is not None:  # the frame itself, no can.Message
+                    batch_bus.send_frames(((can_id, data),), self.clock.now())
                     continue
                 if msg is None:
                     msg = can.Message(arbitration_id=can_id, data=data, is_extended_id=False)

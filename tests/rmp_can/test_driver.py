@@ -19,6 +19,8 @@ from rmp_can.link import make_link_pair
 from rmp_can.messages import Command
 from rmp_can.units import RMP200
 
+from .conftest import to_messages
+
 CAPTURE = Path(__file__).resolve().parents[2] / "samples" / "rmp200_capture.log"
 KD = RMP200.displacement_counts_per_m
 KY = RMP200.yaw_counts_per_rad
@@ -445,3 +447,52 @@ def test_rmp100_profile_scales(rig, cycle):
     r.push(cycle(1, left_mps=0.5, right_mps=0.5, profile=RMP100))
     assert r.driver.poll().linear_mps == pytest.approx(0.5, abs=1 / 401)
     assert r.driver.send_velocity(1.0, 0.0).velocity_counts == 401
+
+
+# --- how the driver reaches a bus, and that it is a plain class ---------------------------
+
+class RecvOnlyBus(can.BusABC):
+    """A foreign bus known only by python-can's public API: ``recv`` serves the frames,
+    the backend hook must never be called."""
+
+    def __init__(self, frames) -> None:
+        self.channel_info = "recv-only"
+        self.waiting = to_messages(frames)
+        self.recv_timeouts: list[float | None] = []
+        super().__init__(channel="recv-only")
+
+    def recv(self, timeout=None):
+        self.recv_timeouts.append(timeout)
+        return self.waiting.pop(0) if self.waiting else None
+
+    def _recv_internal(self, timeout):
+        raise AssertionError("the driver must read foreign buses through recv()")
+
+    def send(self, msg, timeout=None):
+        pass
+
+
+def test_a_foreign_bus_is_read_through_recv_without_blocking(cycle):
+    bus = RecvOnlyBus(cycle(1) + cycle(2))
+    with RMPDriver(bus, clock=FakeClock(), owns_bus=True) as d:
+        assert d.poll().cycles == 2
+    assert bus.recv_timeouts and set(bus.recv_timeouts) == {0}
+
+
+def test_the_driver_methods_can_be_patched_on_the_class():
+    """Plain classes (no compiled extension types): mock.patch.object works on them."""
+    from unittest import mock
+
+    from rmp_can.status import StatusAssembler
+
+    a, b = make_link_pair()
+    sentinel = RMPState(cycles=42)
+    with mock.patch.object(RMPDriver, "poll", return_value=sentinel) as poll, \
+            mock.patch.object(StatusAssembler, "note_command") as note:
+        d = RMPDriver(a, clock=FakeClock())
+        assert d.poll() is sentinel
+        d.stop()
+    assert poll.call_count == 1 and note.call_count == 1
+    assert RMPDriver(a, clock=FakeClock()).poll() is not sentinel
+    a.shutdown()
+    b.shutdown()
