@@ -117,7 +117,15 @@ class Driver(Protocol):
 
 @dataclass(frozen=True, slots=True)
 class TickRecord:
-    """Everything about one tick, for the dataset and the run's health figures."""
+    """Everything about one tick: for the dataset and the run's health figures, and what the
+    termination rules judge after it (:meth:`TerminationRules.verdict`; pure data, no loop).
+
+    ``t_s``: clock seconds since the run's first tick, at this tick's wake-up. The fields
+    after ``extra`` are the rules' (with defaults, so a record built by hand, e.g. for a
+    status line, needs only the tick's own): the ``goal``, a ``stop_requested`` reason, the
+    leaky ``overrun_level``, the ``source_error`` (exception type) or ``source_done`` reason,
+    the ``latched`` safety stop, and ``forced_stop`` (the safety layer commanded zero).
+    """
 
     index: int
     t_s: float
@@ -132,26 +140,16 @@ class TickRecord:
     safety_reason: str | None
     stale: bool
     extra: dict[str, Any] | None = None
+    goal: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    stop_requested: str | None = None
+    overrun_level: float = 0.0
+    source_error: str | None = None
+    source_done: str | None = None
+    latched: SafetyStop | None = None
+    forced_stop: bool = False
 
 
 # --- termination ---------------------------------------------------------------------------
-
-
-@dataclass(frozen=True, slots=True)
-class TickFacts:
-    """What the termination rules judge after a tick (pure data, no loop)."""
-
-    elapsed_s: float
-    stop_requested: str | None
-    overrun_level: float
-    source_error: str | None
-    source_done: str | None
-    latched: SafetyStop | None
-    forced_stop: bool
-    commanded: tuple[float, float]
-    measured: tuple[float, float]
-    pose: tuple[float, float, float]
-    goal: tuple[float, float, float]
 
 
 @dataclass(frozen=True, slots=True)
@@ -180,14 +178,14 @@ class TerminationRules:
     goal_tolerance_rad: float | None = None
     overrun_limit: float = 5.0
 
-    def is_still(self, f: TickFacts) -> bool:
+    def is_still(self, f: TickRecord) -> bool:
         """Whether this tick counts towards ``stopped``."""
         c, m = f.commanded, f.measured
-        return (not f.forced_stop and f.elapsed_s >= self.start_grace_s
+        return (not f.forced_stop and f.t_s >= self.start_grace_s
                 and abs(c[0]) < self.stop_linear_mps and abs(c[1]) < self.stop_yaw_radps
                 and abs(m[0]) < self.stop_linear_mps and abs(m[1]) < self.stop_yaw_radps)
 
-    def verdict(self, f: TickFacts, still_ticks: int) -> RunEnd | None:
+    def verdict(self, f: TickRecord, still_ticks: int) -> RunEnd | None:
         """The run's end after this tick, or None to go on. ``still_ticks``: consecutive
         still ticks up to and including this one (see :meth:`is_still`)."""
         if f.latched is not None:  # first: a run the safety layer stopped is never "requested"
@@ -206,7 +204,7 @@ class TerminationRules:
             e_xy, e_th = pose_errors(f.goal, f.pose)
             if e_xy <= self.goal_tolerance_m and e_th <= (self.goal_tolerance_rad or math.inf):
                 return RunEnd(EndReason.GOAL_REACHED)
-        if f.elapsed_s >= self.timeout_s:
+        if f.t_s >= self.timeout_s:
             return RunEnd(EndReason.TIMEOUT)
         return None
 
@@ -330,9 +328,9 @@ class ControlLoop:
             self.health.stale_ticks += 1
         return cond
 
-    def _tick(self, k: int, t0: float) -> tuple[TickRecord, TickFacts, int]:
-        """One tick: poll, observe, act, judge, send, record. Returns the record, the facts
-        for the termination rules, and the next tick index (skipping missed deadlines)."""
+    def _tick(self, k: int, t0: float) -> tuple[TickRecord, int]:
+        """One tick: poll, observe, act, judge, send, record. Returns the record (what the
+        termination rules judge too) and the next tick index (skipping missed deadlines)."""
         clock, period = self.clock, self.period_s
         deadline = t0 + k * period
         clock.sleep_until(deadline)
@@ -401,11 +399,10 @@ class ControlLoop:
             self._leaky = max(0.0, self._leaky - self.overrun_leak)
         rec = TickRecord(k, wake - t0, lateness, work, missed, z, pose,
                          (act.linear_mps, act.yaw_rate_radps), commanded, measured,
-                         decision.reason, stale, act.extra)
-        facts = TickFacts(wake - t0, self._stop_reason, self._leaky, source_error, act.done,
-                          decision.latched, decision.stopped, commanded, measured, pose,
-                          self.goal)
-        return rec, facts, next_k
+                         decision.reason, stale, act.extra, self.goal, self._stop_reason,
+                         self._leaky, source_error, act.done, decision.latched,
+                         decision.stopped)
+        return rec, next_k
 
     def run(self) -> RunResult:
         """Run until a termination rule fires; always ends with a zero command."""
@@ -419,14 +416,14 @@ class ControlLoop:
         end: RunEnd | None = None
         try:
             while end is None:
-                rec, facts, k = self._tick(k, t0)
+                rec, k = self._tick(k, t0)
                 if self.on_tick is not None:
                     self.on_tick(rec)
                 if self.on_status is not None and rec.t_s - last_status_s >= self.status_period_s:
                     last_status_s = rec.t_s
                     self.on_status(rec, self.health)
-                still = still + 1 if rules.is_still(facts) else 0
-                end = rules.verdict(facts, still)
+                still = still + 1 if rules.is_still(rec) else 0
+                end = rules.verdict(rec, still)
                 if end is not None and end.reason is EndReason.OVERRUN:
                     log.error("stopping the robot: %d overruns in a short run of ticks",
                               self.health.overruns)
