@@ -45,6 +45,7 @@ from aopi_hw.errors import OutOfSupportError, PolicyError
 from rmp_can.angles import wrap, wrap_array
 
 __all__ = [
+    "ACTION_GRID",
     "ANGLE_DIMS",
     "AUTO_TREE_MIN_POINTS",
     "DEFAULT_SUPPORT_RADIUS",
@@ -80,6 +81,20 @@ _BLOCK_ELEMS = 1 << 20
 #: products stay far from the denormal range (which is ~20x slower to compute with).
 #: The effect on a prediction is below N * 3e-109 relative.
 _MIN_LOG_WEIGHT = -250.0
+#: The grid (m/s, rad/s) the actions of :meth:`LWLPolicy.predict`, ``predict_flagged`` and
+#: ``predict_batch`` are rounded to: 2**-20 ~ 9.5e-7, over 2,000 times finer than the
+#: velocity and turn commands on the wire (1/332 m/s, 1/447 rad/s). The rounding is exact
+#: (a power of two and ``rint``), and it absorbs the last-bit differences of libm's and
+#: numpy's exp between CPUs (docs/learning.md, "Determinism"): actions that differ by
+#: ~1e-16 land on the same grid point unless they straddle a rounding boundary (about one
+#: query in 10**9). ``predict_with_info`` reports the unrounded estimate.
+ACTION_GRID = 2.0**-20
+_PER_GRID = 2.0**20
+
+
+def _on_grid(a: np.ndarray) -> np.ndarray:
+    """``a`` rounded to :data:`ACTION_GRID` (exact: scaling by powers of two and ``rint``)."""
+    return np.rint(a * _PER_GRID) * ACTION_GRID
 
 Method = Literal["auto", "brute", "tree"]
 Fallback = Literal["zero", "nearest", "kernel", "raise"]
@@ -219,9 +234,9 @@ class LWLPolicy:
             self._z.setflags(write=False)
             self._a.setflags(write=False)
             self._tree = cKDTree(u, leafsize=leafsize, boxsize=boxsize)
-        # Contiguous scaled columns, and [a_v, a_w, 1] rows: one gemv gives numerator and sum.
+        # Contiguous scaled columns, and the actions as rows (2, N) for the kernel's sums.
         self._cols = tuple(np.ascontiguousarray(u[:, k]) for k in range(3))
-        self._A1 = np.ascontiguousarray(np.column_stack([self._a, np.ones(n)]))
+        self._AT = np.ascontiguousarray(self._a.T)
         self._periodic = bool(self.wrap_angles)
         self._L1, self._L2 = float(self._period[1]), float(self._period[2])
         self._support_d2 = self.support_radius**2
@@ -294,33 +309,35 @@ class LWLPolicy:
         return d2
 
     def _kernel(self, d2: np.ndarray, idx: np.ndarray | None, full: bool,
-                a1: np.ndarray | None = None) -> Prediction | tuple[np.ndarray, bool]:
+                at: np.ndarray | None = None) -> Prediction | tuple[np.ndarray, bool]:
         """Log-sum-exp weighted mean over squared distances ``d2`` (overwritten).
 
         ``full``: build a :class:`Prediction`; else only (action, out_of_support), the
-        control-loop fast path. ``a1``: the [a, 1] rows already gathered.
+        control-loop fast path. ``at``: the actions as rows (2, n), already gathered.
+
+        The sums are numpy's pairwise sums along a row of elementwise products, not a BLAS
+        gemv/dot: their order, and so their last bits, do not depend on the CPU's BLAS
+        kernel (docs/learning.md, "Determinism").
         """
-        # np.take is several times faster than fancy indexing for row gathers
-        if a1 is None:
-            a1 = self._A1 if idx is None else np.take(self._A1, idx, axis=0)
+        if at is None:
+            at = self._AT if idx is None else np.take(self._AT, idx, axis=1)
         i_min = int(d2.argmin())
         d2_min = float(d2[i_min])
         np.subtract(d2_min, d2, out=d2)
         np.maximum(d2, _MIN_LOG_WEIGHT, out=d2)
         w = np.exp(d2, out=d2)
-        num = w @ a1
-        kernel = num[:2] / num[2]
+        sw = float(np.add.reduce(w))
+        kernel = np.add.reduce(at * w, axis=1) / sw
         oos = d2_min > self._support_d2
         action = kernel
         if oos:
             if self.fallback == "zero":
                 action = self._zero.copy()
             elif self.fallback == "nearest":
-                action = a1[i_min, :2].copy()
+                action = at[:, i_min].copy()
         if not full:
-            return action, oos
-        sw = float(num[2])
-        n_eff = sw * sw / float(w @ w)
+            return _on_grid(action), oos
+        n_eff = sw * sw / float(np.add.reduce(w * w))
         return Prediction(action, kernel, oos, n_eff, math.sqrt(d2_min), int(d2.shape[0]))
 
     def _empty_prediction(self) -> Prediction:
@@ -411,7 +428,9 @@ class LWLPolicy:
             d2 = s[0] * dd[0] + s[1] * dd[1] + s[2] * dd[2]
             d2_min = d2.min(axis=1)
             w = np.exp(np.maximum(d2_min[:, None] - d2, _MIN_LOG_WEIGHT))
-            kernel = (w @ self._a) / w.sum(axis=1)[:, None]
+            # row sums of elementwise products (not a BLAS gemm): the same bits on every CPU
+            kernel = np.stack([np.add.reduce(w * at, axis=1) for at in self._AT],
+                              axis=1) / np.add.reduce(w, axis=1)[:, None]
             oos = d2_min > self._support_d2
             if np.any(oos):
                 if self.fallback == "raise":
@@ -420,7 +439,7 @@ class LWLPolicy:
                     kernel[oos] = 0.0
                 elif self.fallback == "nearest":
                     kernel[oos] = self._a[np.argmin(d2[oos], axis=1)]
-            out[start : start + rows] = kernel
+            out[start : start + rows] = _on_grid(kernel)
         return out
 
     def __repr__(self) -> str:
@@ -463,7 +482,7 @@ class TrajectoryQueries:
         self._centre: tuple[float, float, float] | None = None
         self._last: tuple[float, float, float] | None = None
         self._cols: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
-        self._a1: np.ndarray | None = None
+        self._at: np.ndarray | None = None     # the candidates' actions as rows (2, n)
         self.refills = 0
         self.queries = 0
 
@@ -484,7 +503,7 @@ class TrajectoryQueries:
         idx = self._tree.sparse_distance_matrix(probe, radius, output_type="ndarray")["i"]
         idx = np.sort(idx)
         self._cols = tuple(np.take(c, idx) for c in p._cols)  # type: ignore[assignment]
-        self._a1 = np.take(p._A1, idx, axis=0)
+        self._at = np.take(p._AT, idx, axis=1)
         self._centre = q
         self.refills += 1
 
@@ -501,9 +520,9 @@ class TrajectoryQueries:
             return p.predict_flagged(z)
         if self._centre is None or self._distance(q, self._centre) > self.margin:
             self._refill(q)
-        assert self._cols is not None and self._a1 is not None
+        assert self._cols is not None and self._at is not None
         d2 = p._sq_dists(q, None, self._cols)
-        action, oos = p._kernel(d2, None, False, self._a1)  # type: ignore[misc]
+        action, oos = p._kernel(d2, None, False, self._at)  # type: ignore[misc]
         return action, bool(oos)
 
 

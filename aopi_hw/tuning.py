@@ -51,9 +51,19 @@ CACHE_BYTES = 1024 * 1024 * 1024
 #: Rows per kernel block (bounds the temporaries to a few MB each).
 _BLOCK_ELEMS = 1 << 16
 _MIN_LOG_WEIGHT = -700.0
-# float32: exp(-40) ~ 4e-18 keeps w * d far above the denormal range (~1e-38), which is
-# ~10x slower to compute with; the truncation error is < N * 4e-18 relative.
-_MIN_LOG_WEIGHT_F32 = -40.0
+#: Significant digits the tuned Sigma^-1 is rounded to. The CV error is flat at this scale
+#: (1e-8 relative in a bandwidth), and an optimum that differs in its last bits (libm's
+#: exp differs between CPUs in the last bit of rare arguments) still gives the same
+#: Sigma^-1, unless it lies within ~1e-15 of a rounding boundary.
+SIGMA_INV_DIGITS = 8
+#: Significant digits of the reported CV error and MSE (their last bits follow libm's exp).
+CV_DIGITS = 10
+
+
+def _round_sig(x: np.ndarray, digits: int) -> np.ndarray:
+    """``x`` (finite) rounded to ``digits`` significant digits, via the decimal
+    string (exact and the same on every machine)."""
+    return np.array([float(f"{v:.{digits - 1}e}") for v in np.asarray(x, dtype=float)])
 
 
 @dataclass(frozen=True)
@@ -129,18 +139,18 @@ class _CVProblem:
     """Blocked N x N kernel with cached squared differences; value and gradient of E.
 
     The points are sorted by group so the held-out entries of a row are one contiguous
-    column range (masked by slicing, not by an N x N boolean matrix). ``dtype`` float32 is
-    used while optimising (half the memory traffic; the gradient is still accurate to ~1e-5)
-    and float64 for the reported values.
+    column range (masked by slicing, not by an N x N boolean matrix). Everything is float64:
+    numpy's float32 exp is a SIMD kernel whose last bits follow the CPU (AVX2 vs SSE), and
+    L-BFGS-B turns a 1e-7 difference in E into a different optimum.
     """
 
-    def __init__(self, z: np.ndarray, a: np.ndarray, g: np.ndarray, wrap_angles: bool, dtype: type,
+    def __init__(self, z: np.ndarray, a: np.ndarray, g: np.ndarray, wrap_angles: bool,
                  stride: int = 1) -> None:
         order = np.argsort(g, kind="stable")
         self.z, self.a, self.g = z[order], a[order], g[order]
-        self.wrap, self.dtype = wrap_angles, np.dtype(dtype)
+        self.wrap = wrap_angles
         n = z.shape[0]
-        self.a1 = np.column_stack([self.a, np.ones(n)]).astype(self.dtype)
+        self.at = np.ascontiguousarray(self.a.T)  # the actions as rows (2, N)
         var = self.a.var(axis=0)
         self.lam = 1.0 / (2.0 * np.where(var > 0, var, 1.0))
         # Column range [start, end) of each point's group.
@@ -153,16 +163,15 @@ class _CVProblem:
         m = self.t.size
         rows = max(1, _BLOCK_ELEMS // n)
         self.blocks = [(i, min(i + rows, m)) for i in range(0, m, rows)]
-        fits = 3 * m * n * self.dtype.itemsize <= CACHE_BYTES
+        fits = 3 * m * n * 8 <= CACHE_BYTES
         self.cache: dict[int, np.ndarray] | None = {} if fits else None
-        self.min_log_w = _MIN_LOG_WEIGHT if self.dtype == np.float64 else _MIN_LOG_WEIGHT_F32
         self.n_evals = 0
 
     def _diffs(self, bi: int) -> np.ndarray:
         if self.cache is not None and bi in self.cache:
             return self.cache[bi]
         lo, hi = self.blocks[bi]
-        d = per_dim_sq_diffs(self.z[self.t[lo:hi]], self.z, self.wrap, self.dtype)
+        d = per_dim_sq_diffs(self.z[self.t[lo:hi]], self.z, self.wrap)
         if self.cache is not None:
             self.cache[bi] = d
         return d
@@ -185,7 +194,11 @@ class _CVProblem:
         """Summed squared error (2,) and unnormalised gradient (3,) of one row block."""
         lo, hi = self.blocks[bi]
         d = self._diffs(bi)
-        d2 = np.tensordot(s.astype(self.dtype), d, axes=(0, 0))
+        # s . d element by element, then sums of elementwise products along rows (numpy's
+        # pairwise sums), not tensordot/gemm: the same bits whatever the CPU's BLAS kernel
+        d2 = np.multiply(d[0], s[0])
+        for k in (1, 2):
+            d2 += np.multiply(d[k], s[k])
         held = self._held_out(lo, hi)
         for rs, cs in held:
             d2[rs, cs] = np.inf
@@ -193,20 +206,28 @@ class _CVProblem:
         if not np.all(np.isfinite(d2_min)):
             raise TuningError("a held-out point has no remaining training points")
         np.subtract(d2_min[:, None], d2, out=d2)
-        np.maximum(d2, self.min_log_w, out=d2)
+        np.maximum(d2, _MIN_LOG_WEIGHT, out=d2)
         w = np.exp(d2, out=d2)
         for rs, cs in held:
             w[rs, cs] = 0.0
-        num = (w @ self.a1).astype(float)
-        pred = num[:, :2] / num[:, 2:3]
+        sw = np.add.reduce(w, axis=1)
+        pred = np.stack([np.add.reduce(w * self.at[c], axis=1) for c in range(2)],
+                        axis=1) / sw[:, None]
         err = pred - self.a[self.t[lo:hi]]
         grad = np.zeros(3)
         if with_grad:
+            # dpred_ic/ds_k = -s_k sum_j w_ij d_kij (a_jc - pred_ic) / sw_i, so
+            # dE/dlog s_k = -2 s_k sum_ij d_kij B_ij with
+            # B_ij = w_ij sum_c le_ic (a_jc - pred_ic) / sw_i, le = err * lam
             le = err * self.lam  # (b, 2)
+            c = (le * pred).sum(axis=1)
+            b = np.multiply.outer(le[:, 0], self.at[0])
+            b += np.multiply.outer(le[:, 1], self.at[1])
+            b -= c[:, None]
+            b *= w
+            b /= sw[:, None]
             for k in range(3):
-                gk = (np.multiply(w, d[k]) @ self.a1).astype(float)
-                dpred = -s[k] * (gk[:, :2] - pred * gk[:, 2:3]) / num[:, 2:3]
-                grad[k] = 2.0 * float((le * dpred).sum())
+                grad[k] = -2.0 * s[k] * float(np.add.reduce(np.multiply(b, d[k]), axis=None))
         return (err * err).sum(axis=0), grad
 
     def evaluate(
@@ -251,7 +272,7 @@ def cv_error(
     if s.shape != (3,) or np.any(~np.isfinite(s)) or np.any(s <= 0):
         raise TuningError(f"sigma_inv must be 3 positive finite numbers, got {sigma_inv!r}")
     stride = 1 if max_targets is None else max(1, math.ceil(z.shape[0] / max(1, int(max_targets))))
-    return _CVProblem(z, a, g, wrap_angles, np.float64, stride).evaluate(s, with_grad=False)[0]
+    return _CVProblem(z, a, g, wrap_angles, stride).evaluate(s, with_grad=False)[0]
 
 
 def tune_sigma_inv(
@@ -317,7 +338,7 @@ def tune_sigma_inv(
         log_bounds = [(math.log(lo), math.log(hi)) for lo, hi in b]
         s0 = np.clip(s0, b[:, 0], b[:, 1])
     stride = 1 if max_targets is None else max(1, math.ceil(z.shape[0] / max(1, int(max_targets))))
-    problem = _CVProblem(z, a, g, wrap_angles, np.float32, stride)
+    problem = _CVProblem(z, a, g, wrap_angles, stride)
 
     n_workers = max(1, min(workers if workers is not None else 1, len(problem.blocks)))
     with ThreadPoolExecutor(max_workers=n_workers) if n_workers > 1 else nullcontext() as pool:
@@ -352,20 +373,20 @@ def tune_sigma_inv(
             bounds=log_bounds,
             options={"maxfun": max_evals, "ftol": ftol, "gtol": 1e-5},
         )
-        s_best = np.exp(res.x)
-        problem.cache = None  # free the float32 differences before the float64 pass
-        final = _CVProblem(z, a, g, wrap_angles, np.float64, stride)
-        final.cache = None  # one evaluation: nothing to reuse
-        e_best, _, mse = final.evaluate(s_best, with_grad=False, pool=pool)
+        s_best = _round_sig(np.exp(res.x), SIGMA_INV_DIGITS)
+        if bounds is not None:  # rounding may step past a bound by 5e-9 relative
+            s_best = np.clip(s_best, b[:, 0], b[:, 1])
+        e_best, _, mse = problem.evaluate(s_best, with_grad=False, pool=pool)
+        problem.cache = None
     log.info(
         "tuned sigma_inv=%s (scheme %s): CV error %.4g after %d evaluations (%s)",
-        np.array2string(s_best, precision=4), scheme, e_best, problem.n_evals + 1, res.message,
+        np.array2string(s_best, precision=4), scheme, e_best, problem.n_evals, res.message,
     )
     return TuningResult(
         sigma_inv=s_best,
-        cv_error=e_best,
-        cv_mse=mse,
-        n_evals=problem.n_evals + 1,
+        cv_error=float(_round_sig(np.array([e_best]), CV_DIGITS)[0]),
+        cv_mse=_round_sig(mse, CV_DIGITS),
+        n_evals=problem.n_evals,
         scheme=scheme,
         initial=s0,
         success=bool(res.success),

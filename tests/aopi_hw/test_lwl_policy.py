@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from aopi_hw.errors import OutOfSupportError, PolicyError
-from aopi_hw.policy import LWLPolicy, PolicyCache
+from aopi_hw.policy import ACTION_GRID, LWLPolicy, PolicyCache
 
 TWO_PI = 2 * math.pi
 
@@ -47,8 +47,17 @@ def test_matches_oracle(wrap, method):
     # The tree path truncates within its stated bound: tree_tol * action range.
     atol = 1e-12 if method == "brute" else pol.tree_tol * float(np.ptp(A, axis=0).max()) + 1e-12
     for q in Q:
-        np.testing.assert_allclose(pol.predict(q), oracle(Z, A, s, q, wrap), rtol=1e-10, atol=atol)
-    np.testing.assert_allclose(pol.predict_batch(Q), [pol.predict(q) for q in Q], rtol=1e-9, atol=1e-12)
+        want = oracle(Z, A, s, q, wrap)
+        np.testing.assert_allclose(pol.predict_with_info(q).kernel_action, want, rtol=1e-10,
+                                   atol=atol)
+        # the action itself is the estimate rounded to the grid (exactly on it)
+        a = pol.predict(q)
+        np.testing.assert_allclose(a, want, rtol=1e-10, atol=atol + ACTION_GRID / 2)
+        assert np.array_equal(a / ACTION_GRID, np.rint(a / ACTION_GRID))
+    # batch and single queries sum alike but scale the queries differently: at most a grid
+    # step apart (when an estimate lies on a rounding boundary)
+    np.testing.assert_allclose(pol.predict_batch(Q), [pol.predict(q) for q in Q], rtol=0,
+                               atol=ACTION_GRID + 1e-12)
 
 
 def test_wrapping_matters_across_pi():

@@ -64,7 +64,7 @@ def test_loeo_picks_wider_kernels_than_loo_on_correlated_runs():
 def test_gradient_matches_finite_differences():
     Z, A, G = correlated_runs(n_runs=5, n_per=30)
     z, a, g = _prepare(Z, A, G, "loeo", True)
-    problem = _CVProblem(z, a, g, True, np.float64)
+    problem = _CVProblem(z, a, g, True)
     s = np.array([0.7, 3.0, 1.5])
     _, grad, _ = problem.evaluate(s, with_grad=True)
     eps = 1e-6
@@ -212,7 +212,7 @@ def test_scheme_tunes_on_demonstrations_only_within_the_bounds():
 def test_target_subsampling_keeps_the_gradient_exact():
     Z, A, G = correlated_runs(n_runs=6, n_per=40)
     z, a, g = _prepare(Z, A, G, "loeo", True)
-    problem = _CVProblem(z, a, g, True, np.float64, stride=7)
+    problem = _CVProblem(z, a, g, True, stride=7)
     assert problem.t.size == math.ceil(len(z) / 7)
     s = np.array([0.7, 3.0, 1.5])
     _, grad, _ = problem.evaluate(s, with_grad=True)
@@ -222,7 +222,7 @@ def test_target_subsampling_keeps_the_gradient_exact():
         fd = (problem.evaluate(s * step, False)[0] - problem.evaluate(s / step, False)[0]) / (2 * eps)
         assert grad[k] == pytest.approx(fd, rel=1e-5, abs=1e-9)
     # every target is still predicted without its own run
-    full = _CVProblem(z, a, g, True, np.float64)
+    full = _CVProblem(z, a, g, True)
     e_sub = cv_error(Z, A, s, G, max_targets=len(z) // 7 + 1)
     assert e_sub == pytest.approx(problem.evaluate(s, False)[0])
     assert abs(e_sub - full.evaluate(s, False)[0]) < 0.5 * full.evaluate(s, False)[0]
