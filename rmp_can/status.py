@@ -225,17 +225,14 @@ class RMPState:
     stale_after_s: float = 0.1
 
     @classmethod
-    def _from_fields(cls, fields: dict[str, Any], own: bool = False) -> RMPState:
-        # The hot path: a frozen dataclass __init__ costs ~12 us for 45 fields (one
-        # object.__setattr__ each); filling __dict__ costs ~1 us, adopting a dict nothing
-        # else holds (``own``) less. Missing keys fall back to the class defaults.
-        # Instances stay frozen for everyone else.
-        obj = object.__new__(cls)
-        if own:
-            object.__setattr__(obj, "__dict__", fields)
-        else:
-            obj.__dict__.update(fields)
-        return obj
+    def _from_fields(cls, fields: dict[str, Any]) -> RMPState:
+        """The state holding ``fields``: a dict of every field, which nothing else keeps (the
+        assembler builds one per poll). The frozen dataclass ``__init__`` sets each of the 45
+        fields through ``object.__setattr__``: ~90k instructions a state, a third of what a
+        driver+emulator status cycle costs in all; taking over a filled dict costs ~7k."""
+        state = object.__new__(cls)
+        object.__setattr__(state, "__dict__", fields)
+        return state
 
     def age_s(self, now_s: float) -> float:
         """Seconds since the oldest required message arrived (``inf`` before the first)."""
@@ -728,13 +725,19 @@ class StatusAssembler:
 
     def _build(self) -> RMPState:
         n = self.counters
+        d = _STATE_TEMPLATE.copy()  # every field at its default (see RMPState._from_fields)
+        d["cycles"] = n.cycles
+        d["dropped_cycles"] = n.dropped_cycles
+        d["incomplete_cycles"] = n.incomplete_cycles
+        d["bad_frames"] = n.bad_frames
+        d["unknown_frames"] = n.unknown_frames
+        d["error_frames"] = n.error_frames
+        d["duplicates"] = n.duplicates
+        d["bus_error"] = self._bus_error
+        d["stale_after_s"] = self.stale_after_s
+        d["sensor_faults"] = self._faults_t
         if self._cycle_t_s is None:
-            return RMPState._from_fields({
-                "cycles": n.cycles, "dropped_cycles": n.dropped_cycles,
-                "incomplete_cycles": n.incomplete_cycles, "bad_frames": n.bad_frames,
-                "unknown_frames": n.unknown_frames, "error_frames": n.error_frames,
-                "duplicates": n.duplicates, "bus_error": self._bus_error,
-                "stale_after_s": self.stale_after_s, "sensor_faults": self._faults_t})
+            return RMPState._from_fields(d)
         latest = self._latest
         att = latest[ids.ATTITUDE]
         ws = latest[ids.WHEEL_SPEEDS]
@@ -761,19 +764,6 @@ class StatusAssembler:
         lw, rw = ws.left_wheel_mps, ws.right_wheel_mps
         oldest = self._oldest
         sw1, sw2 = cu.status_word_1, cu.status_word_2
-        # The hot path (~45 fields, once per poll): filling a copy of a dict already of the
-        # right size is ~2x cheaper than a 45-key dict literal; the state adopts it.
-        d = _STATE_TEMPLATE.copy()
-        d["cycles"] = n.cycles
-        d["dropped_cycles"] = n.dropped_cycles
-        d["incomplete_cycles"] = n.incomplete_cycles
-        d["bad_frames"] = n.bad_frames
-        d["unknown_frames"] = n.unknown_frames
-        d["error_frames"] = n.error_frames
-        d["duplicates"] = n.duplicates
-        d["bus_error"] = self._bus_error
-        d["stale_after_s"] = self.stale_after_s
-        d["sensor_faults"] = self._faults_t
         d["t_s"] = self._fresh_t_s
         d["cycle_t_s"] = self._cycle_t_s
         d["servo_frames"] = ws.servo_frames
@@ -805,11 +795,10 @@ class StatusAssembler:
         d["status_word_2"] = sw2
         d["faults"] = self._cu_faults
         d["missing"] = self._missing
-        d["stale_message"] = _LABELS.get(oldest) or message_label(oldest) \
-            if oldest is not None else None
+        d["stale_message"] = _LABELS[oldest] if oldest is not None else None
         d["echo_velocity_counts"] = echo.velocity_counts if echo is not None else 0
         d["echo_turn_counts"] = echo.turn_counts if echo is not None else 0
-        return RMPState._from_fields(d, own=True)
+        return RMPState._from_fields(d)
 
     def silence_detail(self) -> str:
         """Which required messages were never received (for 'no cycle completed' errors)."""
@@ -820,7 +809,8 @@ class StatusAssembler:
 _decode = codec.decode
 _DECODERS = codec.DECODERS
 _COMMAND_ECHO = ids.COMMAND_ECHO
-#: every RMPState field at its default: the size-ready dict _build fills
+#: every RMPState field at its default: _build fills a copy (a copy of a dict is ready-sized;
+#: a 45-key literal costs ~4x as many instructions)
 _STATE_TEMPLATE: dict[str, Any] = {f.name: f.default for f in dataclass_fields(RMPState)}
 _I31 = 1 << 31
 #: round() of a float (decoded integrator values are floats) without round()'s method lookup
