@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed-stamp
 # what make installs: the robot stack plus every extra the demo, the tests and lint use
 EXTRAS := advise,experiment,export,test,lint
 
-.PHONY: demo test test-vcan lint bench fuzz clean venv
+.PHONY: demo test test-vcan test-determinism lint bench fuzz clean venv
 
 venv: $(STAMP)
 
@@ -25,6 +25,12 @@ demo: $(STAMP)
 # the whole suite once, on both cores (pytest-xdist)
 test: $(STAMP)
 	$(PY) -m pytest -q -n 2
+
+# the determinism tests (tests/determinism) under several OpenBLAS kernels, numpy's SIMD
+# levels off and glibc's libm without FMA: every configuration must give the same digests
+test-determinism: $(STAMP)
+	mkdir -p out
+	$(PY) tools/check_determinism.py --out out/determinism.json
 
 # The socketcan-marked tests for real, in a QEMU guest with vcan0/vcan1 (no AF_CAN here);
 # the kernel, busybox and initramfs are cached in build/vcan-guest/. VCAN_ARGS: e.g. -- -x

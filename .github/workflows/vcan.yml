@@ -27,6 +27,8 @@ jobs:
         env:
           CI: "1"
         run: make test PYTHON=python
+      - name: Determinism (the same digests under other CPUs' kernels)
+        run: make test-determinism PYTHON=python
       - name: SocketCAN tests (skip with a reason when vcan0/vcan1 are absent)
         env:
           CI: "1"
