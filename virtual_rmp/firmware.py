@@ -261,7 +261,10 @@ class Firmware:
                 log.info("command watchdog: no 0x413 for %.1f s, ramping to zero",
                          COMMAND_TIMEOUT_S)
             self.watchdog_tripped = True
-        key = (self.last_command, self.watchdog_tripped, self.estop, self.motors_off, self.mode)
+        cmd = self.last_command
+        # what the targets depend on (plain values: a repeated command is a new, equal object)
+        key = (cmd.velocity_counts, cmd.turn_counts, self.watchdog_tripped, self.estop,
+               self.motors_off, self.mode)
         if key == self._tick_key:       # nothing changed since the last tick: same targets
             return
         self._tick_key = key
@@ -271,7 +274,6 @@ class Firmware:
         if self.watchdog_tripped or not self.motors_enabled:
             self.dyn.set_targets(0.0, 0.0, accel)
             return
-        cmd = self.last_command
         mv, mt = prof.max_velocity_counts, prof.max_turn_counts
         vc = cmd.velocity_counts
         vc = mv if vc > mv else (-mv if vc < -mv else vc)
