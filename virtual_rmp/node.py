@@ -201,6 +201,8 @@ class VirtualRMP:
         self._frame_faults = False
         self._missing: frozenset[int] = frozenset()
         self._undecodable: frozenset[int] = frozenset()
+        self._clean_cycles = True         # no fault touches a status cycle (_sync_faults)
+        self._batch_port = hasattr(self.port, "send_frames")
         self._closed = False
 
     # --- time ------------------------------------------------------------------------------
@@ -272,12 +274,17 @@ class VirtualRMP:
         self._missing = frozenset(f.missing_ids) if f.active("missing", t_s) else frozenset()
         self._undecodable = frozenset(f.undecodable_ids) if f.active("undecodable", t_s) \
             else frozenset()
+        self._clean_cycles = not (f.silent or f.silent_bursts or f.bus_off or f.bus_off_bursts
+                                  or self._missing or self._undecodable or self._frame_faults)
 
     def _cycle(self, t_s: float) -> None:
-        f = self.faults
-        fw = self.firmware
-        frames = fw.status_frames()
+        frames = self.firmware.status_frames()
         self.cycles += 1
+        injector = self.injector
+        if self._clean_cycles and not (injector._delayed or injector._held):  # the usual one
+            self._send_cycle(frames, t_s)
+            return
+        f = self.faults
         if f.silent or f.silent_bursts and f.is_silent(t_s):
             return
         if f.bus_off or f.bus_off_bursts and f.is_bus_off(t_s):
@@ -286,24 +293,27 @@ class VirtualRMP:
         missing, undecodable = self._missing, self._undecodable
         if missing:
             frames = [fr for fr in frames if fr[0] not in missing]
-        if self._frame_faults or self.injector._delayed or self.injector._held:
-            outgoing = self.injector.process(frames, t_s)
+        if self._frame_faults or injector._delayed or injector._held:
+            outgoing = injector.process(frames, t_s)
         elif undecodable:
             outgoing = [Outgoing(i, d, t_s) for i, d in frames]
         else:
-            batch = getattr(self.port, "send_frames", None)
-            if batch is not None:
-                batch(frames, t_s)
-            else:
-                send = self.port.send_frame
-                for can_id, data in frames:
-                    send(can_id, data, t_s)
-            self.frames_sent += len(frames)
+            self._send_cycle(frames, t_s)
             return
         if undecodable:
             outgoing = [self._undecodable_form(o) if o.can_id in undecodable else o
                         for o in outgoing]
         self._send(outgoing)
+
+    def _send_cycle(self, frames: list[tuple[int, bytes]], t_s: float) -> None:
+        """A clean cycle: in one call where the port takes a batch."""
+        if self._batch_port:
+            self.port.send_frames(frames, t_s)  # type: ignore[attr-defined]
+        else:
+            send = self.port.send_frame
+            for can_id, data in frames:
+                send(can_id, data, t_s)
+        self.frames_sent += len(frames)
 
     def _undecodable_form(self, o: Outgoing) -> Outgoing:
         """A frame the host's codec refuses: the transport's own damage (one byte short on
