@@ -185,8 +185,15 @@ class LinkBus(can.BusABC):
                 break
             item = rx.popleft()
             if type(item) is tuple:
-                self._batch_t, self._batch = item
-                self._batch_pos = 0
+                t, frames = item
+                if not filtered and len(out) + len(frames) <= limit:  # the usual: all of it
+                    if stamped:
+                        out += [(i, d, t) for i, d in frames]
+                    else:
+                        out += frames
+                else:                          # read it frame by frame (the branch above)
+                    self._batch_t, self._batch = item
+                    self._batch_pos = 0
             elif not filtered or match(item):  # type: ignore[arg-type]
                 out.append(item)
         return out
