@@ -367,7 +367,16 @@ def make_cycle_packer_0(p):
     kinv_ui_battery_v_per_count = 1.0 / p.ui_battery_v_per_count
     k_ui_battery_offset_v = p.ui_battery_offset_v
     kinv_base_battery_v_per_count = 1.0 / p.base_battery_v_per_count
-    pack = struct.Struct('>HHHHhhhhHHHHHHHHhhhHHhHhHhHhhhHHHHHHhhHH').pack
+    pack1024 = _S1024.pack
+    pack1025 = _S1025.pack
+    pack1672 = _S1672.pack
+    pack1664 = _S1664.pack
+    pack1026 = _S1026.pack
+    pack1027 = _S1027.pack
+    pack1028 = _S1028.pack
+    pack1029 = _S1029.pack
+    pack1030 = _S1030.pack
+    pack1031 = _S1031.pack
 
     def pack_cycle(m0_0, m0_1_0, m0_1_1, m0_1_2, m1_0, m1_1, m1_2, m1_3, m2_0_0, m2_0_1, m2_0_2, m2_0_3, m3_0, m3_1, m3_2, m3_3, m4_0, m4_1, m4_2, m4_3, m5_0, m5_1, m6_0, m6_1, m7_0, m7_1, m7_2_0, m7_2_1, m8_0, m8_1, m8_2, m8_3, m9_0, m9_1, m9_2_0, m9_2_1):
         try:
@@ -375,10 +384,9 @@ def make_cycle_packer_0(p):
             m5_1_c = _round(m5_1 * k_displacement_counts_per_m)
             m6_0_c = _round(m6_0 * k_displacement_counts_per_m)
             m6_1_c = _round(m6_1 * k_yaw_counts_per_rad)
-            b = pack(m0_0, m0_1_0, m0_1_1, m0_1_2, _round(m1_0 * k_angle_counts_per_rad), _round(m1_1 * k_angle_counts_per_rad), _round(m1_2 * k_angle_counts_per_rad), _round(m1_3 * k_angle_counts_per_rad), m2_0_0, m2_0_1, m2_0_2, m2_0_3, m3_0, m3_1, m3_2, m3_3, _round(m4_0 * k_wheel_speed_counts_per_mps), _round(m4_1 * k_wheel_speed_counts_per_mps), _round(-m4_2 * k_angle_counts_per_rad), m4_3, m5_0_c & 0xFFFF, m5_0_c >> 16, m5_1_c & 0xFFFF, m5_1_c >> 16, m6_0_c & 0xFFFF, m6_0_c >> 16, m6_1_c & 0xFFFF, m6_1_c >> 16, _round(m7_0 * k_torque_counts_per_nm), _round(m7_1 * k_torque_counts_per_nm), m7_2_0, m7_2_1, _E1030_0[m8_0], _E1030_1[m8_1], _round((m8_2 - k_ui_battery_offset_v) * kinv_ui_battery_v_per_count), _round(m8_3 * kinv_base_battery_v_per_count), m9_0, m9_1, m9_2_0, m9_2_1)
+            return [(0x400, pack1024(m0_0, m0_1_0, m0_1_1, m0_1_2)), (0x401, pack1025(_round(m1_0 * k_angle_counts_per_rad), _round(m1_1 * k_angle_counts_per_rad), _round(m1_2 * k_angle_counts_per_rad), _round(m1_3 * k_angle_counts_per_rad))), (0x688, pack1672(m2_0_0, m2_0_1, m2_0_2, m2_0_3)), (0x680, pack1664(m3_0, m3_1, m3_2, m3_3)), (0x402, pack1026(_round(m4_0 * k_wheel_speed_counts_per_mps), _round(m4_1 * k_wheel_speed_counts_per_mps), _round(-m4_2 * k_angle_counts_per_rad), m4_3)), (0x403, pack1027(m5_0_c & 0xFFFF, m5_0_c >> 16, m5_1_c & 0xFFFF, m5_1_c >> 16)), (0x404, pack1028(m6_0_c & 0xFFFF, m6_0_c >> 16, m6_1_c & 0xFFFF, m6_1_c >> 16)), (0x405, pack1029(_round(m7_0 * k_torque_counts_per_nm), _round(m7_1 * k_torque_counts_per_nm), m7_2_0, m7_2_1)), (0x406, pack1030(_E1030_0[m8_0], _E1030_1[m8_1], _round((m8_2 - k_ui_battery_offset_v) * kinv_ui_battery_v_per_count), _round(m8_3 * kinv_base_battery_v_per_count))), (0x407, pack1031(m9_0, m9_1, m9_2_0, m9_2_1))]
         except _PACK_ERRORS:
             return [(0x400, _p1024(p, m0_0, (m0_1_0, m0_1_1, m0_1_2,))), (0x401, _p1025(p, m1_0, m1_1, m1_2, m1_3)), (0x688, _p1672(p, (m2_0_0, m2_0_1, m2_0_2, m2_0_3,))), (0x680, _p1664(p, m3_0, m3_1, m3_2, m3_3)), (0x402, _p1026(p, m4_0, m4_1, m4_2, m4_3)), (0x403, _p1027(p, m5_0, m5_1)), (0x404, _p1028(p, m6_0, m6_1)), (0x405, _p1029(p, m7_0, m7_1, (m7_2_0, m7_2_1,))), (0x406, _p1030(p, m8_0, m8_1, m8_2, m8_3)), (0x407, _p1031(p, m9_0, m9_1, (m9_2_0, m9_2_1,)))]
-        return [(0x400, b[0:8]), (0x401, b[8:16]), (0x688, b[16:24]), (0x680, b[24:32]), (0x402, b[32:40]), (0x403, b[40:48]), (0x404, b[48:56]), (0x405, b[56:64]), (0x406, b[64:72]), (0x407, b[72:80])]
     return pack_cycle
 
 def make_cycle_packer_1(p):
@@ -390,7 +398,15 @@ def make_cycle_packer_1(p):
     kinv_ui_battery_v_per_count = 1.0 / p.ui_battery_v_per_count
     k_ui_battery_offset_v = p.ui_battery_offset_v
     kinv_base_battery_v_per_count = 1.0 / p.base_battery_v_per_count
-    pack = struct.Struct('>HHHHhhhhHHHHhhhHHhHhHhHhhhHHHHHHhhHH').pack
+    pack1024 = _S1024.pack
+    pack1025 = _S1025.pack
+    pack1664 = _S1664.pack
+    pack1026 = _S1026.pack
+    pack1027 = _S1027.pack
+    pack1028 = _S1028.pack
+    pack1029 = _S1029.pack
+    pack1030 = _S1030.pack
+    pack1031 = _S1031.pack
 
     def pack_cycle(m0_0, m0_1_0, m0_1_1, m0_1_2, m1_0, m1_1, m1_2, m1_3, m2_0, m2_1, m2_2, m2_3, m3_0, m3_1, m3_2, m3_3, m4_0, m4_1, m5_0, m5_1, m6_0, m6_1, m6_2_0, m6_2_1, m7_0, m7_1, m7_2, m7_3, m8_0, m8_1, m8_2_0, m8_2_1):
         try:
@@ -398,10 +414,9 @@ def make_cycle_packer_1(p):
             m4_1_c = _round(m4_1 * k_displacement_counts_per_m)
             m5_0_c = _round(m5_0 * k_displacement_counts_per_m)
             m5_1_c = _round(m5_1 * k_yaw_counts_per_rad)
-            b = pack(m0_0, m0_1_0, m0_1_1, m0_1_2, _round(m1_0 * k_angle_counts_per_rad), _round(m1_1 * k_angle_counts_per_rad), _round(m1_2 * k_angle_counts_per_rad), _round(m1_3 * k_angle_counts_per_rad), m2_0, m2_1, m2_2, m2_3, _round(m3_0 * k_wheel_speed_counts_per_mps), _round(m3_1 * k_wheel_speed_counts_per_mps), _round(-m3_2 * k_angle_counts_per_rad), m3_3, m4_0_c & 0xFFFF, m4_0_c >> 16, m4_1_c & 0xFFFF, m4_1_c >> 16, m5_0_c & 0xFFFF, m5_0_c >> 16, m5_1_c & 0xFFFF, m5_1_c >> 16, _round(m6_0 * k_torque_counts_per_nm), _round(m6_1 * k_torque_counts_per_nm), m6_2_0, m6_2_1, _E1030_0[m7_0], _E1030_1[m7_1], _round((m7_2 - k_ui_battery_offset_v) * kinv_ui_battery_v_per_count), _round(m7_3 * kinv_base_battery_v_per_count), m8_0, m8_1, m8_2_0, m8_2_1)
+            return [(0x400, pack1024(m0_0, m0_1_0, m0_1_1, m0_1_2)), (0x401, pack1025(_round(m1_0 * k_angle_counts_per_rad), _round(m1_1 * k_angle_counts_per_rad), _round(m1_2 * k_angle_counts_per_rad), _round(m1_3 * k_angle_counts_per_rad))), (0x680, pack1664(m2_0, m2_1, m2_2, m2_3)), (0x402, pack1026(_round(m3_0 * k_wheel_speed_counts_per_mps), _round(m3_1 * k_wheel_speed_counts_per_mps), _round(-m3_2 * k_angle_counts_per_rad), m3_3)), (0x403, pack1027(m4_0_c & 0xFFFF, m4_0_c >> 16, m4_1_c & 0xFFFF, m4_1_c >> 16)), (0x404, pack1028(m5_0_c & 0xFFFF, m5_0_c >> 16, m5_1_c & 0xFFFF, m5_1_c >> 16)), (0x405, pack1029(_round(m6_0 * k_torque_counts_per_nm), _round(m6_1 * k_torque_counts_per_nm), m6_2_0, m6_2_1)), (0x406, pack1030(_E1030_0[m7_0], _E1030_1[m7_1], _round((m7_2 - k_ui_battery_offset_v) * kinv_ui_battery_v_per_count), _round(m7_3 * kinv_base_battery_v_per_count))), (0x407, pack1031(m8_0, m8_1, m8_2_0, m8_2_1))]
         except _PACK_ERRORS:
             return [(0x400, _p1024(p, m0_0, (m0_1_0, m0_1_1, m0_1_2,))), (0x401, _p1025(p, m1_0, m1_1, m1_2, m1_3)), (0x680, _p1664(p, m2_0, m2_1, m2_2, m2_3)), (0x402, _p1026(p, m3_0, m3_1, m3_2, m3_3)), (0x403, _p1027(p, m4_0, m4_1)), (0x404, _p1028(p, m5_0, m5_1)), (0x405, _p1029(p, m6_0, m6_1, (m6_2_0, m6_2_1,))), (0x406, _p1030(p, m7_0, m7_1, m7_2, m7_3)), (0x407, _p1031(p, m8_0, m8_1, (m8_2_0, m8_2_1,)))]
-        return [(0x400, b[0:8]), (0x401, b[8:16]), (0x680, b[16:24]), (0x402, b[24:32]), (0x403, b[32:40]), (0x404, b[40:48]), (0x405, b[48:56]), (0x406, b[56:64]), (0x407, b[64:72])]
     return pack_cycle
 
 

@@ -13,7 +13,7 @@ Every decoder, packer and encoder is generated from the layout table
 (:data:`rmp_can.messages.LAYOUTS`) by :mod:`rmp_can.codegen` into ``rmp_can/_codec_gen.py``
 (checked in; a test proves it current): straight-line code with one ``struct`` call and no
 per-field dispatch at run time (:func:`generated_source` shows it). :func:`cycle_packer`
-builds a whole status cycle in one ``struct`` call, for emulators. The checked path and the
+builds a whole status cycle in one call, for emulators. The checked path and the
 command range check are :mod:`rmp_can.wirecheck`.
 """
 
@@ -147,7 +147,7 @@ def cycle_packer(can_ids: Sequence[int], profile: ModelProfile = DEFAULT_PROFILE
     :func:`packer` does, but with each ``words`` tuple given as its separate words) and
     returns ``[(can_id, payload), ...]`` in ``can_ids`` order, the payloads exactly those of
     :func:`packer` (same checks, same errors). For the two status-cycle orders (CAN and USB,
-    :data:`rmp_can.codegen.CYCLE_ORDERS`) one generated ``struct`` call with the profile's
+    :data:`rmp_can.codegen.CYCLE_ORDERS`) one generated function with the profile's
     constants bound; any other order composes the per-message packers. Cached per
     (ids, profile)."""
     key = (tuple(can_ids), id(profile))

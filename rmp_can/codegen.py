@@ -5,10 +5,11 @@ For every message a decoder ``_d<id>(data, profile, strict)``, a fast packer
 ``_p<id>(profile, *fields)`` (one unchecked ``struct`` call; on failure the checked path of
 :mod:`rmp_can.wirecheck`, which raises the precise error) and an encoder ``_e<id>(msg,
 profile)``; and, for the two status-cycle orders (CAN, with 0x688; USB, without), a factory
-``make_cycle_packer_<n>(profile)`` of a function packing a whole cycle in one ``struct`` call
-with the profile's constants bound. Straight-line code with no per-field dispatch at run
-time, the way :mod:`dataclasses` writes ``__init__``, but generated here once and checked in
-(no ``exec`` at import). A test proves regenerating changes nothing, as for the DBC.
+``make_cycle_packer_<n>(profile)`` of a function packing a whole cycle in one call (one
+``struct`` pack per message) with the profile's constants bound. Straight-line code with no
+per-field dispatch at run time, the way :mod:`dataclasses` writes ``__init__``, but
+generated here once and checked in (no ``exec`` at import). A test proves regenerating
+changes nothing, as for the DBC.
 
     python -m rmp_can.codegen            # rewrite rmp_can/_codec_gen.py
     python -m rmp_can.codegen --check    # exit 1 if it is not what the table gives
@@ -139,8 +140,8 @@ def _cycle_source(n: int, order: Sequence[int]) -> str:
 
     args: list[str] = []
     stmts: list[str] = []
-    slots: list[str] = []
-    calls: list[str] = []          # the per-message packer calls of the checked fallback
+    packs: list[str] = []          # one struct pack per message (fewer allocations than one
+    calls: list[str] = []          # 80-byte pack cut into slices); the checked fallback's calls
     for m, lay in enumerate(lays):
         fargs: list[str | list[str]] = []
         call_args = []
@@ -156,18 +157,16 @@ def _cycle_source(n: int, order: Sequence[int]) -> str:
                 call_args.append(f"m{m}_{j}")
         st, out = _encode_exprs(lay, fargs, kp)
         stmts += st
-        slots += out
+        packs.append(f"(0x{lay.can_id:03X}, pack{lay.can_id}({', '.join(out)}))")
         calls.append(f"(0x{lay.can_id:03X}, _p{lay.can_id}(p, {', '.join(call_args)}))")
-    fmt = ">" + "".join(lay.struct_format[1:] for lay in lays)
-    pieces = ", ".join(f"(0x{lay.can_id:03X}, b[{8 * m}:{8 * m + 8}])"
-                       for m, lay in enumerate(lays))
     inner = "".join(f"            {s}\n" for s in stmts)
     bound = "".join(f"    {k} = {v}\n" for k, v in consts.items())
-    return (f"def make_cycle_packer_{n}(p):\n{bound}    pack = struct.Struct({fmt!r}).pack\n\n"
+    bound += "".join(f"    pack{lay.can_id} = _S{lay.can_id}.pack\n" for lay in lays)
+    return (f"def make_cycle_packer_{n}(p):\n{bound}\n"
             f"    def pack_cycle({', '.join(args)}):\n        try:\n{inner}"
-            f"            b = pack({', '.join(slots)})\n"
+            f"            return [{', '.join(packs)}]\n"
             f"        except _PACK_ERRORS:\n            return [{', '.join(calls)}]\n"
-            f"        return [{pieces}]\n    return pack_cycle\n")
+            f"    return pack_cycle\n")
 
 
 def render() -> str:
