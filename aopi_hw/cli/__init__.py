@@ -32,7 +32,8 @@ SUBCOMMANDS: dict[str, str] = {
 #: Optional dependencies -> the extra that installs them (pip install 'aopi-hw[EXTRA]').
 EXTRAS: dict[str, str] = {
     "textual": "advise", "rich": "advise",
-    "matplotlib": "experiment", "joblib": "experiment", "tqdm": "experiment",
+    "matplotlib": "experiment", "tqdm": "experiment", "distributed": "experiment",
+    "dask": "experiment",
     "evdev": "evdev",
     "rosbags": "export",
 }

@@ -12,32 +12,62 @@ bounds); the end-pose rule is reported beside it. Writes preregistration.json (s
 protocol and claims, *before* anything runs), results.json (every number), run.json,
 report.md and fig5..fig8 PNGs into --out, and each strategy's dataset under --out/seedN/.
 
-Seeds run in parallel with joblib (``--jobs``); any joblib backend works, e.g. a dask or
-ray cluster through ``joblib.parallel_config(backend=...)`` around
-:func:`aopi_hw.cli.experiment.execute`.
+Seeds run as tasks (:mod:`aopi_hw.experiment.sweep`): ``--jobs 1`` (the default) one after
+the other in this process; ``--jobs N`` on N worker processes of this machine (a
+``distributed.LocalCluster``, one thread and one BLAS thread each; -1: all CPUs);
+``--scheduler ADDRESS`` on an existing dask.distributed cluster (``dask scheduler`` and
+``dask worker`` started by hand, or any Dask deployment: Kubernetes, SLURM through
+dask-jobqueue, ...). Every way gives the same results.json, byte for byte. Each task returns
+its records and dataset files to this process, which writes every file of --out: the workers
+need no shared storage. Two machines, A and B, with the same aopi-hw installed on both:
+
+    A$ dask scheduler --host 0.0.0.0 --port 8786 --no-dashboard
+    A$ OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 MALLOC_MMAP_THRESHOLD_=33554432 \\
+         MALLOC_TRIM_THRESHOLD_=67108864 dask worker tcp://A:8786 --nworkers 2 --nthreads 1
+    B$ (the same dask worker line)
+    A$ aopi experiment --scheduler tcp://A:8786 --n-seeds 20 --out out/experiment
+
+One thread and one BLAS thread per worker process, as many processes as cores. The MALLOC_
+pair undoes dask's default MALLOC_TRIM_THRESHOLD_=65536 for its workers, which made the tasks
+take 2-2.5x their CPU time (docs/experiment.md). The results come back through the
+scheduler; the workers fetch a seed's baseline from each other, so the scheduler's port and
+the workers' ports must be open between the machines (dask's tcp:// is neither encrypted nor
+authenticated: a trusted network only).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import logging
+import os
 import shlex
 import subprocess
 import sys
 import time
+from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
 from typing import Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range
+from rmp_can.cli.framework import int_range, positive_seconds
 
 #: --quick: one seed and short budgets, so ``make demo`` can show it in a few minutes.
 QUICK: dict[str, int] = {"budget": 12, "eval_every": 6, "hybrid_demos": 4,
                          "n_validation_goals": 5}
 #: Seeds of the default run (``--n-seeds`` N: 1..N), fixed before it is run.
 DEFAULT_N_SEEDS = 20
+#: How long to wait for ``--scheduler`` to answer (s), unless ``--connect-timeout``.
+CONNECT_TIMEOUT_S = 10.0
+#: What dask's nanny sets before it starts --jobs' worker processes (its
+#: ``distributed.nanny.pre-spawn-environ``): one BLAS/OpenMP thread per worker (N workers on N
+#: cores), and none of dask's MALLOC_TRIM_THRESHOLD_: any fixed value switches off glibc's
+#: adaptive mmap threshold, and the tasks took 2-2.5x their CPU time with dask's 65536.
+WORKER_ENV: dict[str, str | None] = {"OMP_NUM_THREADS": "1", "OPENBLAS_NUM_THREADS": "1",
+                                     "MKL_NUM_THREADS": "1", "MALLOC_TRIM_THRESHOLD_": None}
 
 
 def quick_description() -> str:
@@ -57,6 +87,13 @@ def _seeds(text: str) -> list[int]:
     return seeds
 
 
+def _address(text: str) -> str:
+    if not text.strip() or any(c.isspace() for c in text):
+        raise argparse.ArgumentTypeError(
+            f"--scheduler wants a scheduler address such as tcp://HOST:8786, got {text!r}")
+    return text
+
+
 def add_parser(sub: Any) -> None:
     from aopi_hw.experiment.protocol import ProtocolConfig as C
 
@@ -67,8 +104,16 @@ def add_parser(sub: Any) -> None:
     g.add_argument("--seeds", type=_seeds, help="comma-separated seeds, e.g. 1,2,3,4,5")
     g.add_argument("--n-seeds", type=int_range(1, 1000),
                    help=f"seeds 1..N (default {DEFAULT_N_SEEDS}; --quick: 1)")
-    p.add_argument("--jobs", type=int_range(-1, 1024), default=1,
-                   help="parallel workers (joblib n_jobs; -1: all CPUs)")
+    w = p.add_mutually_exclusive_group()
+    w.add_argument("--jobs", type=int_range(-1, 1024),
+                   help="worker processes on this machine (a dask LocalCluster, one thread "
+                   "each; -1: all CPUs; default 1: this process, no cluster)")
+    w.add_argument("--scheduler", type=_address, metavar="ADDRESS",
+                   help="run the seeds on the dask.distributed cluster of this scheduler, "
+                   "e.g. tcp://10.0.0.5:8786 (its workers need the same aopi-hw)")
+    p.add_argument("--connect-timeout", type=positive_seconds, default=CONNECT_TIMEOUT_S,
+                   metavar="S", help="seconds to wait for --scheduler to answer "
+                   f"(default {CONNECT_TIMEOUT_S:g})")
     p.add_argument("--out", default="out/experiment",
                    help="output directory (must be empty or new)")
     p.add_argument("--quick", action="store_true",
@@ -147,83 +192,143 @@ def preregistration(seeds: list[int], cfg: Any) -> dict[str, Any]:
             "code": _code_version()}
 
 
-def _baseline_task(seed: int, cfg: Any, out: str) -> tuple[dict[str, Any], float]:
-    """The baseline of one seed, and the CPU seconds it took (all threads of the worker)."""
-    from aopi_hw.experiment.protocol import run_baseline, seed_dir
-    t0 = time.process_time()
-    res = run_baseline(seed, cfg, seed_dir(Path(out), seed))
-    return res, time.process_time() - t0
+def worker_count(jobs: int, n_seeds: int) -> int:
+    """Worker processes for ``--jobs`` (-1: the CPUs this process may use), no more than the
+    seeds' tasks can keep busy (two chains per seed at once)."""
+    if jobs == -1:
+        jobs = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else \
+            (os.cpu_count() or 1)
+    return max(1, min(jobs, 2 * n_seeds))
 
 
-def _chain_task(seed: int, chain: str, cfg: Any, out: str,
-                baseline: dict[str, Any]) -> tuple[int, str, dict[str, Any], float]:
-    from aopi_hw.experiment.protocol import run_chain, seed_dir
-    t0 = time.process_time()
-    res = run_chain(seed, chain, cfg, seed_dir(Path(out), seed), baseline)
-    return seed, chain, res, time.process_time() - t0
+def _check_address(address: str) -> None:
+    """Refuse an address dask cannot even try (an unknown scheme) before connecting."""
+    from distributed.comm import parse_address, registry
+
+    try:
+        registry.get_backend(parse_address(address)[0])
+    except ValueError as exc:
+        raise AopiError(f"--scheduler {address}: {exc}") from None
 
 
-def _parallel(tasks: list[Any], jobs: int, bar: Any) -> list[Any]:
-    """Run delayed tasks with joblib, advancing ``bar`` as each finishes (any order)."""
-    from joblib import Parallel
+@contextlib.contextmanager
+def _dask_logs_follow_ours() -> Iterator[None]:
+    """dask logs its workers' comings and goings at INFO: show them only with ``-v``."""
+    log = logging.getLogger("distributed")
+    level = log.level
+    log.setLevel(max(level, logging.getLogger().getEffectiveLevel()))
+    try:
+        yield
+    finally:
+        log.setLevel(level)
 
-    results = []
-    for r in Parallel(n_jobs=jobs, return_as="generator_unordered")(tasks):
-        results.append(r)
-        bar.update(1)
-    return results
+
+def local_cluster(workers: int) -> Any:
+    """A ``distributed.LocalCluster`` of ``workers`` processes on 127.0.0.1, one thread each
+    (:data:`WORKER_ENV`), no dashboard; a context manager that stops them all."""
+    import dask
+    from distributed import LocalCluster
+
+    with dask.config.set({"distributed.nanny.pre-spawn-environ": WORKER_ENV}):
+        return LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                            host="127.0.0.1", dashboard_address=None,
+                            silence_logs=logging.ERROR)
 
 
-def execute(seeds: list[int], cfg: Any, out: Path, jobs: int, progress: bool = True,
+@contextlib.contextmanager
+def cluster_client(scheduler: str | None, workers: int,
+                   connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
+    """A ``distributed.Client``: of the scheduler at ``scheduler``, or of a LocalCluster of
+    ``workers`` processes on 127.0.0.1 (one thread each, no dashboard) that ends with it;
+    None for one worker without a scheduler (the tasks run in this process)."""
+    if scheduler is None and workers == 1:
+        yield None
+        return
+    from distributed import Client
+
+    with contextlib.ExitStack() as stack:
+        stack.enter_context(_dask_logs_follow_ours())
+        if scheduler is None:
+            cluster = stack.enter_context(local_cluster(workers))
+            yield stack.enter_context(Client(cluster, set_as_default=False))
+            return
+        _check_address(scheduler)
+        try:
+            client = Client(scheduler, timeout=connect_timeout_s, set_as_default=False)
+        except OSError as exc:
+            why = "" if str(exc).startswith("Timed out") else f" ({exc})"
+            raise AopiError(f"no dask scheduler answered at {scheduler} within "
+                            f"{connect_timeout_s:g} s{why}; start one (dask scheduler) or "
+                            "check the address and that its port is open") from None
+        stack.enter_context(client)
+        if not client.nthreads():
+            print(f"aopi experiment: the scheduler at {scheduler} has no workers yet; the "
+                  f"tasks wait for them (dask worker {scheduler})", file=sys.stderr)
+        yield client
+
+
+def execute(seeds: list[int], cfg: Any, out: Path, client: Any = None, progress: bool = True,
             cpu_s: dict[str, float] | None = None) -> list[dict[str, Any]]:
-    """Baselines in parallel, then the two chains of every seed in parallel (teleoperation
-    with its hybrid fork first: it takes longest). Per-seed results, by seed. ``cpu_s``
-    collects the CPU seconds of each task (``"seed:task"``)."""
-    from joblib import delayed
+    """Every seed's baseline and its two chains (teleoperation with its hybrid fork; advised):
+    in this process (``client`` None) or on the cluster of a ``distributed.Client``, writing
+    the datasets under ``out/seedN/`` as tasks finish. Per-seed results, by seed.
+    ``cpu_s`` collects the CPU seconds of each task (``"seed:task"``)."""
     from tqdm import tqdm
 
-    total = 3 * len(seeds)
-    with tqdm(total=total, desc="experiment", unit="task", disable=not progress,
-              file=sys.stderr, dynamic_ncols=True) as bar:
-        bar.set_postfix_str("baselines")
-        bases = _parallel([delayed(_baseline_task)(s, cfg, str(out)) for s in seeds], jobs, bar)
-        by_seed = {b["seed"]: {"seed": b["seed"], "baseline": b} for b, _ in bases}
-        if cpu_s is not None:
-            cpu_s.update({f"{b['seed']}:baseline": round(c, 3) for b, c in bases})
-        bar.set_postfix_str("strategies")
-        tasks = [delayed(_chain_task)(s, c, cfg, str(out), by_seed[s]["baseline"])
-                 for c in ("teleoperation", "advised") for s in seeds]
-        for seed, chain, res, cpu in _parallel(tasks, jobs, bar):
-            by_seed[seed].update(res)
+    from aopi_hw.experiment import sweep
+
+    chains_left = {s: len(sweep.CHAINS) for s in seeds}
+    with tqdm(total=(1 + len(sweep.CHAINS)) * len(seeds), desc="experiment", unit="task",
+              disable=not progress, file=sys.stderr, dynamic_ncols=True) as bar:
+        def done(o: sweep.TaskOutput) -> None:
             if cpu_s is not None:
-                cpu_s[f"{seed}:{chain}"] = round(cpu, 3)
-    return [by_seed[s] for s in sorted(by_seed)]
+                cpu_s[f"{o.seed}:{o.task}"] = round(o.cpu_s, 3)
+            if o.task != "baseline":
+                chains_left[o.seed] -= 1
+            bar.set_postfix_str(f"{sum(1 for n in chains_left.values() if n == 0)}/"
+                                f"{len(seeds)} seeds done", refresh=False)
+            bar.update(1)
+
+        if client is None:
+            return sweep.run_local(seeds, cfg, out, done)
+        return sweep.run_on(client, seeds, cfg, out, done)
 
 
 def run(args: argparse.Namespace) -> int:
+    jobs = 1 if args.jobs is None else args.jobs
     # the extra's modules first: a missing one is reported before anything is written
-    import joblib  # noqa: F401
     import tqdm  # noqa: F401
+    if jobs != 1 or args.scheduler:
+        import distributed  # noqa: F401
 
     from aopi_hw.experiment.report import machine, write_outputs
 
-    if args.jobs == 0:
-        raise AopiError("--jobs must be >= 1 or negative (joblib: -1 = all CPUs)")
+    if jobs == 0:
+        raise AopiError("--jobs must be >= 1, or -1 for all CPUs")
     cfg = config_for(args)
     seeds = seeds_for(args)
     out = Path(args.out)
     if out.exists() and any(out.iterdir()):
         raise AopiError(f"{out} is not empty; give a new or empty --out directory")
-    out.mkdir(parents=True, exist_ok=True)
-    pre = preregistration(seeds, cfg)
-    (out / "preregistration.json").write_text(json.dumps(pre, indent=1, sort_keys=True) + "\n",
-                                              encoding="utf-8")
-    t0 = time.perf_counter()
-    cpu: dict[str, float] = {}
-    per_seed = execute(seeds, cfg, out, args.jobs, progress=not args.no_progress, cpu_s=cpu)
-    wall = time.perf_counter() - t0
+    workers = worker_count(jobs, len(seeds))
+    t0 = time.perf_counter()  # the wall time includes starting or reaching the cluster
+    with cluster_client(args.scheduler, workers, args.connect_timeout) as client:
+        out.mkdir(parents=True, exist_ok=True)
+        pre = preregistration(seeds, cfg)
+        (out / "preregistration.json").write_text(
+            json.dumps(pre, indent=1, sort_keys=True) + "\n", encoding="utf-8")
+        cpu: dict[str, float] = {}
+        per_seed = execute(seeds, cfg, out, client, progress=not args.no_progress, cpu_s=cpu)
+        wall = time.perf_counter() - t0
+        if client is not None:
+            workers = len(client.nthreads())
+    where = (f"on the cluster at {args.scheduler} ({workers} worker(s) at the end)"
+             if args.scheduler else f"with {workers} worker process(es)" if workers > 1
+             else "in this process")
     run_info = {"command": "aopi experiment " + " ".join(shlex.quote(a) for a in _argv()),
-                "machine": machine(), "jobs": args.jobs, "wall_s": wall, "seeds": seeds,
+                "machine": machine(), "jobs": None if args.scheduler else jobs,
+                "scheduler": args.scheduler,
+                "workers": workers, "wall_s": wall, "seeds": seeds,
                 "started_utc": pre["written_utc"], "preregistration": pre,
                 "cpu_s": round(sum(cpu.values()), 1), "cpu_s_per_task": cpu,
                 "load_average": _loadavg()}
@@ -234,8 +339,7 @@ def run(args: argparse.Namespace) -> int:
                    "claims": summary["claims"]})
         return 0
     print(_table(summary))
-    print(f"{len(seeds)} seed(s) in {wall:.0f} s with {args.jobs} job(s); "
-          f"report: {out / 'report.md'}")
+    print(f"{len(seeds)} seed(s) in {wall:.0f} s {where}; report: {out / 'report.md'}")
     return 0
 
 

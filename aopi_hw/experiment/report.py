@@ -624,7 +624,9 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
         f"- protocol: {json.dumps(cfg, sort_keys=True)}",
         f"- machine: {m.get('platform')}, Python {m.get('python')}, {m.get('cpu_count')} CPUs "
         f"({m.get('processor')})",
-        f"- jobs: {run.get('jobs')}, wall time: {run.get('wall_s', float('nan')):.0f} s"
+        (f"- on the dask cluster at {run['scheduler']} ({run.get('workers')} workers)"
+         if run.get("scheduler") else f"- jobs: {run.get('jobs')}")
+        + f", wall time: {run.get('wall_s', float('nan')):.0f} s"
         + (f" ({run['cpu_s']:.0f} CPU s in the workers)" if run.get("cpu_s") else "")
         + (f", started {run['started_utc']}" if run.get("started_utc") else "")
         + (f"; load average at the end {run['load_average']}" if run.get("load_average") else ""),

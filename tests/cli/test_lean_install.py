@@ -18,7 +18,9 @@ ROOT = Path(__file__).resolve().parents[2]
 
 @pytest.mark.parametrize("argv, module, extra", [
     (["advise", "--dataset", "x.db"], "rich", "advise"),
-    (["experiment", "--quick"], "joblib", "experiment"),
+    (["experiment", "--quick"], "tqdm", "experiment"),
+    (["experiment", "--quick", "--jobs", "2"], "distributed", "experiment"),
+    (["experiment", "--quick", "--scheduler", "tcp://127.0.0.1:9"], "distributed", "experiment"),
 ])
 def test_a_missing_extra_is_named(monkeypatch, tmp_path, capsys, argv, module, extra):
     monkeypatch.chdir(tmp_path)
@@ -43,7 +45,8 @@ def test_pip_install_without_extras_runs_the_robot_stack(tmp_path):
                     "-c", str(ROOT / "constraints.txt"), str(ROOT)], check=True, timeout=900)
     listed = subprocess.run([str(py), "-m", "pip", "list", "--format=freeze"],
                             capture_output=True, text=True, check=True).stdout.lower()
-    for heavy in ("textual", "rich", "matplotlib", "joblib", "tqdm", "pytest", "cantools"):
+    for heavy in ("textual", "rich", "matplotlib", "distributed", "dask", "tqdm", "pytest",
+                  "cantools"):
         assert f"{heavy}==" not in listed, f"{heavy} installed without its extra"
     link = tmp_path / "rmp"
     emu = subprocess.Popen([str(venv / "bin" / "virtual-rmp"), "--pty-link", str(link)],

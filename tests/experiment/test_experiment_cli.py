@@ -57,19 +57,15 @@ def test_tiny_run_writes_all_outputs(two_runs) -> None:
 
 
 def test_same_seed_same_json(two_runs) -> None:
+    """In this process (--jobs 1) and on two worker processes of a dask LocalCluster
+    (--jobs 2): the same numbers, bit for bit (tests/experiment/test_experiment_dask.py
+    runs them on a cluster through --scheduler)."""
     a, b = ((o / "results.json").read_bytes() for o in two_runs)
     assert a == b  # bit-identical numbers, whatever --jobs
-
-
-def test_threading_backend_gives_the_same_json(two_runs, tmp_path) -> None:
-    """The sweep is backend-agnostic (loky processes above, threads here; a dask or ray
-    cluster plugs in the same way through ``joblib.parallel_config``): same numbers."""
-    from joblib import parallel_config
-
-    with parallel_config(backend="threading"):
-        assert main(["experiment", *TINY, "--jobs", "2", "--out", str(tmp_path / "t")]) == 0
-    assert (tmp_path / "t" / "results.json").read_bytes() == \
-        (two_runs[0] / "results.json").read_bytes()
+    for name in ("baseline", "advised", "hybrid", "teleoperation"):
+        assert (two_runs[1] / "seed2" / f"{name}.db").exists()  # written by the client
+    run = json.loads((two_runs[1] / "run.json").read_text())
+    assert run["jobs"] == 2 and run["workers"] == 2 and run["scheduler"] is None
 
 
 def test_refuses_a_non_empty_out(tmp_path, capsys) -> None:

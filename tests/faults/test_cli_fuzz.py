@@ -130,7 +130,7 @@ OUTPUTS = {(("record",), "file"), (("salvage",), "out"), (("experiment",), "out"
 #: Outputs whose missing parent directories are made (``aopi experiment --out``, as
 #: ``make demo`` writes into a fresh out/): a missing directory is a valid value there.
 MAKES_PARENTS = {(("experiment",), "out")}
-#: Options where -1 means something (joblib's "all CPUs").
+#: Options where -1 means something (``aopi experiment --jobs -1``: all CPUs).
 MINUS_ONE_OK = {"--jobs"}
 
 

@@ -1,0 +1,124 @@
+"""``aopi experiment --scheduler``: the seeds on a dask.distributed cluster (a LocalCluster of
+worker processes on 127.0.0.1 stands in for ``dask scheduler`` + ``dask worker``) give the
+results.json of ``--jobs 1`` byte for byte, the client writes every dataset, and a scheduler
+that does not answer is one line and a non-zero exit, soon."""
+
+from __future__ import annotations
+
+import json
+import socket
+import time
+
+import pytest
+
+from aopi_hw.cli import main
+
+pytest.importorskip("distributed")
+
+#: The smallest protocol that still runs every strategy: 2 seeds, 2 demonstrations, one
+#: practice execution, one checkpoint, one test and one validation goal.
+MINI = ["--seeds", "1,2", "--budget", "1", "--test-goals", "1", "--validation-goals", "1",
+        "--demos", "2", "--eval-every", "1", "--hybrid-demos", "1", "--no-progress"]
+DATASETS = ("baseline", "advised", "hybrid", "teleoperation")
+
+
+@pytest.fixture(scope="module")
+def in_process(tmp_path_factory):
+    out = tmp_path_factory.mktemp("jobs1")
+    assert main(["experiment", *MINI, "--jobs", "1", "--out", str(out)]) == 0
+    return out
+
+
+def test_a_cluster_gives_the_results_of_one_process(in_process, tmp_path) -> None:
+    from aopi_hw.cli.experiment import local_cluster
+    from aopi_hw.dataset import Dataset
+
+    out = tmp_path / "cluster"
+    with local_cluster(2) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        assert main(["experiment", *MINI, "--scheduler", address, "--out", str(out)]) == 0
+        assert len(cluster.workers) == 2
+    assert (out / "results.json").read_bytes() == (in_process / "results.json").read_bytes()
+    run = json.loads((out / "run.json").read_text())
+    assert run["scheduler"] == address and run["workers"] == 2
+    assert set(run["cpu_s_per_task"]) == {f"{s}:{t}" for s in (1, 2)
+                                          for t in ("baseline", "teleoperation", "advised")}
+    for seed in (1, 2):  # the tasks returned their datasets; this process wrote them
+        for name in DATASETS:
+            path = out / f"seed{seed}" / f"{name}.db"
+            with Dataset.open(path, create=False) as ds, \
+                    Dataset.open(in_process / f"seed{seed}" / f"{name}.db", create=False) as ref:
+                assert [r.id for r in ds.runs()] == [r.id for r in ref.runs()]
+        assert not list((out / f"seed{seed}").glob("*.part"))
+
+
+def test_records_do_not_depend_on_the_order_tasks_finish(tmp_path) -> None:
+    from aopi_hw.cli import build_parser
+    from aopi_hw.cli.experiment import config_for
+    from aopi_hw.experiment import sweep
+
+    cfg = config_for(build_parser().parse_args(["experiment", *MINI]))
+    base = sweep.baseline_task(1, cfg)
+    outputs = [base] + [sweep.chain_task(c, cfg, base) for c in sweep.CHAINS]
+    assert set(base.files) == {"baseline.db"}
+    assert set(outputs[1].files) == {"teleoperation.db", "hybrid.db"}
+    assert set(outputs[2].files) == {"advised.db"}
+    recs = []
+    for k, order in enumerate((outputs, outputs[::-1])):
+        col = sweep._Collector(tmp_path / str(k), None)
+        for o in order:
+            col.add(o)
+        recs.append(json.dumps(col.results(), sort_keys=True))
+        assert sorted(p.name for p in (tmp_path / str(k) / "seed1").iterdir()) == \
+            sorted(f"{n}.db" for n in DATASETS)
+    assert recs[0] == recs[1]
+
+
+def _closed_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]  # nothing listens there once the socket is closed
+
+
+def test_an_unreachable_scheduler_is_one_line_soon(tmp_path, capsys) -> None:
+    out = tmp_path / "out"
+    address = f"tcp://127.0.0.1:{_closed_port()}"
+    t0 = time.monotonic()
+    rc = main(["experiment", *MINI, "--scheduler", address, "--connect-timeout", "2",
+               "--out", str(out)])
+    took = time.monotonic() - t0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and took < 15
+    assert len(err) == 1 and "Traceback" not in err[0], err
+    assert address in err[0] and "no dask scheduler answered" in err[0]
+    assert not out.exists()  # nothing written
+
+
+def test_an_address_dask_cannot_use_is_refused_at_once(tmp_path, capsys) -> None:
+    t0 = time.monotonic()
+    rc = main(["experiment", *MINI, "--scheduler", "foo://127.0.0.1:1", "--out",
+               str(tmp_path / "out")])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 1 and time.monotonic() - t0 < 5
+    assert len(err) == 1 and "unknown address scheme" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+def test_jobs_and_a_scheduler_together_are_a_usage_error(tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit) as exc:
+        main(["experiment", *MINI, "--jobs", "2", "--scheduler", "tcp://127.0.0.1:1",
+              "--out", str(tmp_path / "out")])
+    assert exc.value.code == 2
+    assert "not allowed with argument --jobs" in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
+
+
+def test_jobs_minus_one_is_every_cpu_but_no_more_workers_than_tasks() -> None:
+    import os
+
+    from aopi_hw.cli.experiment import worker_count
+
+    cpus = len(os.sched_getaffinity(0))
+    assert worker_count(-1, 100) == min(cpus, 200)
+    assert worker_count(8, 1) == 2 and worker_count(1, 5) == 1 and worker_count(3, 5) == 3
