@@ -7,7 +7,9 @@ record and the dataset files it wrote; the caller (:func:`run_local`, :func:`run
 them under ``out/seedN/`` as each task finishes. So the workers need no storage shared with
 the client, a task retried on another worker (when its worker died) starts clean, and one
 process writes every file of the output directory. The records depend on the seed and the
-protocol only, not on what ran a task or when it finished.
+protocol only, not on what ran a task or when it finished -- given the same code: each task
+says which code it ran (:func:`code_fingerprint`), and a task from a worker with other code
+or other numerical libraries is refused.
 
 On a cluster the chains of a seed depend on its baseline's result (the scheduler passes it
 from worker to worker), so a chain starts as soon as its baseline is done; priorities run
@@ -16,12 +18,18 @@ the baselines first, then the teleoperation chains (the longest), then the advis
 
 from __future__ import annotations
 
+import functools
+import hashlib
+import importlib
+import importlib.util
+import platform
+import socket
 import sqlite3
 import tempfile
 import time
 import uuid
 from collections.abc import Callable, Iterable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -34,16 +42,43 @@ CHAINS: tuple[str, ...] = ("teleoperation", "advised")
 PRIORITY: dict[str, int] = {"baseline": 2, "teleoperation": 1, "advised": 0}
 
 
+#: Our packages whose source :func:`code_fingerprint` covers, and the libraries whose
+#: versions it includes (the numbers go through them).
+PACKAGES: tuple[str, ...] = ("aopi_hw", "rmp_can", "virtual_rmp")
+LIBRARIES: tuple[str, ...] = ("numpy", "scipy")
+
+
+@functools.cache
+def code_fingerprint() -> str:
+    """A digest of the source of :data:`PACKAGES` this process imports, and of the Python
+    and :data:`LIBRARIES` versions: two processes that could compute different numbers
+    from the same seed differ in it."""
+    h = hashlib.sha256(platform.python_version().encode())
+    for name in LIBRARIES:
+        h.update(f"\0{name}=={importlib.import_module(name).__version__}".encode())
+    for name in PACKAGES:
+        spec = importlib.util.find_spec(name)
+        for loc in (spec.submodule_search_locations or []) if spec else []:
+            root = Path(loc)
+            for path in sorted(root.rglob("*.py")):
+                h.update(f"\0{name}/{path.relative_to(root).as_posix()}\0".encode())
+                h.update(path.read_bytes())
+    return h.hexdigest()[:16]
+
+
 @dataclass(frozen=True)
 class TaskOutput:
     """What one task hands back: its record, the CPU seconds it took (``time.process_time``
-    of the process that ran it) and the dataset files it wrote, by file name."""
+    of the process that ran it), the dataset files it wrote (by file name), and where and
+    with which code (:func:`code_fingerprint`) it ran."""
 
     seed: int
     task: str                   # "baseline" or a chain in CHAINS
     record: dict[str, Any]      # the baseline record, or {strategy: result} of a chain
     cpu_s: float
     files: dict[str, bytes]
+    host: str = field(default_factory=socket.gethostname)
+    code: str = field(default_factory=code_fingerprint)
 
 
 def _datasets(d: Path) -> dict[str, bytes]:
@@ -91,6 +126,11 @@ class _Collector:
         self.by_seed: dict[int, dict[str, Any]] = {}
 
     def add(self, o: TaskOutput) -> None:
+        if o.code != code_fingerprint():
+            raise AopiError(
+                f"a worker on {o.host} runs other code than this process (aopi-hw source, "
+                f"Python, {', '.join(LIBRARIES)}: fingerprint {o.code}, here "
+                f"{code_fingerprint()}); install the same commit and versions everywhere")
         d = seed_dir(self.out, o.seed)
         d.mkdir(parents=True, exist_ok=True)
         for name, data in o.files.items():

@@ -12,6 +12,7 @@ import time
 import pytest
 
 from aopi_hw.cli import main
+from aopi_hw.errors import AopiError
 
 pytest.importorskip("distributed")
 
@@ -73,6 +74,13 @@ def test_records_do_not_depend_on_the_order_tasks_finish(tmp_path) -> None:
         assert sorted(p.name for p in (tmp_path / str(k) / "seed1").iterdir()) == \
             sorted(f"{n}.db" for n in DATASETS)
     assert recs[0] == recs[1]
+    # a worker with other code would compute other numbers: its output is refused
+    from dataclasses import replace
+
+    col = sweep._Collector(tmp_path / "other", None)
+    with pytest.raises(AopiError, match="other code than this process"):
+        col.add(replace(base, code="0" * 16, host="elsewhere"))
+    assert not (tmp_path / "other").exists()
 
 
 def _closed_port() -> int:
