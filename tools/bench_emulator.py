@@ -32,9 +32,9 @@ from __future__ import annotations
 
 import os
 
-# One BLAS thread, as in the experiment's joblib (loky) workers, which limit each of n_jobs
-# workers to cpu_count // n_jobs: an idle OpenBLAS pool spins on the other core, which the
-# CPU-time figures (*_cpu_x) counted as this process's cost. Before numpy is imported.
+# One BLAS thread, as in the experiment's dask workers (one thread and one BLAS thread
+# each): an idle OpenBLAS pool spins on the other core, which the CPU-time figures
+# (*_cpu_x) counted as this process's cost. Before numpy is imported.
 for _var in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS"):
     os.environ.setdefault(_var, "1")
 
@@ -59,8 +59,8 @@ from virtual_rmp.node import VirtualRMP  # noqa: E402
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit, make_policy  # noqa: E402  (tools/ is not a package)
 
-TARGET_PAIR_X = 300
-TARGET_EXECUTION_X = 200
+TARGET_PAIR_X = 250       # issue 26: the pure build, a quiet 2-core machine
+TARGET_EXECUTION_X = 150
 #: Iterations of the reference loop per measurement (~0.1 s on the workplace machine).
 REFERENCE_LOOPS = 200_000
 
