@@ -148,3 +148,22 @@ def test_injector_is_seeded():
         return [(o.can_id, o.t_s) for o in inj.process(frames, 1.0)]
 
     assert run(1) == run(1) and run(1) != run(2)
+
+
+def test_cycle_faults_set_mid_run_leave_the_clean_path(host_factory):
+    """A clean cycle goes straight to the port (VirtualRMP._clean_cycles, judged where the
+    faults are re-read): a cycle fault assigned mid-run must reach the next cycle, and the
+    clean path must come back when it is cleared."""
+    h = host_factory()
+    h.node.step(0.1)
+    assert ids.ATTITUDE in ids_of(h.drain())
+    h.node.faults.missing_ids = [ids.ATTITUDE]      # a plain assignment, no update call
+    h.node.step(0.2)
+    got = ids_of(h.drain())
+    assert len(got) == 10 * (N_PER_CYCLE - 1) and ids.ATTITUDE not in got
+    h.node.faults.missing_ids = []
+    h.node.step(0.3)
+    assert len(ids_of(h.drain())) == 10 * N_PER_CYCLE
+    h.node.faults.bus_off = True
+    h.node.step(0.4)
+    assert ids_of(h.drain()) == []
