@@ -66,3 +66,20 @@ class ReadOnlyDatasetError(DatasetError):
 
 class DuplicateAdviceError(DatasetError):
     """The same operator, parameter and segment on the same run is already in force."""
+
+
+# --- teleoperation: the input devices (aopi_hw.teleop) and the loop that consults them
+class TeleopError(AopiError):
+    """Base class of the teleoperation errors."""
+
+
+class DeviceError(TeleopError):
+    """An input device could not be opened or used (permissions, wrong kind of file)."""
+
+
+class DeviceLost(DeviceError):
+    """The input device disappeared (unplugged, ``ENODEV``, end of stream, I/O error)."""
+
+
+class NoDeviceError(DeviceError, LookupError):
+    """No input device matches the request; the message lists what was found."""

@@ -17,17 +17,17 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from aopi_hw.dataset import Dataset
-from aopi_hw.episode import run_episode
-from aopi_hw.loop import (
+from aopi_hw.control.episode import run_episode
+from aopi_hw.control.loop import (
     ControlLoop,
     SourceAction,
     TerminationRules,
     TickInput,
     TickRecord,
 )
-from aopi_hw.session import LockstepClock, Session
-from aopi_hw.sources import SyntheticTeacher
+from aopi_hw.control.session import LockstepClock, Session
+from aopi_hw.control.sources import SyntheticTeacher
+from aopi_hw.store.dataset import Dataset
 from faultlab.judge import (
     assess,
     first_forced_zero,
@@ -137,7 +137,7 @@ class SamplingClock(LockstepClock):
 
 def open_lockstep(seed: int, faults: Any, tamper: FrameTamper | None = None
                   ) -> tuple[Session, RobotPort, SamplingClock]:
-    """``aopi_hw.session.open_sim``'s lockstep session with the robot-side port and the
+    """``aopi_hw.control.session.open_sim``'s lockstep session with the robot-side port and the
     sampling clock in place, ready (a complete status cycle received, as ``open_robot``
     waits for one)."""
     from rmp_can.driver import RMPDriver

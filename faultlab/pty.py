@@ -29,11 +29,11 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from aopi_hw.dataset import Dataset
-from aopi_hw.episode import EpisodeResult, run_episode
-from aopi_hw.loop import ControlLoop, SourceAction, TickInput, TickRecord
-from aopi_hw.session import Session
-from aopi_hw.sources import SyntheticTeacher
+from aopi_hw.control.episode import EpisodeResult, run_episode
+from aopi_hw.control.loop import ControlLoop, SourceAction, TickInput, TickRecord
+from aopi_hw.control.session import Session
+from aopi_hw.control.sources import SyntheticTeacher
+from aopi_hw.store.dataset import Dataset
 from faultlab.cable import CableProcess, Snapshot
 from faultlab.judge import (
     assess,

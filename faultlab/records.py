@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass, field
 from enum import Enum
 from typing import Any
 
-from aopi_hw.loop import TerminationRules
+from aopi_hw.control.loop import TerminationRules
 
 #: The lockstep rig's goal (x m, y m, theta rad) and fault onset on the emulator's clock (s).
 GOAL = (2.5, -1.0, -0.6)

@@ -9,7 +9,7 @@ from faultlab.records import Result
 
 
 def record_run(res: Result, ds: Any, ep: Any) -> None:
-    """Append one episode (``aopi_hw.episode.EpisodeResult``) and its stored record."""
+    """Append one episode (``aopi_hw.control.episode.EpisodeResult``) and its stored record."""
     res.run_status.append(ep.status)
     res.run_reason.append(ep.result.reason)
     if ep.run_id is None:
@@ -31,7 +31,7 @@ def record_run(res: Result, ds: Any, ep: Any) -> None:
 
 
 def record_latch(res: Result, latched: Any) -> None:
-    """Copy the latched stop (``aopi_hw.safety.SafetyStop`` or None) into the result."""
+    """Copy the latched stop (``aopi_hw.control.safety.SafetyStop`` or None) into the result."""
     if latched is not None:
         res.safety_fault = latched.fault.value
         res.safety_detail = latched.detail

@@ -1,7 +1,7 @@
 """The campaign's scenarios: each fault, the rig it runs on, and its designed outcome.
 
 Every scenario names its :class:`~faultlab.records.Outcome` and, for a safety stop, the
-:class:`aopi_hw.safety.SafetyFault` that must latch and the window (robot's side of the
+:class:`aopi_hw.control.safety.SafetyFault` that must latch and the window (robot's side of the
 wire, from the fault's onset) within which the robot must receive its first zero command.
 The windows follow from the design, not from measurements:
 

@@ -20,6 +20,7 @@ from typing import Any
 import can
 from can.util import cast_from_string
 
+from rmp_can.argtypes import int_range
 from rmp_can.errors import ConfigurationError, TransportError
 
 DEFAULT_BITRATE = 500000  # bit/s; the RMP's CAN rate (docs/protocol.md §1)
@@ -39,7 +40,6 @@ def add_bus_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("-c", "--channel", action="append", default=None, metavar="CHANNEL",
                    help="channel (can0, /dev/segway_rmp, PCAN_USBBUS1, ...); repeat or give a "
                         "comma list for the RMP's two redundant buses")
-    from rmp_can.cli.framework import int_range
     g.add_argument("--bitrate", type=int_range(1000, 10_000_000), default=None,
                    help=f"CAN bitrate in bit/s (default {DEFAULT_BITRATE}; ignored by rmp_usb)")
     g.add_argument("--bus-config", action="append", default=None, metavar="KEY=VALUE",

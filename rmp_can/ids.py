@@ -5,8 +5,6 @@ Source keys in comments (ACFR-LOG, LIB-T, ...) are those of docs/protocol.md's s
 
 from __future__ import annotations
 
-from typing import Any
-
 HEADER = 0x400            # status msg 1: build id, frame start
 ATTITUDE = 0x401          # pitch, pitch rate, roll, roll rate
 WHEEL_SPEEDS = 0x402      # left/right wheel velocity, yaw rate, servo frames
@@ -30,11 +28,3 @@ STATUS_IDS: frozenset[int] = frozenset(range(HEADER, COMMAND_ECHO + 1))
 #: Host -> RMP messages.
 HOST_IDS: frozenset[int] = frozenset({SHUTDOWN, COMMAND})
 
-
-def __getattr__(name: str) -> Any:
-    # Message names live in the layout table (rmp_can.messages.NAMES); kept reachable here.
-    if name == "NAMES":
-        from rmp_can.messages import NAMES
-        globals()["NAMES"] = NAMES          # later lookups are plain attribute reads
-        return NAMES
-    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

@@ -41,7 +41,7 @@ from typing import Any
 
 from rmp_can import codec, ids
 from rmp_can.errors import CodecError
-from rmp_can.messages import ESTOP_OPEN_BITS, MOTORS_ENABLED_BIT, RESET_FORE_AFT, RESET_YAW
+from rmp_can.messages import ESTOP_OPEN_BITS, MOTORS_ENABLED_BIT, NAMES, RESET_FORE_AFT, RESET_YAW
 from rmp_can.odometry import IntegratorOffsets, Odometry
 from rmp_can.units import ModelProfile, counter_delta32, get_profile
 
@@ -89,11 +89,11 @@ def _oldest_of(msg_t: dict[int, float]) -> int:
 def message_label(can_id: int) -> str:
     """``"attitude (0x401)"``: how messages are named in reasons and errors."""
     label = _LABELS.get(can_id)
-    return label if label is not None else f"{ids.NAMES.get(can_id, 'unknown')} (0x{can_id:03X})"
+    return label if label is not None else f"{NAMES.get(can_id, 'unknown')} (0x{can_id:03X})"
 
 
 _LABELS: dict[int, str] = {}
-_LABELS.update({cid: message_label(cid) for cid in ids.NAMES})   # built per state: precomputed
+_LABELS.update({cid: message_label(cid) for cid in NAMES})   # built per state: precomputed
 
 
 class SensorFaultKind(str, Enum):

@@ -5,7 +5,7 @@ Builds datasets of recorded-like runs (10 min of 30 Hz ticks each, 18,000 points
 
 - ``Dataset.open(path, mode="r")`` (header read, ``quick_check``, close): best of 3;
 - ``PRAGMA quick_check`` alone and its throughput (MB/s, the file in the page cache);
-- the file size a check within :data:`aopi_hw.dataset_files.CHECK_BUDGET_S` covers at that
+- the file size a check within :data:`aopi_hw.store.files.CHECK_BUDGET_S` covers at that
   throughput (larger files are checked in part, with a warning);
 - ``aopi salvage`` of the largest file with one damaged page.
 
@@ -26,9 +26,9 @@ import time
 from pathlib import Path
 from typing import Any
 
-from aopi_hw.dataset import Dataset
-from aopi_hw.dataset_files import CHECK_BUDGET_S
-from aopi_hw.dataset_salvage import salvage
+from aopi_hw.store.dataset import Dataset
+from aopi_hw.store.files import CHECK_BUDGET_S
+from aopi_hw.store.salvage import salvage
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit  # noqa: E402  (tools/ is not a package)

@@ -168,11 +168,11 @@ def bench_execution(sim_s: float, policy: Any, breakdown: bool = False
                     ) -> tuple[tuple[float, float], dict[str, float] | None]:
     """A policy execution through ``run_episode`` with recording; speed (wall x, CPU x)
     and, with ``breakdown``, ms of CPU time per simulated second by part."""
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.episode import run_episode
-    from aopi_hw.loop import TerminationRules
-    from aopi_hw.session import open_sim
-    from aopi_hw.sources import PolicySource
+    from aopi_hw.control.episode import run_episode
+    from aopi_hw.control.loop import TerminationRules
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.control.sources import PolicySource
+    from aopi_hw.store.dataset import Dataset
 
     rules = TerminationRules(timeout_s=sim_s, start_grace_s=math.inf)
     goal = (3.0, -2.0, -1.0)

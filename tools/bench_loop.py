@@ -120,7 +120,7 @@ class EmulatorProcess:
 
 
 def _session(transport: str, tmpdir: str) -> tuple[Any, Any]:
-    from aopi_hw.session import open_robot, open_sim
+    from aopi_hw.control.session import open_robot, open_sim
     if transport == "virtual":
         return open_sim(seed=1, realtime=True), None
     emu = EmulatorProcess(tmpdir)
@@ -130,12 +130,12 @@ def _session(transport: str, tmpdir: str) -> tuple[Any, Any]:
 def bench_realtime(duration_s: float, rt: bool, transport: str = "virtual") -> dict[str, Any]:
     import tempfile
 
-    from aopi_hw.loop import ControlLoop, TerminationRules
-    from aopi_hw.sources import PolicySource
+    from aopi_hw.control.loop import ControlLoop, TerminationRules
+    from aopi_hw.control.sources import PolicySource
 
     steps = []
     if rt:
-        from aopi_hw.rt import apply_realtime
+        from aopi_hw.control.rt import apply_realtime
         steps = [s.__dict__ if hasattr(s, "__dict__") else {"name": s.name, "applied": s.applied,
                                                               "detail": s.detail}
                  for s in apply_realtime(priority=50, cpus=None)]
@@ -166,8 +166,8 @@ def bench_realtime(duration_s: float, rt: bool, transport: str = "virtual") -> d
 
 def bench_naive(duration_s: float) -> dict[str, Any]:
     """The same tick work followed by ``time.sleep(period)``: lateness against the grid."""
-    from aopi_hw.observation import observe
-    from aopi_hw.session import open_sim
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.learning.observation import observe
 
     policy = make_policy()
     lat = []
@@ -191,9 +191,9 @@ def bench_naive(duration_s: float) -> dict[str, Any]:
 
 
 def bench_lockstep(seconds: float) -> dict[str, Any]:
-    from aopi_hw.loop import ControlLoop, TerminationRules
-    from aopi_hw.session import open_sim
-    from aopi_hw.sources import PolicySource
+    from aopi_hw.control.loop import ControlLoop, TerminationRules
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.control.sources import PolicySource
 
     policy = make_policy()
     with open_sim(seed=2) as sim:

@@ -28,9 +28,9 @@ from typing import Any
 import numpy as np
 import scipy
 
-from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals, wrap_angle
-from aopi_hw.policy import LWLPolicy
-from aopi_hw.tuning import cv_error, tune_sigma_inv
+from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals, wrap_angle
+from aopi_hw.learning.policy import LWLPolicy
+from aopi_hw.learning.tuning import cv_error, tune_sigma_inv
 
 sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
 from benchio import emit  # noqa: E402  (tools/ is not a package)

@@ -23,8 +23,8 @@ def make_policy(n: int = 3000, seed: int = 0, fallback: str = "zero") -> Any:
     tools/bench_emulator.py)."""
     import numpy as np
 
-    from aopi_hw.observation import observe_batch, sample_goals
-    from aopi_hw.policy import LWLPolicy
+    from aopi_hw.learning.observation import observe_batch, sample_goals
+    from aopi_hw.learning.policy import LWLPolicy
     rng = np.random.default_rng(seed)
     goal = sample_goals(rng, 1)[0]
     poses = np.column_stack([rng.uniform(-0.5, 4.5, n), rng.uniform(-4, 0.2, n),

@@ -43,7 +43,7 @@ def component(filename: str, function: str) -> str:
              ("rmp_can/status", "driver (drain, status assembly, odometry)"),
              ("rmp_can/driver", "driver (drain, status assembly, odometry)"),
              ("rmp_can/odometry", "driver (drain, status assembly, odometry)"),
-             ("aopi_hw/policy", "policy query (numpy)"), ("numpy", "policy query (numpy)"),
+             ("aopi_hw/learning/policy", "policy query (numpy)"), ("numpy", "policy query (numpy)"),
              ("dataset", "recording (SQLite, JSON)"), ("sqlite", "recording (SQLite, JSON)"),
              ("json", "recording (SQLite, JSON)"),
              ("aopi_hw/", "loop tick, safety, observation, episode"))
@@ -54,7 +54,7 @@ def component(filename: str, function: str) -> str:
 
 
 def profile() -> dict[str, Any]:
-    import aopi_hw.loop as loop_mod
+    import aopi_hw.control.loop as loop_mod
     from aopi_hw.cli import main
 
     prof = cProfile.Profile()

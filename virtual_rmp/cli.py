@@ -31,8 +31,9 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
+from rmp_can.argtypes import int_range, non_negative_seconds, positive_seconds
 from rmp_can.cli import framework
-from rmp_can.cli.framework import plain_help, positive_seconds
+from rmp_can.cli.framework import plain_help
 from rmp_can.errors import ConfigurationError, RMPError
 from rmp_can.units import PROFILES
 from virtual_rmp.faults import BURST_KINDS, FAULTABLE_IDS, FaultConfig, burst, parse_ids
@@ -61,12 +62,12 @@ def build_parser() -> argparse.ArgumentParser:
                        help="serve a socketcand endpoint (loopback only; port 0 = any)")
     where.add_argument("--interface", "-i", help="python-can interface (e.g. socketcan, virtual)")
     where.add_argument("--channel", "-c", help="python-can channel (e.g. vcan0)")
-    where.add_argument("--bitrate", "-b", type=framework.int_range(1, 10_000_000),
+    where.add_argument("--bitrate", "-b", type=int_range(1, 10_000_000),
                        help="python-can bitrate (the RMP: 500000)")
     ap.add_argument("--socketcand-channel", default="can0", help="channel name socketcand serves")
     ap.add_argument("--model", default="rmp200", choices=sorted(PROFILES),
                     help="RMP model profile: its scale factors, track and limits (default rmp200)")
-    ap.add_argument("--seed", type=framework.int_range(0, 2**63 - 1), default=0,
+    ap.add_argument("--seed", type=int_range(0, 2**63 - 1), default=0,
                     help="seed of the emulator's noise and of random faults; the same seed "
                          "replays the same run (default 0)")
     ap.add_argument("--mode", default="balance",
@@ -88,9 +89,9 @@ def build_parser() -> argparse.ArgumentParser:
     f.add_argument("--corrupt-fraction", type=float, default=0.0, metavar="F",
                    help="damage this fraction (0-1) of its frames (USB: a wrong checksum byte; "
                         "CAN: a truncated payload)")
-    f.add_argument("--delay", type=framework.non_negative_seconds, default=0.0, metavar="SECONDS",
+    f.add_argument("--delay", type=non_negative_seconds, default=0.0, metavar="SECONDS",
                    dest="delay_s", help="hold every frame this long before sending it (default 0)")
-    f.add_argument("--drop-burst", nargs=2, type=framework.non_negative_seconds, action="append",
+    f.add_argument("--drop-burst", nargs=2, type=non_negative_seconds, action="append",
                    default=[], metavar=("START_S", "DURATION_S"),
                    help="send nothing from START_S for DURATION_S seconds (repeatable)")
     f.add_argument("--silent", action="store_true", help="send no status, obey commands")

@@ -64,9 +64,9 @@ from aopi_hw.advise.plot import (
     path_view,
     timeline,
 )
-from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
-from aopi_hw.operators import OPERATORS, OperatorSpec
+from aopi_hw.learning.operators import OPERATORS, OperatorSpec
+from aopi_hw.store.dataset import Dataset
 
 __all__ = ["AdviseApp", "COMPACT_BELOW", "MIN_SIZE"]
 
@@ -206,7 +206,7 @@ class TextPrompt(ModalScreen[str | None]):
 def run_title(info: Any, points: Any) -> str:
     """The title line of a run: id, kind, goal, size, and how it ended (end reason, final
     errors, strict success)."""
-    from aopi_hw.runview import summarize
+    from aopi_hw.advise.runview import summarize
 
     sm = summarize(info, points)
     g = info.goal

@@ -18,9 +18,11 @@ or wrong parameter, a malformed goal) raise :class:`AdviceError` (an
 advisor, and the dataset is not touched.
 
 Preview of the re-derived policy: D' = the current training set + the synthesised points,
-and an :class:`~aopi_hw.policy.LWLPolicy` over D' with the *current* Sigma^-1 (tuned once per
+and an :class:`~aopi_hw.learning.policy.LWLPolicy` over D' with the *current*
+Sigma^-1 (tuned once per
 :class:`Advising` by cross-validation unless given), evaluated at the corrected observations.
-Committing and re-tuning happens through the dataset and :func:`aopi_hw.evaluation.derive_policy`
+Committing and re-tuning happens through the dataset and
+:func:`aopi_hw.learning.derive.derive_policy`
 as everywhere else.
 
 "Leave as is" records nothing: the schema has no place for a no-advice decision (run meta is
@@ -43,11 +45,18 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.dataset import AdviceRecord, Dataset, RunInfo, RunPoints
 from aopi_hw.errors import DatasetError, InvalidGoalError, OperatorError
-from aopi_hw.observation import Goal, check_workspace, parse_goal
-from aopi_hw.operators import DEFAULT_LIMITS, ActionLimits, OperatorSpec, Segment, apply, get
-from aopi_hw.policy import LWLPolicy
+from aopi_hw.learning.observation import Goal, check_workspace, parse_goal
+from aopi_hw.learning.operators import (
+    DEFAULT_LIMITS,
+    ActionLimits,
+    OperatorSpec,
+    Segment,
+    apply,
+    get,
+)
+from aopi_hw.learning.policy import LWLPolicy
+from aopi_hw.store.dataset import AdviceRecord, Dataset, RunInfo, RunPoints
 
 __all__ = [
     "AdviceError",
@@ -278,9 +287,9 @@ class PreviewResult:
 
 
 def _tuned_sigma_inv(z: np.ndarray, a: np.ndarray, g: np.ndarray) -> np.ndarray:
-    # the same rule as aopi_hw.evaluation.derive_policy: leave one execution out, or one
+    # the same rule as aopi_hw.learning.derive.derive_policy: leave one execution out, or one
     # point out while D holds a single execution
-    from aopi_hw.tuning import tune_sigma_inv
+    from aopi_hw.learning.tuning import tune_sigma_inv
 
     if len(set(g.tolist())) >= 2:
         return np.asarray(tune_sigma_inv(z, a, g, scheme="loeo").sigma_inv, dtype=float)
@@ -332,7 +341,7 @@ class Advising:
     """Advice on the executions of one dataset (the model behind app and CLI).
 
     ``sigma_inv``: Sigma^-1 for the preview's re-derived policy; None tunes it once from the
-    dataset by cross-validation (:func:`aopi_hw.evaluation.derive_policy`) on first need.
+    dataset by cross-validation (:func:`aopi_hw.learning.derive.derive_policy`) on first need.
     ``limits``: the velocity limits the operators clip to. ``advisor``: who gives the advice.
     """
 

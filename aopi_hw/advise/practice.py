@@ -7,9 +7,9 @@ function that runs the policy to the goal and records the execution into the dat
 advising app sits between cycles (``aopi practice``).
 
 ``execute(request) -> run id`` is the one seam to the robot: the CLI passes a function that
-runs :func:`aopi_hw.episode.run_episode` on the emulator or a real robot; tests pass a fake.
+runs :func:`aopi_hw.control.episode.run_episode` on the emulator or a real robot; tests pass a fake.
 It is called in whatever thread calls :meth:`PracticeLoop.next_execution`; the loop opens its
-own :class:`~aopi_hw.dataset.Dataset` connection there (SQLite connections stay in their
+own :class:`~aopi_hw.store.dataset.Dataset` connection there (SQLite connections stay in their
 thread), and ``request.dataset`` is that connection.
 """
 
@@ -25,8 +25,8 @@ from typing import Any
 import numpy as np
 
 from aopi_hw.advise.core import AdviceError
-from aopi_hw.dataset import Dataset
-from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals
+from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
+from aopi_hw.store.dataset import Dataset
 
 __all__ = ["ExecutionRequest", "PracticeExhausted", "PracticeLoop", "PracticeStep",
            "practice_goals"]
@@ -79,7 +79,7 @@ Executor = Callable[[ExecutionRequest], int]
 
 
 def _default_derive(ds: Dataset) -> Any:
-    from aopi_hw.evaluation import derive_policy
+    from aopi_hw.learning.derive import derive_policy
 
     return derive_policy(ds)
 
@@ -90,7 +90,7 @@ class PracticeLoop:
     ``goals``: the practice set (k, 3); ``runs``: how many cycles (<= k; default k). The order
     is a permutation drawn from ``seed``, i.e. goals are drawn without replacement.
     ``derive(dataset)`` returns an object with ``.policy`` (and optionally ``.describe()``);
-    the default re-derives with :func:`aopi_hw.evaluation.derive_policy`.
+    the default re-derives with :func:`aopi_hw.learning.derive.derive_policy`.
 
     The loop is callable: ``loop()`` runs the next cycle and returns its run id, which is the
     executor the advising app takes.

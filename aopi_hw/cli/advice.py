@@ -15,7 +15,7 @@ from typing import Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range
+from rmp_can.argtypes import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -56,7 +56,7 @@ def record_dict(rec: Any) -> dict[str, Any]:
 
 def run_list(args: argparse.Namespace) -> int:
     from aopi_hw.advise.core import describe_advice
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     with Dataset.open(_dataset_path(args), mode="r") as ds:
         recs = ds.advice_list(args.run, include_retracted=not args.active)
@@ -72,7 +72,7 @@ def run_list(args: argparse.Namespace) -> int:
 
 def run_undo(args: argparse.Namespace) -> int:
     from aopi_hw.advise.core import Advising
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     with Dataset.open(_dataset_path(args), mode="w") as ds:
         rec = Advising(ds).undo(args.advice_id)

@@ -15,22 +15,12 @@ On bad input the command prints why, exits non-zero and changes nothing.
 from __future__ import annotations
 
 import argparse
-import getpass
-import os
 import sys
 from typing import Any
 
-from aopi_hw.cli.common import emit_json
+from aopi_hw.cli.common import default_advisor, emit_json
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range
-
-
-def default_advisor() -> str:
-    """The advisor recorded with advice: $AOPI_ADVISOR, else the login name."""
-    try:
-        return os.environ.get("AOPI_ADVISOR") or getpass.getuser() or "advisor"
-    except Exception:  # no login name in some containers
-        return "advisor"
+from rmp_can.argtypes import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -64,7 +54,7 @@ def run_app(args: argparse.Namespace) -> int:
     """Open the Textual app (after checking the dataset and run, so errors are plain text)."""
     from aopi_hw.advise.app import AdviseApp
     from aopi_hw.advise.core import Advising
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     with Dataset.open(args.dataset, mode="r") as ds:
         warn_if_demonstration(Advising(ds).load(args.run).info)
@@ -95,7 +85,7 @@ def scripted_result(preview: Any, advice_id: int | None) -> dict[str, Any]:
 
 def run_scripted(args: argparse.Namespace) -> int:
     from aopi_hw.advise.core import Advising, Selection
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     sel = Selection.parse(args.segment)
     # read-only until the commit (a dry run never writes)

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import getpass
 import json
+import os
 import signal
 import sys
 from collections.abc import Iterator
 from typing import Any
 
 from aopi_hw.errors import AopiError, InvalidGoalError
-from aopi_hw.observation import check_workspace, parse_goal
-from rmp_can.cli.framework import int_range
+from aopi_hw.learning.observation import check_workspace, parse_goal
+from rmp_can.argtypes import int_range
 
 #: argparse type of ``--seed``: a whole number >= 0 (numpy's generators refuse negatives).
 seed_type = int_range(0, 2**63 - 1)
@@ -20,7 +22,7 @@ seed_type = int_range(0, 2**63 - 1)
 
 def goal_type(text: str) -> tuple[float, float, float]:
     """argparse type for ``X,Y,THETA`` (m, m, rad): finite and within the workspace
-    (:func:`aopi_hw.observation.check_workspace`). A leading minus works in every form
+    (:func:`aopi_hw.learning.observation.check_workspace`). A leading minus works in every form
     (``--goal -1,0,0``; the CLI framework joins such values to their option)."""
     try:
         g = check_workspace(parse_goal(text))
@@ -63,7 +65,7 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def _stale_window(text: str) -> float:
-    from rmp_can.cli.framework import positive_seconds
+    from rmp_can.argtypes import positive_seconds
     v = positive_seconds(text)
     if v > 1.0:
         raise argparse.ArgumentTypeError(f"{text!r}: a staleness window over 1 s is not safe "
@@ -72,7 +74,7 @@ def _stale_window(text: str) -> float:
 
 
 def add_policy_arguments(p: argparse.ArgumentParser) -> None:
-    """How the derived policy answers far from its data (see aopi_hw.evaluation)."""
+    """How the derived policy answers far from its data (see aopi_hw.experiment.evaluation)."""
     p.add_argument("--out-of-support", choices=("kernel", "zero", "nearest"), default="kernel",
                    help="far from the data: the kernel average as the paper's LWL (default), "
                         "zero (stop), or the nearest point's action; flagged per tick either way")
@@ -82,7 +84,7 @@ def apply_rt_options(args: argparse.Namespace) -> list[Any]:
     """Apply ``--rt`` (when given) and print what was applied or refused to stderr."""
     if not getattr(args, "rt", False):
         return []
-    from aopi_hw.rt import apply_realtime
+    from aopi_hw.control.rt import apply_realtime
     steps = apply_realtime(priority=args.rt_priority, cpus=set(args.cpu) if args.cpu else None)
     for st in steps:
         print(f"real-time {st.name}: {'applied' if st.applied else 'refused'}: {st.detail}",
@@ -141,7 +143,7 @@ def session_factory(args: argparse.Namespace, base_seed: int) -> Any:
     """A function i -> a fresh Session (sim: a new emulated robot per episode at the
     origin, seeded base_seed + i; robot: the one robot, odometry reset per episode). The
     robot's bus configuration is checked here, before anything is opened or created."""
-    from aopi_hw.session import open_robot, open_sim
+    from aopi_hw.control.session import open_robot, open_sim
 
     limits = limits_from_args(args)
     if args.sim:
@@ -219,7 +221,7 @@ RUN_KEYS_HELP = "space=STOP"
 def arm_session(session: Any, i: int = 0, *, goal: tuple[float, float, float] = (0.0, 0.0, 0.0),
                 rearm: bool = False) -> bool:
     """Hold the robot at zero until the operator presses Enter (True) or quits (False)."""
-    from aopi_hw.arming import hold_until_armed
+    from aopi_hw.control.arming import hold_until_armed
     from aopi_hw.teleop.status_line import StatusLine
     what = "re-arm (a new execution)" if rearm else (
         "arm" if i == 0 else f"arm episode {i + 1} (robot at its start pose?)")
@@ -264,7 +266,7 @@ def open_dataset_read_only(path: str) -> Any:
 
     Uses the dataset's read-only mode where it has one (``Dataset.open_readonly``); never
     creates a file."""
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     open_readonly = getattr(Dataset, "open_readonly", None)
     if open_readonly is not None:
@@ -296,8 +298,15 @@ def who_argument(p: argparse.ArgumentParser) -> None:
                    help="who makes the change (default $AOPI_ADVISOR or the login name)")
 
 
+def default_advisor() -> str:
+    """The advisor recorded with advice: $AOPI_ADVISOR, else the login name."""
+    try:
+        return os.environ.get("AOPI_ADVISOR") or getpass.getuser() or "advisor"
+    except Exception:  # no login name in some containers
+        return "advisor"
+
+
 def who(args: argparse.Namespace) -> str:
-    from aopi_hw.cli.advise import default_advisor
     name = args.by if args.by is not None else default_advisor()
     if not name.strip():
         raise AopiError("--by needs a name")

@@ -21,7 +21,7 @@ from typing import Any
 
 from aopi_hw.cli.common import emit_json, seed_type
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range
+from rmp_can.argtypes import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -45,18 +45,18 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.evaluation import (
+    from aopi_hw.experiment.evaluation import (
         EXPERIMENT_REALISM,
         IDEAL_REALISM,
         demonstration_goals,
-        derive_policy,
         evaluate_policy,
         open_experiment_sim,
         record_synthetic_demonstrations,
         test_goals,
         test_session_seed,
     )
+    from aopi_hw.learning.derive import derive_policy
+    from aopi_hw.store.dataset import Dataset
 
     if args.demos < 1 or args.test_goals < 1:
         raise AopiError("--demos and --test-goals must be >= 1")

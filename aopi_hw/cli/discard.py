@@ -15,7 +15,7 @@ import argparse
 from typing import Any
 
 from aopi_hw.cli.common import dataset_argument, dataset_path, emit_json, who, who_argument
-from rmp_can.cli.framework import int_range
+from rmp_can.argtypes import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -31,7 +31,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     with Dataset.open(dataset_path(args), mode="w") as ds:
         if args.undo:

@@ -28,7 +28,7 @@ from aopi_hw.cli.common import (
     session_factory,
 )
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range
+from rmp_can.argtypes import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -51,10 +51,10 @@ def add_parser(sub: Any) -> None:
 
 
 def test_goals(args: argparse.Namespace) -> np.ndarray:
-    from aopi_hw.evaluation import read_goals_csv
-    from aopi_hw.evaluation import test_goals as seeded_test_goals
+    from aopi_hw.experiment.evaluation import read_goals_csv
+    from aopi_hw.experiment.evaluation import test_goals as seeded_test_goals
     if args.goals:
-        from aopi_hw.observation import check_workspace
+        from aopi_hw.learning.observation import check_workspace
         if os.path.isdir(args.goals):
             raise AopiError(f"--goals {args.goals} is a directory, not a CSV file of goals")
         try:
@@ -69,8 +69,9 @@ def test_goals(args: argparse.Namespace) -> np.ndarray:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.evaluation import derive_policy, evaluate_policy, test_session_seed
+    from aopi_hw.experiment.evaluation import evaluate_policy, test_session_seed
+    from aopi_hw.learning.derive import derive_policy
+    from aopi_hw.store.dataset import Dataset
 
     goals = test_goals(args)
     if args.plot is not None and not args.plot.lower().endswith(".png"):
@@ -91,7 +92,7 @@ def run(args: argparse.Namespace) -> int:
                              on_tick=None if args.plot is None else
                              lambda i, rec: paths.setdefault(i, []).append(rec.pose))
     if args.plot is not None:
-        from aopi_hw.runview import PathSeries, plot_paths
+        from aopi_hw.advise.runview import PathSeries, plot_paths
         plot_paths([PathSeries(np.array(paths.get(i, []), dtype=float).reshape(-1, 3),
                                cast("tuple[float, float, float]", tuple(e.result.goal)),
                                e.success, str(i))

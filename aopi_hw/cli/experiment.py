@@ -53,7 +53,7 @@ from typing import Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range, positive_seconds
+from rmp_can.argtypes import int_range, positive_seconds
 
 #: --quick: one seed and short budgets, so ``make demo`` can show it in a few minutes.
 QUICK: dict[str, int] = {"budget": 12, "eval_every": 6, "hybrid_demos": 4,

@@ -21,7 +21,7 @@ from aopi_hw.cli.common import emit_json, open_dataset_read_only
 
 
 def add_parser(sub: Any) -> None:
-    from aopi_hw.export import FORMATS
+    from aopi_hw.store.export import FORMATS
 
     p = sub.add_parser("export", help="write a run or a dataset as CSV, NumPy or a ROS 2 bag",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -37,7 +37,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.export import export
+    from aopi_hw.store.export import export
 
     with open_dataset_read_only(args.dataset) as ds:
         summary = export(ds, args.format, args.out, args.run)

@@ -18,7 +18,7 @@ from typing import Any
 
 from aopi_hw.cli.common import add_robot_arguments, seed_type, session_factory
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range
+from rmp_can.argtypes import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -39,10 +39,10 @@ def add_parser(sub: Any) -> None:
 
 def make_executor(args: argparse.Namespace) -> Any:
     """``execute(request) -> run id``: run the policy on the emulator (--sim) or the robot."""
-    from aopi_hw.episode import run_episode
-    from aopi_hw.evaluation import EXECUTION_RULES
-    from aopi_hw.session import open_robot
-    from aopi_hw.sources import PolicySource
+    from aopi_hw.control.episode import run_episode
+    from aopi_hw.control.session import open_robot
+    from aopi_hw.control.sources import PolicySource
+    from aopi_hw.experiment.evaluation import EXECUTION_RULES
 
     if args.sim:
         factory = session_factory(args, args.seed)
@@ -85,8 +85,8 @@ def build_loop(args: argparse.Namespace, execute: Any = None) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from aopi_hw.advise.app import AdviseApp
-    from aopi_hw.cli.advise import default_advisor
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.cli.common import default_advisor
+    from aopi_hw.store.dataset import Dataset
 
     with Dataset.open(args.dataset, mode="r") as ds:
         if len(ds.training_set()[0]) == 0:

@@ -17,7 +17,7 @@ from typing import Any
 
 from aopi_hw.cli.common import dataset_argument, dataset_path, emit_json, who, who_argument
 from aopi_hw.errors import AopiError
-from rmp_can.cli.framework import int_range
+from rmp_can.argtypes import int_range
 
 
 def add_parser(sub: Any) -> None:
@@ -40,7 +40,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     if args.kind is None and args.teacher is None and args.kept is None:
         raise AopiError("nothing to relabel: give --kind, --teacher, --keep or --no-keep")

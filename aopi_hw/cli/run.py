@@ -34,8 +34,8 @@ from aopi_hw.cli.common import (
     session_factory,
     stop_on_signals,
 )
-from aopi_hw.ending import EndReason
 from aopi_hw.errors import AopiError
+from aopi_hw.store.ending import EndReason
 from rmp_can.angles import wrap
 
 EXIT_SAFETY_STOP = 3
@@ -70,10 +70,11 @@ def _print_result(ep: Any, goal: tuple[float, float, float]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.episode import run_episode
-    from aopi_hw.evaluation import EXECUTION_RULES, derive_policy
-    from aopi_hw.sources import PolicySource
+    from aopi_hw.control.episode import run_episode
+    from aopi_hw.control.sources import PolicySource
+    from aopi_hw.experiment.evaluation import EXECUTION_RULES
+    from aopi_hw.learning.derive import derive_policy
+    from aopi_hw.store.dataset import Dataset
     from aopi_hw.teleop.cli_support import teleop_requested
     from aopi_hw.teleop.status_line import StatusLine
     if getattr(args, "arm", None) != "deadman" and (
@@ -102,7 +103,7 @@ def run(args: argparse.Namespace) -> int:
                 while True:
                     source: Any = PolicySource(derived.policy)
                     if pad is not None:
-                        from aopi_hw.arming import DeadmanGate
+                        from aopi_hw.control.arming import DeadmanGate
                         source = DeadmanGate(source, pad)
                     live = not args.quiet and not args.json and not session.lockstep
                     status = StatusLine(sys.stderr, keys=RUN_KEYS_HELP if session.keys else

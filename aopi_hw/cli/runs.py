@@ -84,8 +84,8 @@ def table(infos: list[Any]) -> list[str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.dataset_files import writer_alive
+    from aopi_hw.store.dataset import Dataset
+    from aopi_hw.store.files import writer_alive
 
     with Dataset.open(dataset_path(args), mode="r") as ds:
         infos = ds.runs(kind=args.kind, status=args.status)

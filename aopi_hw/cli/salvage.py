@@ -26,7 +26,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset_salvage import salvage
+    from aopi_hw.store.salvage import salvage
 
     rep = salvage(args.source, args.out)
     if args.json:

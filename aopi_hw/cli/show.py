@@ -33,7 +33,7 @@ def add_parser(sub: Any) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.runview import plot_run, summarize
+    from aopi_hw.advise.runview import plot_run, summarize
 
     out = None if args.no_plot else (args.out or f"run-{args.run}.png")
     from aopi_hw.errors import AopiError

@@ -27,11 +27,11 @@ from aopi_hw.cli.common import (
     session_factory,
     stop_on_signals,
 )
-from aopi_hw.ending import EndReason
+from aopi_hw.control.loop import TerminationRules
 from aopi_hw.errors import AopiError
-from aopi_hw.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
-from aopi_hw.loop import TerminationRules
-from rmp_can.cli.framework import int_range
+from aopi_hw.experiment.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
+from aopi_hw.store.ending import EndReason
+from rmp_can.argtypes import int_range
 
 #: A person ends a demonstration from the pad (save / discard / abort), or after 10 min.
 TELEOP_RULES = TerminationRules(timeout_s=600.0, start_grace_s=float("inf"))
@@ -67,7 +67,7 @@ def goals_for(args: argparse.Namespace) -> np.ndarray:
 
 
 def make_source(args: argparse.Namespace, session: Any, i: int, pad: Any) -> Any:
-    from aopi_hw.sources import SyntheticTeacher
+    from aopi_hw.control.sources import SyntheticTeacher
     if args.synthetic:
         return SyntheticTeacher(seed=demo_session_seed(args.seed, i),
                                 pose_provider=session.ground_truth)
@@ -75,7 +75,7 @@ def make_source(args: argparse.Namespace, session: Any, i: int, pad: Any) -> Any
 
 
 def run(args: argparse.Namespace) -> int:
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
     from aopi_hw.teleop.cli_support import teleop_requested
 
     person = teleop_requested(args)
@@ -112,8 +112,8 @@ def run(args: argparse.Namespace) -> int:
 
 def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, first: Any, pad: Any,
             person: bool) -> int:
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.episode import run_episode
+    from aopi_hw.control.episode import run_episode
+    from aopi_hw.store.dataset import Dataset
 
     results = []
     current: list[Any] = [None]

@@ -81,8 +81,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from aopi_hw.advise.core import Advising, Execution, Selection
-from aopi_hw.observation import wrap_angle
-from aopi_hw.operators import OPERATORS
+from aopi_hw.learning.observation import wrap_angle
+from aopi_hw.learning.operators import OPERATORS
 
 __all__ = [
     "Advice",

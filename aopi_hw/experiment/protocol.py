@@ -3,7 +3,7 @@
 For one seed:
 
 1. **Baseline.** 9 synthetic demonstrations (the teleoperating teacher,
-   :class:`~aopi_hw.sources.SyntheticTeacher`, on the experiment's emulator with wheel slip
+   :class:`~aopi_hw.control.sources.SyntheticTeacher`, on the experiment's emulator with wheel slip
    and yaw drift) to goals drawn within the paper's bounds, exactly as ``aopi demo --seed
    S`` records them; the LWL policy derived from them is the Baseline Policy.
 2. **Goal sets**, each its own random stream, pairwise disjoint:
@@ -31,7 +31,7 @@ For one seed:
 
 4. **Checkpoints**, the same schedule for every strategy: after 0, ``eval_every``,
    2 ``eval_every``, ... ``budget`` practice executions the policy is re-derived (Sigma^-1
-   re-tuned on the demonstrations: :data:`aopi_hw.tuning.DEFAULT_SCHEME`) and executed on
+   re-tuned on the demonstrations: :data:`aopi_hw.learning.tuning.DEFAULT_SCHEME`) and executed on
    the validation and the test goals. Between checkpoints the practice policy is re-derived
    every cycle with the last checkpoint's Sigma^-1. The **final policy** of a strategy is its
    checkpoint with the best *validation* score; the **last policy** is its checkpoint at the
@@ -39,7 +39,7 @@ For one seed:
 
 "Better" (validation) compares strict success first, then the normalised error sum
 ``e_xy / 1 m + e_theta / (pi/2)``, then fewer points. Success everywhere is the strict rule
-(:attr:`aopi_hw.episode.EpisodeResult.success`: ended at rest by the policy inside the
+(:attr:`aopi_hw.control.episode.EpisodeResult.success`: ended at rest by the policy inside the
 bounds); the end-pose rule is recorded beside it.
 """
 
@@ -57,26 +57,26 @@ import numpy as np
 
 from aopi_hw.advise.core import Advising
 from aopi_hw.advise.practice import ExecutionRequest, PracticeLoop
-from aopi_hw.dataset import Dataset
+from aopi_hw.control.safety import SafetyLimits
 from aopi_hw.errors import AopiError
-from aopi_hw.evaluation import (
+from aopi_hw.experiment.advisor import AdvisorLike, ExecutionView, SyntheticAdvisor, commit_review
+from aopi_hw.experiment.evaluation import (
     EXECUTION_RULES,
     TEACH_RULES,
     Evaluation,
     SimRealism,
     demonstration_goals,
-    derive_policy,
     evaluate_policy,
     open_experiment_sim,
     record_synthetic_demonstrations,
     test_session_seed,
 )
-from aopi_hw.evaluation import test_goals as seeded_test_goals
-from aopi_hw.experiment.advisor import AdvisorLike, ExecutionView, SyntheticAdvisor, commit_review
-from aopi_hw.observation import PAPER_GOAL_BOUNDS, sample_goals
-from aopi_hw.operators import ActionLimits
-from aopi_hw.safety import SafetyLimits
-from aopi_hw.tuning import widths
+from aopi_hw.experiment.evaluation import test_goals as seeded_test_goals
+from aopi_hw.learning.derive import derive_policy
+from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
+from aopi_hw.learning.operators import ActionLimits
+from aopi_hw.learning.tuning import widths
+from aopi_hw.store.dataset import Dataset
 
 __all__ = [
     "PAPER",
@@ -118,7 +118,7 @@ class ProtocolConfig:
     demonstrations the teleoperation strategy adds before the hybrid forks off it;
     ``n_validation_goals``: the validation set; ``slip_fraction``, ``slip_noise``,
     ``turn_slip_fraction``, ``yaw_drift_sd_radps``: the emulator's dead-reckoning error
-    (:class:`aopi_hw.evaluation.SimRealism`).
+    (:class:`aopi_hw.experiment.evaluation.SimRealism`).
     """
 
     n_demos: int = 9
@@ -163,7 +163,7 @@ class ProtocolConfig:
 
 # ----------------------------------------------------------------------------- goals, seeds
 #: The demonstration goals and the test set: the streams `aopi demo`, `aopi teach --demos`
-#: and `aopi evaluate --random` use (aopi_hw.evaluation).
+#: and `aopi evaluate --random` use (aopi_hw.experiment.evaluation).
 baseline_goals = demonstration_goals
 evaluation_goals = seeded_test_goals
 
@@ -465,8 +465,8 @@ class _Runner:
         return execute
 
     def _execute(self, st: _StrategyState, req: ExecutionRequest, j: int) -> int:
-        from aopi_hw.episode import run_episode
-        from aopi_hw.sources import PolicySource
+        from aopi_hw.control.episode import run_episode
+        from aopi_hw.control.sources import PolicySource
 
         if self.benches.is_held_out(req.goal):  # structurally impossible; kept as a guard
             raise AopiError("a test or validation goal reached the practice loop")
@@ -528,8 +528,8 @@ class _Runner:
 
     def _demonstrate(self, ds: Dataset, goal: tuple[float, float, float], j: int,
                      strategy: str) -> dict[str, Any]:
-        from aopi_hw.episode import run_episode
-        from aopi_hw.sources import SyntheticTeacher
+        from aopi_hw.control.episode import run_episode
+        from aopi_hw.control.sources import SyntheticTeacher
 
         sseed = _teleop_session_seed(self.seed, j)
         with open_experiment_sim(sseed, self.cfg.model, self.cfg.realism) as s:

@@ -24,9 +24,9 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.evaluation import EXECUTION_RULES
+from aopi_hw.experiment.evaluation import EXECUTION_RULES
 from aopi_hw.experiment.protocol import PAPER, STRATEGIES
-from aopi_hw.tuning import WIDTH_BOUNDS
+from aopi_hw.learning.tuning import WIDTH_BOUNDS
 
 __all__ = ["CLAIMS", "POLICIES", "aggregate", "interval", "machine", "write_figures",
            "write_outputs", "write_report"]

@@ -15,7 +15,7 @@ from aopi_hw.teleop.discovery import DEFAULT_JS_GLOB, open_device
 from aopi_hw.teleop.keyboard import KeyboardDevice
 from aopi_hw.teleop.mapping import PRESETS, PadMapping, load_mapping, load_preset
 from aopi_hw.teleop.source import DEFAULT_INPUT_TIMEOUT_S, TeleopSource
-from rmp_can.cli.framework import positive_seconds
+from rmp_can.argtypes import positive_seconds
 
 log = logging.getLogger(__name__)
 

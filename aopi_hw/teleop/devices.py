@@ -30,7 +30,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Literal, Protocol, runtime_checkable
 
-from aopi_hw.errors import AopiError
+from aopi_hw.errors import DeviceError, DeviceLost, NoDeviceError, TeleopError
 
 __all__ = [
     "EventKind",
@@ -87,25 +87,6 @@ class InputDevice(Protocol):
     def poll(self) -> list[InputEvent]: ...
 
     def close(self) -> None: ...
-
-
-# --- the error tree ------------------------------------------------------------------------
-
-
-class TeleopError(AopiError):
-    """Base class of the teleoperation errors."""
-
-
-class DeviceError(TeleopError):
-    """An input device could not be opened or used (permissions, wrong kind of file)."""
-
-
-class DeviceLost(DeviceError):
-    """The input device disappeared (unplugged, ``ENODEV``, end of stream, I/O error)."""
-
-
-class NoDeviceError(DeviceError, LookupError):
-    """No input device matches the request; the message lists what was found."""
 
 
 class BackendUnavailable(TeleopError, ImportError):

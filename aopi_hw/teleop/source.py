@@ -1,7 +1,7 @@
 """The teleop action source: a person with a pad (or the keyboard) drives the robot.
 
 :class:`TeleopSource` implements the control loop's
-:class:`~aopi_hw.loop.ActionSource`. Each :meth:`~TeleopSource.act` drains the device
+:class:`~aopi_hw.control.loop.ActionSource`. Each :meth:`~TeleopSource.act` drains the device
 (never blocks), folds the events into the pad state, and answers
 
     command = mapping(axes)   only while the deadman is *enabled*, else (0, 0)
@@ -47,7 +47,7 @@ that ends the run answers zero.
 zero: ``not_armed``, ``deadman_released``, ``stale_input``, ``device_lost``, or the episode
 request; ``None`` while it follows the stick).
 
-The answer is the *source's* command. The loop's :class:`~aopi_hw.safety.SafetyLayer`
+The answer is the *source's* command. The loop's :class:`~aopi_hw.control.safety.SafetyLayer`
 then limits it like any other source's: a zero from this source is ramped down at the
 safety layer's deceleration limit (1.5 m/s^2 by default: 0.33 s from 0.5 m/s), unlike
 the layer's own stops (stale robot state, E-stop, stop requests), which are immediate.
@@ -59,7 +59,7 @@ import logging
 import math
 from typing import Any
 
-from aopi_hw.loop import SourceAction, TickInput
+from aopi_hw.control.loop import SourceAction, TickInput
 from aopi_hw.teleop.devices import DeviceLost, InputDevice, InputEvent
 from aopi_hw.teleop.mapping import PadMapping
 

@@ -1,7 +1,7 @@
 """The one-line live status of a run or a demonstration: time, pose, speeds, distance and
 heading error to the goal, safety state, points stored, loop health, and the keys.
 
-:func:`format_status` is pure (a :class:`~aopi_hw.loop.TickRecord`-like object in, a string
+:func:`format_status` is pure (a :class:`~aopi_hw.control.loop.TickRecord`-like object in, a string
 out) and fits the line to a width (80 columns works): fields are dropped from the least
 important up, never cut mid-way. :class:`StatusLine` is the ``on_status`` callback that
 redraws it in place on a terminal stream (``\\r``, padded to the previous width), sized to
@@ -53,7 +53,7 @@ def format_status(rec: Any, health: Any = None, *, points_stored: int | None = N
     z2 = heading error rad), ``measured`` (m/s, rad/s), and optionally ``pose``, ``missed``,
     ``stale``, ``safety_reason``, ``extra`` (the teleop source's ``deadman``, ``enabled``,
     ``recording``, ``stale``, ``device_lost``, ``turbo``). ``health``: a
-    :class:`~aopi_hw.loop.LoopHealth`-like object. ``points_stored``: the run's stored point
+    :class:`~aopi_hw.control.loop.LoopHealth`-like object. ``points_stored``: the run's stored point
     count. ``keys``: the key help (kept whenever it fits). ``banner``: a leading word such as
     ``ARMED`` or ``NOT ARMED``. Reading: ``12.3s | (x,y,theta) m,m,rad | v m/s w rad/s |
     d= distance to the goal, h= heading error | safety | ...``. ``armed_seen``: False while a

@@ -26,8 +26,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
+from rmp_can.argtypes import positive_seconds
 from rmp_can.bus import DEFAULT_BITRATE, add_bus_arguments
-from rmp_can.cli.framework import positive_seconds
 from rmp_can.usb_bus import RMP_USB_PID, RMP_USB_VID
 
 OK, WARN, FAIL = "OK", "WARN", "FAIL"

@@ -11,8 +11,8 @@ import math
 import sys
 from typing import Any
 
+from rmp_can.argtypes import positive_seconds
 from rmp_can.bus import add_bus_arguments
-from rmp_can.cli.framework import positive_seconds
 from rmp_can.cli.status import add_model_argument
 from rmp_can.clock import MonotonicClock
 from rmp_can.driver import RMPDriver, RMPState

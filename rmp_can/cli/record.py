@@ -14,8 +14,8 @@ from typing import Any
 
 import can
 
+from rmp_can.argtypes import positive_seconds
 from rmp_can.bus import add_bus_arguments, open_buses
-from rmp_can.cli.framework import positive_seconds
 from rmp_can.clock import MonotonicClock
 from rmp_can.errors import ConfigurationError, TransportError
 

@@ -15,8 +15,8 @@ import sys
 from typing import Any
 
 from rmp_can import codec
+from rmp_can.argtypes import finite_float, float_range, non_negative_seconds
 from rmp_can.bus import add_bus_arguments
-from rmp_can.cli.framework import finite_float, float_range, non_negative_seconds
 from rmp_can.cli.status import add_model_argument
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.driver import DriverLimits, RMPDriver

@@ -11,8 +11,8 @@ import json
 import math
 from typing import Any
 
+from rmp_can.argtypes import positive_seconds
 from rmp_can.bus import add_bus_arguments
-from rmp_can.cli.framework import positive_seconds
 from rmp_can.driver import RMPDriver, RMPState
 from rmp_can.units import PROFILES
 

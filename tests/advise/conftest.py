@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aopi_hw.dataset import Dataset
-from aopi_hw.observation import observe_batch
+from aopi_hw.learning.observation import observe_batch
+from aopi_hw.store.dataset import Dataset
 
 GOAL = (2.0, -1.0, -0.5)
 SIGMA_INV = (1.0, 2.0, 2.0)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 
 from aopi_hw.advise.app import AdviseApp, TimelineView
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 
 SIZE = (120, 36)
 RAMP = np.linspace(1.1, 2.0, 10)

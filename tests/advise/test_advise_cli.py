@@ -10,7 +10,7 @@ import pytest
 
 from aopi_hw.advise.app import AdviseApp
 from aopi_hw.cli import main
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 
 RAMP = np.linspace(1.1, 2.0, 10)
 

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from aopi_hw.advise.core import AdviceError, Advising, Selection, latest_execution_id, parse_param
-from aopi_hw.dataset import Dataset
-from aopi_hw.observation import observe_batch
-from aopi_hw.policy import LWLPolicy
+from aopi_hw.learning.observation import observe_batch
+from aopi_hw.learning.policy import LWLPolicy
+from aopi_hw.store.dataset import Dataset
 
 RAMP = np.array([1.1, 1.2, 1.3, 1.4, 1.5, 1.6, 1.7, 1.8, 1.9, 2.0])
 

@@ -228,8 +228,8 @@ class LiveRobot:
     def __call__(self):
         from types import SimpleNamespace
 
-        from aopi_hw.dataset import Dataset
-        from aopi_hw.observation import observe_batch
+        from aopi_hw.learning.observation import observe_batch
+        from aopi_hw.store.dataset import Dataset
 
         s = np.linspace(0, 1, 30)
         poses = np.column_stack([s, -0.5 * s, np.zeros(30)])

@@ -14,8 +14,8 @@ from aopi_hw.advise.app import AdviseApp
 from aopi_hw.advise.core import Advising, Selection
 from aopi_hw.advise.practice import PracticeExhausted, PracticeLoop, practice_goals
 from aopi_hw.cli import build_parser, main
-from aopi_hw.dataset import Dataset
-from aopi_hw.observation import PAPER_GOAL_BOUNDS, observe_batch
+from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, observe_batch
+from aopi_hw.store.dataset import Dataset
 
 
 class FakeRobot:
@@ -39,7 +39,7 @@ class FakeRobot:
 
 def derive_counting(seen):
     def derive(ds):
-        from aopi_hw.evaluation import derive_policy
+        from aopi_hw.learning.derive import derive_policy
         seen.append(len(ds.training_set()[0]))
         return derive_policy(ds, sigma_inv=(1.0, 1.0, 1.0))
     return derive

@@ -16,18 +16,18 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aopi_hw import dataset_files
-from aopi_hw.dataset import SCHEMA_VERSION, Dataset
-from aopi_hw.dataset_salvage import salvage
-from aopi_hw.dataset_schema import MIGRATIONS
-from aopi_hw.ending import EndReason, RunEnd
 from aopi_hw.errors import (
     DamagedDatasetError,
     DatasetError,
     DuplicateAdviceError,
     ReadOnlyDatasetError,
 )
-from aopi_hw.operators import apply
+from aopi_hw.learning.operators import apply
+from aopi_hw.store import files as dataset_files
+from aopi_hw.store.dataset import SCHEMA_VERSION, Dataset
+from aopi_hw.store.ending import EndReason, RunEnd
+from aopi_hw.store.salvage import salvage
+from aopi_hw.store.schema import MIGRATIONS
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -282,7 +282,7 @@ def test_finish_records_the_end_errors_and_success(tmp_path):
 # ----------------------------------------------------------------------------- crashes
 WRITER = textwrap.dedent("""
     import sys
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
     ds = Dataset(sys.argv[1])
     rec = ds.begin_run("demonstration", "human", (1, 1, 0), (0, 0, 0), "rmp200")
     for i in range(50):
@@ -407,7 +407,7 @@ def test_run_changes_are_exported(db, tmp_path):
 
 
 def test_a_locked_file_is_busy_not_damaged(db):
-    from aopi_hw.dataset_files import open_error
+    from aopi_hw.store.files import open_error
 
     holder = sqlite3.connect(db, isolation_level=None)
     holder.execute("BEGIN EXCLUSIVE")
@@ -428,7 +428,7 @@ def test_a_locked_file_is_busy_not_damaged(db):
 
 CREATOR = textwrap.dedent("""
     import sys
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
     sys.stdin.readline()                     # start together
     with Dataset.open(sys.argv[1]) as ds:
         rec = ds.begin_run("demonstration", "human", (1, 1, 0), (0, 0, 0), "rmp200")
@@ -442,7 +442,7 @@ CREATOR = textwrap.dedent("""
 def test_processes_writing_one_dataset_at_once_all_commit(trial, tmp_path):
     """Four processes open the same dataset (new, or existing) and each records a run at
     the same moment: four runs, four ids. (Before the in-process descriptor bookkeeping in
-    aopi_hw.dataset_files, closing the header-read descriptor dropped SQLite's locks: two
+    aopi_hw.store.files, closing the header-read descriptor dropped SQLite's locks: two
     processes committed the same run id in about one trial of four.)"""
     path = tmp_path / "d.db"
     if trial % 2:

@@ -12,10 +12,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aopi_hw.dataset import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, Dataset
 from aopi_hw.errors import DatasetError, ForeignDatabaseError, SchemaVersionError
-from aopi_hw.operators import apply, get
-from aopi_hw.policy import PolicyCache
+from aopi_hw.learning.operators import apply, get
+from aopi_hw.learning.policy import PolicyCache
+from aopi_hw.store.dataset import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, Dataset
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -357,7 +357,7 @@ def test_policy_cache_follows_the_store(tmp_path):
 WRITER = textwrap.dedent(
     """
     import sys
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
     ds = Dataset(sys.argv[1])
     rec = ds.begin_run("execution", "policy", (1.0, 1.0, 0.0), (0.0, 0.0, 0.0), "rmp200")
     print("run", rec.run_id, flush=True)

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from aopi_hw.errors import OutOfSupportError, PolicyError
-from aopi_hw.policy import ACTION_GRID, LWLPolicy, PolicyCache
+from aopi_hw.learning.policy import ACTION_GRID, LWLPolicy, PolicyCache
 
 TWO_PI = 2 * math.pi
 
@@ -264,7 +264,7 @@ def test_trajectory_queries_equal_brute_force_within_the_tree_bound(margin):
 
 
 def test_policy_source_uses_one_trajectory_session_per_run():
-    from aopi_hw.sources import PolicySource
+    from aopi_hw.control.sources import PolicySource
 
     Z, A = data(25_000, seed=2)
     pol = LWLPolicy(Z, A, [1.0, 4.0, 1.0], fallback="kernel")

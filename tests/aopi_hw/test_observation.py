@@ -11,7 +11,7 @@ from hypothesis import strategies as _st
 from hypothesis import strategies as st
 
 from aopi_hw.errors import InvalidGoalError
-from aopi_hw.observation import (
+from aopi_hw.learning.observation import (
     PAPER_GOAL_BOUNDS,
     Goal,
     observe,
@@ -113,7 +113,7 @@ _f = _st.floats(-50, 50, allow_nan=False)
 @_given(_st.tuples(_f, _f, _st.floats(-20, 20)), _st.tuples(_f, _f, _st.floats(-20, 20)))
 @_example((18.0, 17.0, 0.0), (0.0, 1.5, 0.0))  # math.atan2 and np.arctan2 differ by an ulp here
 def test_scalar_observe_equals_batch_bit_for_bit(pose, goal):
-    from aopi_hw.observation import observe, observe_batch
+    from aopi_hw.learning.observation import observe, observe_batch
     a = observe(pose, goal)
     b = observe_batch(np.array([pose]), goal)[0]
     assert np.array_equal(a, b), (a, b)

@@ -6,10 +6,10 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from aopi_hw import operators as ops
 from aopi_hw.errors import OperatorError
-from aopi_hw.observation import observe_batch
-from aopi_hw.operators import (
+from aopi_hw.learning import operators as ops
+from aopi_hw.learning.observation import observe_batch
+from aopi_hw.learning.operators import (
     OPERATORS,
     ActionLimits,
     OperatorSpec,

@@ -6,7 +6,13 @@ import numpy as np
 import pytest
 
 from aopi_hw.errors import TuningError
-from aopi_hw.tuning import _CVProblem, _prepare, cv_error, heuristic_sigma_inv, tune_sigma_inv
+from aopi_hw.learning.tuning import (
+    _CVProblem,
+    _prepare,
+    cv_error,
+    heuristic_sigma_inv,
+    tune_sigma_inv,
+)
 
 
 def smooth_data(n=400, seed=0, noise=0.05):
@@ -119,17 +125,17 @@ def _mahalanobis_sq(q: np.ndarray, pts: np.ndarray, s: np.ndarray) -> np.ndarray
 @pytest.fixture(scope="module")
 def demo_dataset(tmp_path_factory):
     """4 synthetic demonstrations and one policy execution, recorded on the emulator."""
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.episode import run_episode
-    from aopi_hw.evaluation import (
+    from aopi_hw.control.episode import run_episode
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.control.sources import PolicySource
+    from aopi_hw.experiment.evaluation import (
         EXECUTION_RULES,
         IDEAL_REALISM,
         demonstration_goals,
-        derive_policy,
         record_synthetic_demonstrations,
     )
-    from aopi_hw.session import open_sim
-    from aopi_hw.sources import PolicySource
+    from aopi_hw.learning.derive import derive_policy
+    from aopi_hw.store.dataset import Dataset
 
     path = tmp_path_factory.mktemp("locality") / "d.db"
     with Dataset.open(path) as ds:
@@ -150,9 +156,9 @@ def test_contradictory_advice_leaves_far_predictions_unchanged(demo_dataset, tmp
     import shutil
 
     from aopi_hw.advise.core import Advising, Selection
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.evaluation import derive_policy
-    from aopi_hw.tuning import LEGACY_SCHEME
+    from aopi_hw.learning.derive import derive_policy
+    from aopi_hw.learning.tuning import LEGACY_SCHEME
+    from aopi_hw.store.dataset import Dataset
 
     path = tmp_path / "d.db"
     shutil.copy(demo_dataset[0], path)
@@ -189,7 +195,13 @@ def test_contradictory_advice_leaves_far_predictions_unchanged(demo_dataset, tmp
 
 
 def test_scheme_tunes_on_demonstrations_only_within_the_bounds():
-    from aopi_hw.tuning import DEFAULT_SCHEME, WIDTH_BOUNDS, TuningScheme, tune_dataset, widths
+    from aopi_hw.learning.tuning import (
+        DEFAULT_SCHEME,
+        WIDTH_BOUNDS,
+        TuningScheme,
+        tune_dataset,
+        widths,
+    )
 
     Z, A, G = correlated_runs()
     G = G + 1                                       # demonstration groups are > 0

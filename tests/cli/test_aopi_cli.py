@@ -6,7 +6,7 @@ import math
 import pytest
 
 from aopi_hw.cli import main
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 
 
 @pytest.fixture(scope="module")

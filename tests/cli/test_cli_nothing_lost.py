@@ -18,7 +18,7 @@ import can
 import pytest
 
 from aopi_hw.cli import main as aopi
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 from rmp_can.cli import main as rmp_can
 from virtual_rmp.cli import main as virtual_rmp
 
@@ -152,7 +152,7 @@ def test_teach_creates_nothing_until_robot_and_pad_are_open(tmp_path, capsys):
 # ----------------------------------------------------------------------------- interrupted
 KILLED_TEACHER = textwrap.dedent("""
     import sys
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
     with Dataset.open(sys.argv[1]) as ds:
         rec = ds.begin_run("demonstration", "human", (1, 0, 0), (0, 0, 0), "rmp200")
         for i in range(40):
@@ -384,7 +384,7 @@ def test_the_advising_terminal_pressing_c_twice_adds_one_record(tmp_path):
     import numpy as np
 
     from aopi_hw.advise.app import AdviseApp
-    from aopi_hw.observation import observe_batch
+    from aopi_hw.learning.observation import observe_batch
 
     path = tmp_path / "D.db"
     goal = (2.0, -1.0, -0.5)

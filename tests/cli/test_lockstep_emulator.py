@@ -4,11 +4,11 @@ synthetic teacher reaches most of 25 random goals within the paper's success tol
 import numpy as np
 
 from aopi_hw.cli.teach import TEACH_RULES
-from aopi_hw.dataset import Dataset
-from aopi_hw.episode import run_episode
-from aopi_hw.observation import sample_goals
-from aopi_hw.session import open_sim
-from aopi_hw.sources import SyntheticTeacher
+from aopi_hw.control.episode import run_episode
+from aopi_hw.control.session import open_sim
+from aopi_hw.control.sources import SyntheticTeacher
+from aopi_hw.learning.observation import sample_goals
+from aopi_hw.store.dataset import Dataset
 
 
 def record(path, seed):

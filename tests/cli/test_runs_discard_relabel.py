@@ -8,8 +8,8 @@ import pytest
 
 from aopi_hw.cli import main as aopi
 from aopi_hw.cli.runs import RUN_FIELDS
-from aopi_hw.dataset import Dataset
-from aopi_hw.ending import EndReason, RunEnd
+from aopi_hw.store.dataset import Dataset
+from aopi_hw.store.ending import EndReason, RunEnd
 
 
 def call(argv, capsys):

@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 
 from aopi_hw.cli import main
-from aopi_hw.dataset import Dataset
-from aopi_hw.export import run_time_base_ns, topics_for
+from aopi_hw.store.dataset import Dataset
+from aopi_hw.store.export import run_time_base_ns, topics_for
 
 rosbags = pytest.importorskip("rosbags", reason="the export extra is not installed")
 
@@ -66,7 +66,7 @@ def test_rosbag2_export_reads_back_point_by_point(runs, capsys):
     from rosbags.rosbag2 import Reader
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    from aopi_hw.export import CAN_FRAME_MSG
+    from aopi_hw.store.export import CAN_FRAME_MSG
 
     before = _snapshot(runs["dir"])
     out = runs["out"] / "bag_run"

@@ -21,11 +21,11 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.episode import run_episode
-from aopi_hw.evaluation import EXECUTION_RULES, open_experiment_sim
+from aopi_hw.control.episode import run_episode
+from aopi_hw.control.sources import PolicySource
+from aopi_hw.experiment.evaluation import EXECUTION_RULES, open_experiment_sim
 from aopi_hw.experiment.protocol import LIMITS, ProtocolConfig, run_seed
-from aopi_hw.policy import LWLPolicy
-from aopi_hw.sources import PolicySource
+from aopi_hw.learning.policy import LWLPolicy
 from tests.virtual_rmp import test_vrmp_realism as realism
 from tests.virtual_rmp.conftest import Host
 

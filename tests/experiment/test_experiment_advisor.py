@@ -11,10 +11,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from aopi_hw.advise.core import Advising
-from aopi_hw.dataset import Dataset
 from aopi_hw.experiment.advisor import RULES, Advice, ExecutionView, SyntheticAdvisor, commit_review
-from aopi_hw.observation import observe_batch
-from aopi_hw.operators import OPERATORS
+from aopi_hw.learning.observation import observe_batch
+from aopi_hw.learning.operators import OPERATORS
+from aopi_hw.store.dataset import Dataset
 
 GOAL = np.array([2.0, -1.0, -0.5])
 

@@ -32,7 +32,7 @@ def in_process(tmp_path_factory):
 
 def test_a_cluster_gives_the_results_of_one_process(in_process, tmp_path) -> None:
     from aopi_hw.cli.experiment import local_cluster
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     out = tmp_path / "cluster"
     with local_cluster(2) as cluster:

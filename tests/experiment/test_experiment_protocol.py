@@ -6,7 +6,6 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from aopi_hw.dataset import Dataset
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment import protocol
 from aopi_hw.experiment.advisor import SyntheticAdvisor
@@ -24,7 +23,8 @@ from aopi_hw.experiment.protocol import (
     validation_goals,
     validation_score,
 )
-from aopi_hw.observation import PAPER_GOAL_BOUNDS
+from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS
+from aopi_hw.store.dataset import Dataset
 
 TINY = ProtocolConfig(n_demos=3, n_test_goals=2, n_validation_goals=2, budget=4, eval_every=2,
                       hybrid_demos=1)
@@ -165,10 +165,10 @@ def test_the_held_out_benches_record_nothing(monkeypatch, tmp_path) -> None:
 def test_batched_recording_stores_the_same_run(tmp_path) -> None:
     """Lockstep runs commit every LOCKSTEP_COMMIT_TICKS ticks (or once, at the end): the
     stored run is the same as with a robot's commit per tick."""
-    from aopi_hw.episode import run_episode
-    from aopi_hw.evaluation import TEACH_RULES
-    from aopi_hw.session import open_sim
-    from aopi_hw.sources import SyntheticTeacher
+    from aopi_hw.control.episode import run_episode
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.control.sources import SyntheticTeacher
+    from aopi_hw.experiment.evaluation import TEACH_RULES
 
     stored = []
     for name, every in (("tick", 1), ("auto", "auto"), ("end", None), ("seven", 7)):
@@ -194,10 +194,10 @@ def test_auto_commits_every_tick_off_lockstep_and_every_second_in_it(tmp_path) -
     file, from a second connection, at every tick."""
     import sqlite3
 
-    from aopi_hw.episode import LOCKSTEP_COMMIT_TICKS, run_episode
-    from aopi_hw.evaluation import TEACH_RULES
-    from aopi_hw.session import open_sim
-    from aopi_hw.sources import SyntheticTeacher
+    from aopi_hw.control.episode import LOCKSTEP_COMMIT_TICKS, run_episode
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.control.sources import SyntheticTeacher
+    from aopi_hw.experiment.evaluation import TEACH_RULES
 
     for lockstep in (False, True):
         path = tmp_path / f"lockstep-{lockstep}.db"

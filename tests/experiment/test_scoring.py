@@ -11,11 +11,11 @@ import math
 import numpy as np
 import pytest
 
-from aopi_hw.ending import EndReason, RunEnd
-from aopi_hw.episode import EpisodeResult
-from aopi_hw.evaluation import EXECUTION_RULES, Evaluation, evaluate_policy
-from aopi_hw.loop import RunResult, TerminationRules
-from aopi_hw.session import open_sim
+from aopi_hw.control.episode import EpisodeResult
+from aopi_hw.control.loop import RunResult, TerminationRules
+from aopi_hw.control.session import open_sim
+from aopi_hw.experiment.evaluation import EXECUTION_RULES, Evaluation, evaluate_policy
+from aopi_hw.store.ending import EndReason, RunEnd
 
 GOAL = (2.0, -1.0, 0.5)
 

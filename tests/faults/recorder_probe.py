@@ -19,7 +19,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 import numpy as np  # noqa: E402
 
-from aopi_hw.dataset import Dataset  # noqa: E402
+from aopi_hw.store.dataset import Dataset  # noqa: E402
 
 GOALS = ((1.5, -0.8, -0.5), (1.0, 0.6, 0.7))
 
@@ -53,9 +53,9 @@ class ReportingDataset:
 
 def record(db: str, seed: int) -> None:
     from aopi_hw.cli.teach import TEACH_RULES
-    from aopi_hw.episode import run_episode
-    from aopi_hw.session import open_sim
-    from aopi_hw.sources import SyntheticTeacher
+    from aopi_hw.control.episode import run_episode
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.control.sources import SyntheticTeacher
 
     with Dataset.open(db) as ds:
         rds = ReportingDataset(ds, sys.stdout)
@@ -68,7 +68,7 @@ def record(db: str, seed: int) -> None:
 
 
 def advice(db: str, run_id: int, n: int) -> None:
-    from aopi_hw.operators import Segment
+    from aopi_hw.learning.operators import Segment
 
     with Dataset.open(db, create=False) as ds:
         info = ds.run(run_id)

@@ -15,7 +15,7 @@ import pytest
 
 from aopi_hw.cli import build_parser as aopi_parser
 from aopi_hw.cli import main as aopi
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 from rmp_can.cli import build_parser as rmp_parser
 from rmp_can.cli import main as rmp_can
 from virtual_rmp.cli import build_parser as vrmp_parser

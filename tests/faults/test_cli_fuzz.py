@@ -26,7 +26,7 @@ import pytest
 
 from aopi_hw.cli import build_parser as aopi_parser
 from aopi_hw.cli import main as aopi_main
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 from rmp_can.cli import build_parser as rmp_parser
 from rmp_can.cli import main as rmp_main
 from virtual_rmp.cli import build_parser as vrmp_parser

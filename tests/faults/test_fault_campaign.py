@@ -126,7 +126,7 @@ def test_campaign_is_deterministic_in_lockstep():
 
 def test_the_judge_fails_a_stop_that_does_not_latch(monkeypatch):
     """The old behaviour: zero while the E-stop is open, then the source resumes."""
-    from aopi_hw import safety
+    from aopi_hw.control import safety
 
     def transient(self, fault, detail, now_s):
         self.last = safety.SafetyDecision(0.0, 0.0, stopped=True, reason=fault.value)
@@ -148,7 +148,7 @@ def test_the_judge_fails_a_stack_blind_to_frozen_encoders(monkeypatch):
 
 def test_the_judge_counts_commands_sent_on_stale_state(monkeypatch):
     """With staleness ignored by the safety layer, the silent bus's commands are violations."""
-    from aopi_hw import safety
+    from aopi_hw.control import safety
 
     orig = safety.RobotCondition.from_state.__func__
 

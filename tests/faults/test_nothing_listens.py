@@ -188,5 +188,5 @@ def test_configs_and_datasets_load_with_safe_parsers():
     """The loaders in use are tomllib (pad configs), json (extras, meta) and sqlite3."""
     mapping = (ROOT / "aopi_hw" / "teleop" / "mapping.py").read_text()
     assert "tomllib" in mapping
-    ds = (ROOT / "aopi_hw" / "dataset.py").read_text()
+    ds = (ROOT / "aopi_hw" / "store" / "dataset.py").read_text()
     assert "json.loads" in ds and "sqlite3" in ds

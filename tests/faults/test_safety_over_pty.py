@@ -286,8 +286,8 @@ CLASSES = [
 def demos(tmp_path_factory) -> Path:
     """A dataset with synthetic demonstrations (recorded on the lockstep emulator: the
     policy only needs data; the robot it then drives is the hand-written one)."""
-    from aopi_hw.dataset import Dataset
-    from aopi_hw.evaluation import demonstration_goals, record_synthetic_demonstrations
+    from aopi_hw.experiment.evaluation import demonstration_goals, record_synthetic_demonstrations
+    from aopi_hw.store.dataset import Dataset
 
     path = tmp_path_factory.mktemp("demos") / "demos.db"
     with Dataset.open(path) as ds:
@@ -337,7 +337,7 @@ def _attempt(fc: FaultClass, demos: Path, workdir: Path) -> Attempt:
 
 @pytest.mark.parametrize("fc", CLASSES, ids=[c.kind for c in CLASSES])
 def test_the_host_stops_and_stays_stopped(fc, demos, tmp_path):
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     voids = []
     for k in range(ATTEMPTS):

@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parents[1]

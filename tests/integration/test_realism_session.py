@@ -1,9 +1,9 @@
-"""Realism through aopi_hw.session.open_sim (its **node_kwargs): the driver's odometry and
+"""Realism through aopi_hw.control.session.open_sim (its **node_kwargs): the driver's odometry and
 the ground truth part by the stated slip; without it they agree (lockstep and real time)."""
 
 import pytest
 
-from aopi_hw.session import open_sim
+from aopi_hw.control.session import open_sim
 from virtual_rmp import Realism
 
 

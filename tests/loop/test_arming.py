@@ -5,10 +5,10 @@ from __future__ import annotations
 
 import pytest
 
-from aopi_hw.arming import DeadmanGate, KeyStop, hold_until_armed
-from aopi_hw.ending import EndReason
-from aopi_hw.loop import ControlLoop, SourceAction, TerminationRules
-from aopi_hw.safety import RobotCondition, SafetyFault, SafetyLayer
+from aopi_hw.control.arming import DeadmanGate, KeyStop, hold_until_armed
+from aopi_hw.control.loop import ControlLoop, SourceAction, TerminationRules
+from aopi_hw.control.safety import RobotCondition, SafetyFault, SafetyLayer
+from aopi_hw.store.ending import EndReason
 from aopi_hw.teleop.devices import DeviceLost
 
 

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from aopi_hw.loop import ControlLoop, SourceAction, TerminationRules
-from aopi_hw.sources import ConstantSource, SyntheticTeacher
+from aopi_hw.control.loop import ControlLoop, SourceAction, TerminationRules
+from aopi_hw.control.sources import ConstantSource, SyntheticTeacher
 
 P = 1 / 30
 

@@ -4,11 +4,11 @@ action, executions the policy's action; discard/abort end the run accordingly.""
 import numpy as np
 import pytest
 
-from aopi_hw.dataset import Dataset
-from aopi_hw.episode import run_episode
-from aopi_hw.loop import SourceAction, TerminationRules
-from aopi_hw.session import Session
-from aopi_hw.sources import SyntheticTeacher
+from aopi_hw.control.episode import run_episode
+from aopi_hw.control.loop import SourceAction, TerminationRules
+from aopi_hw.control.session import Session
+from aopi_hw.control.sources import SyntheticTeacher
+from aopi_hw.store.dataset import Dataset
 
 RULES = TerminationRules(timeout_s=40, stopped_ticks=15, start_grace_s=2.0)
 
@@ -43,7 +43,7 @@ def test_demonstration_records_encoder_action(tmp_path, session):
         z, a, g = ds.training_set()
         assert len(z) == ep.result.ticks and set(g.tolist()) == {ep.run_id}
         # observations are of the odometry pose against the goal
-        from aopi_hw.observation import observe_batch
+        from aopi_hw.learning.observation import observe_batch
         np.testing.assert_allclose(pts.observations, observe_batch(pts.poses, (1.5, -1.0, -0.5)))
 
 

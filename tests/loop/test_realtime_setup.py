@@ -7,7 +7,7 @@ import sys
 
 CODE = """
 import json
-from aopi_hw.rt import apply_realtime
+from aopi_hw.control.rt import apply_realtime
 steps = apply_realtime(priority={prio}, lock_memory=False, cpus={cpus})
 print(json.dumps([[s.name, s.applied, s.detail] for s in steps]))
 """

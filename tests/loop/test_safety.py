@@ -4,7 +4,7 @@ import math
 
 import pytest
 
-from aopi_hw.safety import RobotCondition, SafetyLayer, SafetyLimits
+from aopi_hw.control.safety import RobotCondition, SafetyLayer, SafetyLimits
 
 OK = RobotCondition(stale=False)
 

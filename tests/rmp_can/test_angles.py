@@ -29,17 +29,17 @@ def _old_odometry_wrap_angle(theta_rad: float) -> float:  # rmp_can/odometry.py 
     return math.pi if t == -math.pi else t
 
 
-def _old_policy_wrap_scalar(a: float) -> float:  # aopi_hw/policy.py _wrap_scalar
+def _old_policy_wrap_scalar(a: float) -> float:  # aopi_hw/learning/policy.py _wrap_scalar
     r = math.remainder(a, TWO_PI)  # in [-pi, pi]
     return r + TWO_PI if r <= -math.pi else r
 
 
-def _old_policy_wrap_array(a: np.ndarray) -> np.ndarray:  # aopi_hw/policy.py _wrap_array
+def _old_policy_wrap_array(a: np.ndarray) -> np.ndarray:  # aopi_hw/learning/policy.py _wrap_array
     r = np.mod(a + math.pi, TWO_PI) - math.pi
     return np.where(r <= -math.pi, r + TWO_PI, r)
 
 
-def _old_observation_wrap_angle(a):  # aopi_hw/observation.py wrap_angle
+def _old_observation_wrap_angle(a):  # aopi_hw/learning/observation.py wrap_angle
     arr = np.asarray(a, dtype=float)
     r = np.mod(arr + math.pi, TWO_PI) - math.pi  # in [-pi, pi)
     r = np.where(r <= -math.pi, r + TWO_PI, r)
@@ -48,12 +48,12 @@ def _old_observation_wrap_angle(a):  # aopi_hw/observation.py wrap_angle
     return r
 
 
-def _old_observation_wrap_scalar(a: float) -> float:  # aopi_hw/observation.py _wrap_scalar
+def _old_observation_wrap_scalar(a: float) -> float:  # aopi_hw/learning/observation.py _wrap_scalar
     r = (a + math.pi) % TWO_PI - math.pi
     return r + TWO_PI if r <= -math.pi else r
 
 
-def _old_sources_wrap(a: float) -> float:  # aopi_hw/sources.py _wrap
+def _old_sources_wrap(a: float) -> float:  # aopi_hw/control/sources.py _wrap
     return float(_old_observation_wrap_angle(a))
 
 
@@ -205,7 +205,8 @@ def test_the_display_wraps_are_reconciled_to_the_convention() -> None:
 
 
 def test_the_old_names_are_the_new_helpers() -> None:
-    from aopi_hw import observation, policy, sources
+    from aopi_hw.control import sources
+    from aopi_hw.learning import observation, policy
     from rmp_can import odometry
 
     assert odometry.wrap_angle is wrap

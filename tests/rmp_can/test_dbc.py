@@ -10,6 +10,7 @@ from hypothesis import given
 from hypothesis import strategies as st
 
 from rmp_can import codec, dbcgen, ids
+from rmp_can.messages import NAMES
 from rmp_can.units import PROFILES, get_profile
 
 DBC = cantools.database.load_file(str(files("rmp_can") / "rmp200.dbc"), strict=True)
@@ -24,7 +25,7 @@ def both(can_id, data):
 
 def test_strict_load_has_every_message():
     assert {m.frame_id for m in DBC.messages} == set(codec.KNOWN_IDS)
-    assert {m.frame_id for m in DBC.messages} == set(ids.NAMES)
+    assert {m.frame_id for m in DBC.messages} == set(NAMES)
 
 
 @given(payload)

@@ -22,7 +22,6 @@ from rmp_can.units import RMP200
 def test_classes_get_id_and_name_from_the_table():
     for lay in LAYOUTS:
         assert lay.cls.CAN_ID == lay.can_id and lay.cls.NAME == lay.name
-    assert ids.NAMES is NAMES
     assert set(NAMES) == set(codec.KNOWN_IDS) == set(ids.STATUS_CYCLE_ORDER) | ids.HOST_IDS
     assert len(set(NAMES.values())) == len(NAMES)
 

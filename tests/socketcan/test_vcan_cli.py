@@ -13,7 +13,7 @@ from itertools import pairwise
 import can
 import pytest
 
-from aopi_hw.dataset import Dataset
+from aopi_hw.store.dataset import Dataset
 from rmp_can import codec, ids
 from rmp_can.messages import Command
 

@@ -6,10 +6,10 @@ driver's odometry against the goal, and that odometry tracks the emulator's grou
 import numpy as np
 
 from aopi_hw.cli.teach import TELEOP_RULES
-from aopi_hw.dataset import Dataset
-from aopi_hw.episode import run_episode
-from aopi_hw.observation import observe_batch
-from aopi_hw.session import open_sim
+from aopi_hw.control.episode import run_episode
+from aopi_hw.control.session import open_sim
+from aopi_hw.learning.observation import observe_batch
+from aopi_hw.store.dataset import Dataset
 from aopi_hw.teleop.mapping import load_preset
 from aopi_hw.teleop.source import TeleopSource
 

@@ -3,8 +3,8 @@ FIFO and the real JoystickDevice) drives the fake kinematic robot to a goal."""
 
 import pytest
 
-from aopi_hw.loop import ControlLoop, TerminationRules
-from aopi_hw.observation import observe
+from aopi_hw.control.loop import ControlLoop, TerminationRules
+from aopi_hw.learning.observation import observe
 from aopi_hw.teleop.mapping import load_preset, scaled_deadzone
 from aopi_hw.teleop.source import TeleopSource
 

@@ -6,7 +6,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from aopi_hw.loop import LoopHealth, TickRecord
+from aopi_hw.control.loop import LoopHealth, TickRecord
 from aopi_hw.teleop.status_line import StatusLine, format_status
 
 

@@ -51,9 +51,9 @@ class FlakyLink:
 
 def test_bench_loop_counts_transport_write_timeouts_and_finishes():
     bench = _load("bench_loop")
-    from aopi_hw.loop import ControlLoop, TerminationRules
-    from aopi_hw.session import open_sim
-    from aopi_hw.sources import ConstantSource
+    from aopi_hw.control.loop import ControlLoop, TerminationRules
+    from aopi_hw.control.session import open_sim
+    from aopi_hw.control.sources import ConstantSource
 
     with open_sim(seed=3) as sim:
         flaky = FlakyLink(sim.driver.buses[0], every=7)
@@ -96,8 +96,8 @@ def test_profile_lockstep_assigns_every_part_of_the_path():
     assert prof.component("/x/rmp_can/_codec_gen.py", "pack_cycle").startswith("codec")
     assert prof.component("/x/rmp_can/status.py", "accept").startswith("driver")
     assert prof.component("/x/can/message.py", "__init__").startswith("link")
-    assert prof.component("/x/aopi_hw/policy.py", "predict").startswith("policy")
-    assert prof.component("/x/aopi_hw/dataset.py", "append").startswith("recording")
+    assert prof.component("/x/aopi_hw/learning/policy.py", "predict").startswith("policy")
+    assert prof.component("/x/aopi_hw/store/dataset.py", "append").startswith("recording")
     assert prof.component("~", "<method 'execute' of 'sqlite3.Connection' objects>") \
         .startswith("recording")
-    assert prof.component("/x/aopi_hw/loop.py", "_tick").startswith("loop")
+    assert prof.component("/x/aopi_hw/control/loop.py", "_tick").startswith("loop")

@@ -46,8 +46,8 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.dataset import Dataset, RunInfo, RunPoints
 from aopi_hw.errors import AopiError
+from aopi_hw.store.dataset import Dataset, RunInfo, RunPoints
 
 __all__ = ["CAN_FRAME_MSG", "FORMATS", "ExportSummary", "export", "run_time_base_ns", "topics_for"]
 

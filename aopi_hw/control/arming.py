@@ -18,9 +18,9 @@ from collections.abc import Callable
 from enum import Enum
 from typing import Any, Protocol
 
-from aopi_hw.loop import ActionSource, SourceAction, TickInput
-from aopi_hw.safety import RobotCondition
-from aopi_hw.teleop.devices import DeviceLost
+from aopi_hw.control.loop import ActionSource, SourceAction, TickInput
+from aopi_hw.control.safety import RobotCondition
+from aopi_hw.errors import DeviceLost
 
 ARM_KEYS = frozenset({"\n", "\r"})
 STOP_KEYS = frozenset({" ", "s", "S"})
@@ -64,7 +64,7 @@ def hold_until_armed(driver: Any, clock: Any, keys: Keys, goal: tuple[float, flo
     (``q``, or the terminal is lost: False). Arming is refused (``on_refused`` is told why)
     while the robot has a fault; with ``clear_faults`` the driver's sticky sensor faults are
     cleared at each press first (the operator saw them and re-arms)."""
-    from aopi_hw.observation import observe
+    from aopi_hw.learning.observation import observe
     t0 = clock.now()
     k = 0
     last_status = -math.inf

@@ -17,9 +17,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from aopi_hw.dataset_files import close_later, file_key, hold, let_go, read_only_uri, wal_path
-from aopi_hw.dataset_schema import legacy_views, now_utc
 from aopi_hw.errors import DatasetError
+from aopi_hw.store.files import close_later, file_key, hold, let_go, read_only_uri, wal_path
+from aopi_hw.store.schema import legacy_views, now_utc
 
 log = logging.getLogger(__name__)
 
@@ -123,7 +123,7 @@ class _Reader:
 
 def salvage(source: str | Path, destination: str | Path) -> SalvageReport:
     """Copy every readable row of ``source`` into the new dataset ``destination``."""
-    from aopi_hw.dataset import Dataset
+    from aopi_hw.store.dataset import Dataset
 
     src, dst = Path(source), Path(destination)
     if not src.is_file():

@@ -2,7 +2,7 @@
 
 Each tick (:meth:`ControlLoop._tick`), in this order: wake at the deadline; drain the
 driver (``poll``, never blocks); build the observation against the goal; ask the active
-source for an action; pass it through the :class:`~aopi_hw.safety.SafetyLayer`; send it;
+source for an action; pass it through the :class:`~aopi_hw.control.safety.SafetyLayer`; send it;
 record the tick (what went on the wire: ``driver.commanded``); then the pure
 :meth:`TerminationRules.verdict` decides whether the run ends. A latched safety stop ends
 the run after its zero command (typed: ``safety_stop`` with the fault). Deadlines are
@@ -13,7 +13,7 @@ warning is logged at most once a second; a leaky overrun counter (as Orocos'
 
 Time comes from an injected :class:`rmp_can.clock.Clock`: the monotonic clock on a robot,
 a fake clock in tests, or a lockstep clock that advances the emulator to each deadline
-(:class:`aopi_hw.session.LockstepClock`), which makes whole runs bit-for-bit repeatable
+(:class:`aopi_hw.control.session.LockstepClock`), which makes whole runs bit-for-bit repeatable
 from a seed.
 """
 
@@ -27,9 +27,9 @@ from typing import Any, Protocol
 
 import numpy as np
 
-from aopi_hw.ending import EndReason, RunEnd
-from aopi_hw.observation import observe, pose_errors
-from aopi_hw.safety import RobotCondition, RobotState, SafetyLayer, SafetyStop
+from aopi_hw.control.safety import RobotCondition, RobotState, SafetyLayer, SafetyStop
+from aopi_hw.learning.observation import observe, pose_errors
+from aopi_hw.store.ending import EndReason, RunEnd
 from rmp_can.clock import Clock
 from rmp_can.errors import TransportError
 from rmp_can.limits import MotionLimits
@@ -275,7 +275,7 @@ class ControlLoop:
     ``overrun_leak``: each overrun adds 1 to a leaky counter, each on-time tick removes
     ``overrun_leak``; at ``termination.overrun_limit`` the robot is stopped and the run ends
     (``overrun_limit`` here overrides the rules' value). ``track_m`` turns wheel speeds into
-    the encoder-measured rotational speed. A :class:`~aopi_hw.safety.SafetyLayer` passed in
+    the encoder-measured rotational speed. A :class:`~aopi_hw.control.safety.SafetyLayer` passed in
     keeps its latch across runs: a new run does not re-arm the robot.
     """
 

@@ -23,11 +23,11 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.dataset import RunInfo, RunPoints
-from aopi_hw.ending import RunEnd
-from aopi_hw.episode import SUCCESS_HEADING_RAD, SUCCESS_POSITION_M
-from aopi_hw.export import true_poses
-from aopi_hw.observation import pose_errors
+from aopi_hw.control.episode import SUCCESS_HEADING_RAD, SUCCESS_POSITION_M
+from aopi_hw.learning.observation import pose_errors
+from aopi_hw.store.dataset import RunInfo, RunPoints
+from aopi_hw.store.ending import RunEnd
+from aopi_hw.store.export import true_poses
 from rmp_can.angles import wrap
 
 __all__ = ["PathSeries", "RunSummary", "plot_paths", "plot_run", "run_end_of", "summarize"]

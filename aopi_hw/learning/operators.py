@@ -30,7 +30,8 @@ The moving average uses the points of the segment only (the window shrinks at it
 After every operator the actions are clipped to ``|v| <= max_linear_mps`` and
 ``|w| <= max_yaw_rate_radps`` (:class:`ActionLimits`). Segments use Python half-open indices
 ``start:end`` everywhere. Plugins add operators through the entry-point group
-``aopi_hw.operators`` (each entry point loads an :class:`OperatorSpec`); they are loaded on the
+``aopi_hw.operators`` (each entry point loads an
+:class:`OperatorSpec`); they are loaded on the
 first :func:`get` / :func:`list_operators` and a broken or clashing plugin is logged, not fatal.
 """
 
@@ -48,7 +49,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw.errors import InvalidGoalError, OperatorError
-from aopi_hw.observation import Goal, observe_batch
+from aopi_hw.learning.observation import Goal, observe_batch
 
 __all__ = [
     "ENTRY_POINT_GROUP",
@@ -225,7 +226,8 @@ def _moving_average(x: np.ndarray, half_width: int) -> np.ndarray:
 def reset_goal(segment: Segment, param: object, limits: ActionLimits) -> Segment:
     """Op 0: recompute every observation towards a new goal; actions unchanged.
 
-    ``param``: a :class:`~aopi_hw.observation.Goal` or 3 numbers (x_m, y_m, theta_rad); None
+    ``param``: a :class:`~aopi_hw.learning.observation.Goal` or 3 numbers
+    (x_m, y_m, theta_rad); None
     means the segment's last pose (:func:`apply` passes the whole execution's final pose).
     """
     if param is None:

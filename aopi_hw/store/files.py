@@ -1,4 +1,5 @@
-"""Looking at a dataset file before and while SQLite opens it (used by :mod:`aopi_hw.dataset`).
+"""Looking at a dataset file before and while SQLite opens it
+(used by :mod:`aopi_hw.store.dataset`).
 
 - :func:`inspect_file`: what the path holds, from its 100-byte header read as a plain file
   (no SQLite, nothing written): missing, empty, ours, foreign, newer, truncated.
@@ -23,13 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Literal
 
-from aopi_hw.dataset_schema import APPLICATION_ID, SCHEMA_VERSION
 from aopi_hw.errors import (
     DamagedDatasetError,
     DatasetError,
     ForeignDatabaseError,
     SchemaVersionError,
 )
+from aopi_hw.store.schema import APPLICATION_ID, SCHEMA_VERSION
 
 log = logging.getLogger(__name__)
 

@@ -1,6 +1,6 @@
 """Action sources for the control loop: the LWL policy and the synthetic teacher.
 
-Both implement :class:`aopi_hw.loop.ActionSource` (``name``, ``start(goal, t_s)``,
+Both implement :class:`aopi_hw.control.loop.ActionSource` (``name``, ``start(goal, t_s)``,
 ``act(tick) -> SourceAction``), as the joystick teleop source does, so demonstrations by a
 person and by the synthetic teacher are recorded by the same code.
 
@@ -41,7 +41,7 @@ demonstrations would always be the best teacher). So, as a person does:
 
 Speed and acceleration limits come from a limits object (attributes ``max_linear_mps``,
 ``max_yaw_rate_radps``, ``max_linear_accel_mps2``, ``max_yaw_accel_radps2``; the session's
-:class:`~aopi_hw.safety.SafetyLimits` by default): a person teaching drives at a fraction
+:class:`~aopi_hw.control.safety.SafetyLimits` by default): a person teaching drives at a fraction
 of them (``speed_fraction``, ``yaw_fraction``, ``accel_fraction``).
 """
 
@@ -55,8 +55,8 @@ from typing import Any
 
 import numpy as np
 
-from aopi_hw.loop import SourceAction, TickInput
-from aopi_hw.safety import SafetyLimits
+from aopi_hw.control.loop import SourceAction, TickInput
+from aopi_hw.control.safety import SafetyLimits
 from rmp_can.angles import wrap_mod  # the observation's bits, in scalar math
 
 
@@ -235,7 +235,7 @@ class SyntheticTeacher:
 
 class PolicySource:
     """The LWL policy as an action source. ``policy`` has ``predict_with_info(z)``
-    (an :class:`aopi_hw.policy.LWLPolicy`, or a ``PolicyCache`` via ``get()``); an
+    (an :class:`aopi_hw.learning.policy.LWLPolicy`, or a ``PolicyCache`` via ``get()``); an
     out-of-support observation gives the policy's defined fallback (zero by default) and is
     flagged in the tick's ``extra``."""
 

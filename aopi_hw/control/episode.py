@@ -33,10 +33,10 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
-from aopi_hw.ending import EndReason, RunEnd
-from aopi_hw.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
-from aopi_hw.observation import pose_errors
-from aopi_hw.safety import SafetyLimits
+from aopi_hw.control.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
+from aopi_hw.control.safety import SafetyLimits
+from aopi_hw.learning.observation import pose_errors
+from aopi_hw.store.ending import EndReason, RunEnd
 
 log = logging.getLogger(__name__)
 
@@ -177,7 +177,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                        track_m=session.track_m)
     keys = getattr(session, "keys", None)
     if keys is not None:  # the operator's stop key, read each tick
-        from aopi_hw.arming import KeyStop
+        from aopi_hw.control.arming import KeyStop
         loop.source = KeyStop(loop.source, keys, loop.request_stop)
     if on_loop is not None:
         on_loop(loop)

@@ -1,7 +1,7 @@
 """Editing runs after the fact, never silently: discard, restore, relabel, keep.
 
-A mixin of :class:`aopi_hw.dataset.Dataset` (kept apart so each module stays readable).
-Every change updates the run's row and adds a :class:`~aopi_hw.dataset_records.RunChange`
+A mixin of :class:`aopi_hw.store.dataset.Dataset` (kept apart so each module stays readable).
+Every change updates the run's row and adds a :class:`~aopi_hw.store.records.RunChange`
 to ``run_changes`` (who, when, why, old and new value) in the same durable transaction;
 nothing is ever deleted. A refused change (already discarded, nothing to change, still
 recording) is refused before anything is written.
@@ -13,13 +13,10 @@ import sqlite3
 from contextlib import AbstractContextManager
 from typing import TYPE_CHECKING, Any
 
-from aopi_hw.dataset_records import RunChange, RunInfo
-from aopi_hw.dataset_schema import RUN_STATUSES, now_utc
-from aopi_hw.ending import EndReason
 from aopi_hw.errors import DatasetError
-
-if TYPE_CHECKING:
-    from aopi_hw.dataset import RunKind, Teacher
+from aopi_hw.store.ending import EndReason
+from aopi_hw.store.records import RunChange, RunInfo, RunKind, Teacher
+from aopi_hw.store.schema import RUN_STATUSES, now_utc
 
 _KINDS = ("demonstration", "execution")
 _TEACHERS = ("synthetic", "human", "policy")
@@ -28,7 +25,7 @@ KEEPABLE = ("aborted", "safety_stop", "interrupted")
 
 
 class RunEdits:
-    """The run-editing methods of :class:`~aopi_hw.dataset.Dataset`."""
+    """The run-editing methods of :class:`~aopi_hw.store.dataset.Dataset`."""
 
     if TYPE_CHECKING:  # provided by Dataset
         @property

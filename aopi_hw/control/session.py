@@ -17,7 +17,7 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
-from aopi_hw.loop import Driver
+from aopi_hw.control.loop import Driver
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.limits import MotionLimits
 
@@ -40,7 +40,7 @@ class Steppable(Protocol):
 
 
 class SessionDriver(Driver, Protocol):
-    """The driver a session holds: the loop's :class:`~aopi_hw.loop.Driver` plus what the
+    """The driver a session holds: the loop's :class:`~aopi_hw.control.loop.Driver` plus what the
     commands use between runs (:class:`rmp_can.driver.RMPDriver` is the implementation)."""
 
     def reset_integrators(self, mask: int = ..., *, software_fallback: bool = ...,

@@ -20,18 +20,18 @@ Opening (``Dataset.open(path, mode=...)``):
 Checks and safety:
 
 * Ours or not: the first 100 bytes (the SQLite header) are read as a plain file before SQLite
-  touches anything (:func:`aopi_hw.dataset_files.inspect_file`). A file that is not SQLite,
+  touches anything (:func:`aopi_hw.store.files.inspect_file`). A file that is not SQLite,
   has another ``PRAGMA application_id``, a newer ``user_version`` than :data:`SCHEMA_VERSION`
   or fewer bytes than its header says raises and is left untouched.
 * Sound or not: every open runs ``PRAGMA quick_check`` within
-  :data:`~aopi_hw.dataset_files.CHECK_BUDGET_S`; a damaged file raises
+  :data:`~aopi_hw.store.files.CHECK_BUDGET_S`; a damaged file raises
   :class:`~aopi_hw.errors.DamagedDatasetError` (its message says how to save what is
   readable: :meth:`Dataset.salvage`) and is never written.
 * WAL mode while written, every write one transaction. Points are committed per tick with
   ``synchronous=NORMAL``: in WAL mode a committed transaction survives a crash of the process
   (SIGKILL included); only a power cut may lose the last few ticks. A recorder may commit
   every ``commit_every`` ticks instead (:meth:`Dataset.begin_run`): lockstep simulations do
-  (:func:`aopi_hw.episode.run_episode`), since a crashed simulated run is re-run from its
+  (:func:`aopi_hw.control.episode.run_episode`), since a crashed simulated run is re-run from its
   seed; a robot's run commits every tick. Ending a run, advice and
   run edits (a person's decisions) are committed with ``synchronous=FULL``. The last writer
   to close puts the file back into rollback-journal mode, so that read-only opens need no
@@ -43,7 +43,7 @@ Checks and safety:
   add a :class:`RunChange` (who, when, why, old and new value) to ``run_changes``.
 * No pickle, no eval: extra data is JSON text.
 
-The schema (``PRAGMA user_version`` 2) and its migrations are in :mod:`aopi_hw.dataset_schema`;
+The schema (``PRAGMA user_version`` 2) and its migrations are in :mod:`aopi_hw.store.schema`;
 see ``docs/learning.md``.
 """
 
@@ -63,8 +63,16 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw import __version__
-from aopi_hw.dataset_edits import RunEdits
-from aopi_hw.dataset_files import (
+from aopi_hw.errors import (
+    DamagedDatasetError,
+    DatasetError,
+    DuplicateAdviceError,
+    ReadOnlyDatasetError,
+    SchemaVersionError,
+)
+from aopi_hw.store.edits import RunEdits
+from aopi_hw.store.ending import RunEnd
+from aopi_hw.store.files import (
     CHECK_BUDGET_S,
     FileState,
     close_later,
@@ -79,24 +87,18 @@ from aopi_hw.dataset_files import (
     writer_alive,
     writer_identity,
 )
-from aopi_hw.dataset_records import (
+from aopi_hw.store.records import (
     AdviceRecord,
     RunChange,
     RunInfo,
+    RunKind,
     RunPoints,
+    Teacher,
     _opt_bool,
     _opt_error,
     _vec,
 )
-from aopi_hw.dataset_schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, legacy_views, now_utc
-from aopi_hw.ending import RunEnd
-from aopi_hw.errors import (
-    DamagedDatasetError,
-    DatasetError,
-    DuplicateAdviceError,
-    ReadOnlyDatasetError,
-    SchemaVersionError,
-)
+from aopi_hw.store.schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, legacy_views, now_utc
 
 __all__ = [
     "APPLICATION_ID",
@@ -112,8 +114,6 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-RunKind = Literal["demonstration", "execution"]
-Teacher = Literal["synthetic", "human", "policy"]
 RunStatus = Literal["recording", "complete", "discarded", "aborted", "safety_stop", "interrupted"]
 OpenMode = Literal["r", "w", "c"]
 _KINDS = ("demonstration", "execution")
@@ -235,7 +235,7 @@ class RunRecorder:
                success: bool | None = None, end_pose_success: bool | None = None) -> None:
         """End the run (once only) with ``status`` 'complete', 'discarded', 'aborted' or
         'safety_stop', and what the episode knows of its end: ``end`` (the loop's
-        :class:`~aopi_hw.ending.RunEnd`), ``final_pose`` (x_m, y_m, theta_rad) and its
+        :class:`~aopi_hw.store.ending.RunEnd`), ``final_pose`` (x_m, y_m, theta_rad) and its
         ``final_pose_source`` ('ground_truth' or 'odometry'), the final errors
         ``position_error_m`` (m, >= 0) and ``heading_error_rad`` (rad, >= 0), ``success``
         (the strict rule) and ``end_pose_success`` (the lenient one). Each may be None."""
@@ -703,8 +703,8 @@ class Dataset(RunEdits):
         )
 
     def run_segment(self, run_id: int) -> Any:
-        """A whole run as an :class:`aopi_hw.operators.Segment` (for advice-operators)."""
-        from aopi_hw.operators import Segment
+        """A whole run as an :class:`aopi_hw.learning.operators.Segment` (for advice-operators)."""
+        from aopi_hw.learning.operators import Segment
 
         info, pts = self.run(run_id), self.points(run_id)
         if pts.idx.size == 0:
@@ -720,12 +720,13 @@ class Dataset(RunEdits):
         The same operator, parameter and segment on the same run while an earlier record of it
         is in force raises :class:`~aopi_hw.errors.DuplicateAdviceError` naming that record.
 
-        ``op``: an :class:`~aopi_hw.operators.OperatorSpec` or its number/name. ``param``: the
+        ``op``: an :class:`~aopi_hw.learning.operators.OperatorSpec` or its number/name.
+        ``param``: the
         operator's parameter (JSON-able; a goal as 3 numbers). ``start:end``: the half-open
         segment of run ``run_id``. ``segment_out``: the corrected points (a Segment or any object
         with ``observations``, ``actions``, ``poses`` of length end - start). ``advisor``: who.
         """
-        from aopi_hw.operators import OperatorSpec, get
+        from aopi_hw.learning.operators import OperatorSpec, get
 
         spec = op if isinstance(op, OperatorSpec) else get(op)
         info = self.run(run_id)

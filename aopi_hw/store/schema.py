@@ -1,4 +1,4 @@
-"""The dataset's SQLite schema and its migrations (used by :mod:`aopi_hw.dataset`).
+"""The dataset's SQLite schema and its migrations (used by :mod:`aopi_hw.store.dataset`).
 
 ``PRAGMA user_version`` is the schema version; :data:`MIGRATIONS` ``[v]`` upgrades a file from
 v to v + 1 inside one transaction (the caller records it in ``migrations``):
@@ -6,7 +6,7 @@ v to v + 1 inside one transaction (the caller records it in ``migrations``):
 - v0 -> v1 creates the tables ``meta``, ``migrations``, ``runs``, ``points``, ``advice``,
   ``advice_points``;
 - v1 -> v2 rebuilds ``runs`` with how each run ended (``end_reason``, ``end_detail`` from
-  :class:`~aopi_hw.ending.RunEnd`), its final pose and errors, strict and end-pose success,
+  :class:`~aopi_hw.store.ending.RunEnd`), its final pose and errors, strict and end-pose success,
   the statuses ``safety_stop`` and ``interrupted``, ``kept`` (an unfinished demonstration the
   user keeps in D) and ``writer_json`` (which process is recording it), and adds
   ``run_changes``: the provenance of every discard, restore, relabel and keep (who, when,
@@ -31,7 +31,7 @@ __all__ = ["APPLICATION_ID", "MIGRATIONS", "RUN_STATUSES", "SCHEMA_VERSION", "le
 #: ``PRAGMA application_id`` of our files: ASCII "AOPI".
 APPLICATION_ID = 0x414F5049
 
-#: Every status a run can have (see :class:`aopi_hw.dataset.Dataset`).
+#: Every status a run can have (see :class:`aopi_hw.store.dataset.Dataset`).
 RUN_STATUSES = ("recording", "complete", "discarded", "aborted", "safety_stop", "interrupted")
 
 

@@ -1,4 +1,4 @@
-"""The records :class:`aopi_hw.dataset.Dataset` returns (runs, provenance, points, advice)
+"""The records :class:`aopi_hw.store.dataset.Dataset` returns (runs, provenance, points, advice)
 and the value checks its writers share."""
 
 from __future__ import annotations
@@ -11,8 +11,12 @@ from typing import Any, Literal, cast, overload
 import numpy as np
 from numpy.typing import ArrayLike
 
-from aopi_hw.ending import EndReason, RunEnd
 from aopi_hw.errors import DatasetError
+from aopi_hw.store.ending import EndReason, RunEnd
+
+#: What a run is, and who drove it.
+RunKind = Literal["demonstration", "execution"]
+Teacher = Literal["synthetic", "human", "policy"]
 
 __all__ = ["AdviceRecord", "RunChange", "RunInfo", "RunPoints"]
 
@@ -22,7 +26,7 @@ class RunInfo:
     """One row of ``runs``. Poses and goals are (x_m, y_m, theta_rad) tuples.
 
     Schema 2 added how the run ended (``end_reason``, ``end_detail``: see
-    :class:`~aopi_hw.ending.RunEnd`), its final pose (ground truth in simulation, else
+    :class:`~aopi_hw.store.ending.RunEnd`), its final pose (ground truth in simulation, else
     odometry: ``final_pose_source``), the final errors (m, rad), ``success`` (the strict rule)
     and ``end_pose_success`` (the lenient one); all None for runs recorded before, while
     recording and for interrupted runs. ``kept``: an unfinished demonstration the user keeps

@@ -37,7 +37,7 @@ from numpy.typing import ArrayLike
 from scipy.optimize import minimize
 
 from aopi_hw.errors import TuningError
-from aopi_hw.policy import ANGLE_DIMS, per_dim_sq_diffs
+from aopi_hw.learning.policy import ANGLE_DIMS, per_dim_sq_diffs
 
 __all__ = ["CACHE_BYTES", "DEFAULT_SCHEME", "LEGACY_SCHEME", "WIDTH_BOUNDS", "TuningResult",
            "TuningScheme", "cv_error", "heuristic_sigma_inv", "sigma_inv_from_widths",

@@ -1,9 +1,8 @@
-"""Policy derivation from a dataset, and the paper's test protocol (section IV-C).
+"""The paper's test protocol (section IV-C) and the emulated robot it runs on.
 
-- :func:`derive_policy`: D = demonstrations + advice not retracted; Sigma^-1 tuned by
-  leave-one-execution-out cross-validation on the *demonstrations only*, within physical
-  width bounds (:data:`aopi_hw.tuning.DEFAULT_SCHEME`: advice never moves the bandwidths),
-  then the LWL policy over all of D.
+- the goal streams and emulator seeds every command shares (demonstration and test goals);
+- :func:`open_experiment_sim` and :func:`record_synthetic_demonstrations`: the experiment's
+  emulator (with dead reckoning that drifts) and the synthetic teacher on it;
 - :func:`evaluate_policy`: execute the policy to each test goal from the start pose, and
   score each execution: ``e_xy = |(xg - xr, yg - yr)|``, ``e_theta = |wrap(thg - thr)|``;
   success (strict) when the execution *ended at rest* by the policy (or the goal was
@@ -19,20 +18,18 @@ from __future__ import annotations
 import csv
 import logging
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
 from typing import Any
 
 import numpy as np
 
-from aopi_hw.episode import EpisodeResult, run_episode
-from aopi_hw.errors import AopiError, DatasetError, InvalidGoalError
-from aopi_hw.loop import TerminationRules
-from aopi_hw.observation import sample_goals
-from aopi_hw.policy import Fallback, LWLPolicy
-from aopi_hw.sources import PolicySource
-from aopi_hw.tuning import DEFAULT_SCHEME, TuningResult, TuningScheme, tune_dataset, widths
+from aopi_hw.control.episode import EpisodeResult, run_episode
+from aopi_hw.control.loop import TerminationRules
+from aopi_hw.control.sources import PolicySource
+from aopi_hw.errors import AopiError, InvalidGoalError
+from aopi_hw.learning.observation import sample_goals
 
 log = logging.getLogger(__name__)
 
@@ -113,11 +110,11 @@ IDEAL_REALISM = SimRealism(0.0, 0.0, 0.0, 0.0)
 
 def open_experiment_sim(seed: int, model: str = "rmp200",
                         realism: SimRealism = EXPERIMENT_REALISM) -> Any:
-    """An emulated session (:func:`aopi_hw.session.open_sim`, lockstep) with ``realism``.
+    """An emulated session (:func:`aopi_hw.control.session.open_sim`, lockstep) with ``realism``.
 
     The one place that wires realism into the emulator (``open_sim(realism=...)``, a
     :class:`virtual_rmp.Realism` with this session's drawn heading drift)."""
-    from aopi_hw.session import open_sim
+    from aopi_hw.control.session import open_sim
     from virtual_rmp import Realism
 
     if realism.ideal:
@@ -136,7 +133,7 @@ def record_synthetic_demonstrations(dataset: Any, goals: np.ndarray, seed: int, 
                                     limits: Any = None) -> list[EpisodeResult]:
     """The synthetic teacher drives a fresh emulated robot to each goal; each run is stored.
     ``limits``: the session's limits (teacher and safety layer; default SafetyLimits())."""
-    from aopi_hw.sources import SyntheticTeacher
+    from aopi_hw.control.sources import SyntheticTeacher
 
     episodes = []
     for i, goal in enumerate(goals):
@@ -150,58 +147,6 @@ def record_synthetic_demonstrations(dataset: Any, goals: np.ndarray, seed: int, 
         if progress is not None:
             progress(i, ep)
     return episodes
-
-
-@dataclass(frozen=True)
-class DerivedPolicy:
-    policy: LWLPolicy
-    tuning: TuningResult | None
-    n_points: int
-    n_groups: int
-    scheme: TuningScheme | None = None
-
-    def describe(self) -> dict[str, Any]:
-        """JSON-able: sizes, Sigma^-1 (1/m^4, 1/rad^2, 1/rad^2) and the kernel widths
-        h = 1/sqrt(Sigma^-1) (m^2, rad, rad), and how they were tuned."""
-        d: dict[str, Any] = {"n_points": self.n_points, "n_groups": self.n_groups,
-                             "sigma_inv": [float(s) for s in self.policy.sigma_inv],
-                             "widths": [float(h) for h in widths(self.policy.sigma_inv)]}
-        if self.tuning is not None:
-            d.update(cv_error=float(self.tuning.cv_error), cv_scheme=self.tuning.scheme)
-        if self.scheme is not None:
-            d["tuning"] = self.scheme.describe()
-        return d
-
-
-#: Out-of-support rule for executions. The paper's LWL always answers with the normalised
-#: kernel average (dominated by the nearest points far from the data); a policy that stops
-#: instead never moves from an unfamiliar start, and advice cannot correct an execution that
-#: never moved. So executions use the kernel estimate, flagged out-of-support in every tick's
-#: record, and the safety layer still bounds it. ``--out-of-support zero`` restores the stop.
-EXECUTION_FALLBACK: Fallback = "kernel"
-
-
-def derive_policy(dataset: Any, *, sigma_inv: Sequence[float] | np.ndarray | None = None,
-                  scheme: TuningScheme = DEFAULT_SCHEME,
-                  fallback: Fallback = EXECUTION_FALLBACK) -> DerivedPolicy:
-    """The LWL policy of the dataset's current D. Sigma^-1 is ``sigma_inv`` when given, else
-    tuned by ``scheme`` (default: LOEO CV on the demonstration points only, bounded widths;
-    cached per process by the content of the demonstrations)."""
-    z, a, g = dataset.training_set()
-    if len(z) == 0:
-        raise DatasetError("the dataset holds no demonstration or advice points yet: record "
-                           "demonstrations first (aopi teach)")
-    n_groups = len(set(g.tolist()))
-    tuning = None
-    if sigma_inv is None:
-        if scheme.targets == "demonstrations" and not np.any(g > 0):
-            scheme = TuningScheme("all", scheme.width_bounds, scheme.max_targets, scheme.cv)
-        tuning = tune_dataset(z, a, g, scheme)
-        sigma_inv = tuning.sigma_inv
-        log.info("tuned sigma_inv=%s (CV error %.4f, %s)", np.round(sigma_inv, 4),
-                 tuning.cv_error, tuning.scheme)
-    return DerivedPolicy(LWLPolicy(z, a, sigma_inv, fallback=fallback), tuning, len(z), n_groups,
-                         scheme if tuning is not None else None)
 
 
 def read_goals_csv(path: str) -> np.ndarray:
