@@ -18,12 +18,10 @@ or wrong parameter, a malformed goal) raise :class:`AdviceError` (an
 advisor, and the dataset is not touched.
 
 Preview of the re-derived policy: D' = the current training set + the synthesised points,
-and an :class:`~aopi_hw.learning.policy.LWLPolicy` over D' with the *current*
-Sigma^-1 (tuned once per
-:class:`Advising` by cross-validation unless given), evaluated at the corrected observations.
-Committing and re-tuning happens through the dataset and
-:func:`aopi_hw.learning.derive.derive_policy`
-as everywhere else.
+and the policy over D' with the *current* Sigma^-1, evaluated at the corrected observations.
+Both policies, the current one and D''s, come from :mod:`aopi_hw.learning.derive`, the
+derivation every command uses (the same tuning, bounds and out-of-support rule), so the
+"policy there" of a preview is the policy that drove the run.
 
 "Leave as is" records nothing: the schema has no place for a no-advice decision (run meta is
 written only when a run begins), and an execution without advice adds nothing to D, which is
@@ -46,6 +44,7 @@ from typing import Any
 import numpy as np
 
 from aopi_hw.errors import DatasetError, InvalidGoalError, OperatorError
+from aopi_hw.learning.derive import derive_from
 from aopi_hw.learning.observation import Goal, check_workspace, parse_goal
 from aopi_hw.learning.operators import (
     DEFAULT_LIMITS,
@@ -286,16 +285,6 @@ class PreviewResult:
     policy: LWLPolicy | None
 
 
-def _tuned_sigma_inv(z: np.ndarray, a: np.ndarray, g: np.ndarray) -> np.ndarray:
-    # the same rule as aopi_hw.learning.derive.derive_policy: leave one execution out, or one
-    # point out while D holds a single execution
-    from aopi_hw.learning.tuning import tune_sigma_inv
-
-    if len(set(g.tolist())) >= 2:
-        return np.asarray(tune_sigma_inv(z, a, g, scheme="loeo").sigma_inv, dtype=float)
-    return np.asarray(tune_sigma_inv(z, a, g, scheme="loo").sigma_inv, dtype=float)
-
-
 def compute_preview(req: PreviewRequest, cancelled: Any = None) -> PreviewResult:
     """The preview of ``req``: pure numpy, no dataset (safe in any thread). ``cancelled()``
     is asked between the expensive steps; when it says True the result is None-filled."""
@@ -304,14 +293,16 @@ def compute_preview(req: PreviewRequest, cancelled: Any = None) -> PreviewResult
     sigma = req.sigma_inv
     if req.train is not None and len(req.train[0]):
         z, a, g = req.train
-        if sigma is None:
-            sigma = _tuned_sigma_inv(z, a, g)
         if policy is None:
-            policy = LWLPolicy(z, a, sigma)
+            policy = derive_from(z, a, g, sigma_inv=sigma).policy
+        sigma = policy.sigma_inv
         now = policy.predict_batch(req.out.observations)
         if not (cancelled is not None and cancelled()):
-            derived = LWLPolicy(np.vstack([z, req.out.observations]),
-                                np.vstack([a, req.out.actions]), policy.sigma_inv)
+            # D' = D + the corrected points, with the Sigma^-1 of D (advice never moves it)
+            derived = derive_from(np.vstack([z, req.out.observations]),
+                                  np.vstack([a, req.out.actions]),
+                                  np.concatenate([g, np.full(len(req.out.actions), -1)]),
+                                  sigma_inv=sigma).policy
             after = derived.predict_batch(req.out.observations)
         else:
             now = None
@@ -385,7 +376,7 @@ class Advising:
             z, a, g = self.training_set()
             if len(z) == 0:
                 return None
-            self.sigma_inv = tuple(float(s) for s in _tuned_sigma_inv(z, a, g))
+            self.sigma_inv = tuple(float(s) for s in derive_from(z, a, g).policy.sigma_inv)
         return np.asarray(self.sigma_inv, dtype=float)
 
     def current_policy(self) -> LWLPolicy | None:
@@ -394,8 +385,8 @@ class Advising:
         if s is None:
             return None
         if self._policy is None or self._policy_version != self.dataset.version:
-            z, a, _ = self.training_set()
-            self._policy = LWLPolicy(z, a, s)
+            z, a, g = self.training_set()
+            self._policy = derive_from(z, a, g, sigma_inv=s).policy
             self._policy_version = self.dataset.version
         return self._policy
 

@@ -27,7 +27,7 @@ from aopi_hw.learning.tuning import (
     widths,
 )
 
-__all__ = ["EXECUTION_FALLBACK", "DerivedPolicy", "derive_policy"]
+__all__ = ["EXECUTION_FALLBACK", "DerivedPolicy", "derive_from", "derive_policy"]
 
 log = logging.getLogger(__name__)
 
@@ -64,10 +64,19 @@ EXECUTION_FALLBACK: Fallback = "kernel"
 def derive_policy(dataset: TrainingSource, *, sigma_inv: Sequence[float] | np.ndarray | None = None,
                   scheme: TuningScheme = DEFAULT_SCHEME,
                   fallback: Fallback = EXECUTION_FALLBACK) -> DerivedPolicy:
-    """The LWL policy of the dataset's current D. Sigma^-1 is ``sigma_inv`` when given, else
-    tuned by ``scheme`` (default: LOEO CV on the demonstration points only, bounded widths;
-    cached per process by the content of the demonstrations)."""
+    """The LWL policy of the dataset's current D (see :func:`derive_from`)."""
     z, a, g = dataset.training_set()
+    return derive_from(z, a, g, sigma_inv=sigma_inv, scheme=scheme, fallback=fallback)
+
+
+def derive_from(z: np.ndarray, a: np.ndarray, g: np.ndarray, *,
+                sigma_inv: Sequence[float] | np.ndarray | None = None,
+                scheme: TuningScheme = DEFAULT_SCHEME,
+                fallback: Fallback = EXECUTION_FALLBACK) -> DerivedPolicy:
+    """The LWL policy of a training set ``(Z, A, groups)`` as a dataset gives it
+    (demonstration points have groups > 0, advice points < 0). Sigma^-1 is ``sigma_inv``
+    when given, else tuned by ``scheme`` (default: LOEO CV on the demonstration points only,
+    bounded widths; cached per process by the content of the demonstrations)."""
     if len(z) == 0:
         raise DatasetError("the dataset holds no demonstration or advice points yet: record "
                            "demonstrations first (aopi teach)")
@@ -82,5 +91,3 @@ def derive_policy(dataset: TrainingSource, *, sigma_inv: Sequence[float] | np.nd
                  tuning.cv_error, tuning.scheme)
     return DerivedPolicy(LWLPolicy(z, a, sigma_inv, fallback=fallback), tuning, len(z), n_groups,
                          scheme if tuning is not None else None)
-
-
