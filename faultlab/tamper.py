@@ -32,6 +32,7 @@ import math
 from typing import Any
 
 from rmp_can import codec, ids
+from rmp_can.messages import MOTORS_ENABLED_BIT
 from rmp_can.units import ModelProfile, get_profile
 
 #: kind -> what the robot does (the campaign table's "fault" column)
@@ -50,7 +51,6 @@ TAMPER_KINDS: dict[str, str] = {
 _KEEP_PARTIAL = frozenset({ids.WHEEL_SPEEDS, ids.COMMAND_ECHO})
 _FROZEN_IDS = (ids.WHEEL_SPEEDS, ids.WHEEL_DISPLACEMENT, ids.BODY_DISPLACEMENT)
 _UNDEFINED_MODE = 9
-_MOTORS_ENABLED = 0x0080
 
 
 class FrameTamper:
@@ -138,5 +138,5 @@ class FrameTamper:
             return data[:6]
         if k == "motors_off" and can_id == ids.CU_STATUS:
             m = self._decode(can_id, data)
-            return self._replace(can_id, data, status_word_1=m.status_word_1 & ~_MOTORS_ENABLED)
+            return self._replace(can_id, data, status_word_1=m.status_word_1 & ~MOTORS_ENABLED_BIT)
         return data

@@ -60,7 +60,7 @@ _CONTROLLER_DETAILS: tuple[tuple[int, str], ...] = (
 )
 
 DEFAULT_MAX_FRAMES_PER_POLL = 2000
-__all__ = ["DEFAULT_MAX_FRAMES_PER_POLL", "DriverLimits", "FrameBatchBus", "RESET_SETTLE_S",
+__all__ = ["DEFAULT_MAX_FRAMES_PER_POLL", "MotionLimits", "FrameBatchBus", "RESET_SETTLE_S",
            "RESET_TOLERANCE", "RESTART_MIN_BACKSTEP", "RMPDriver", "RMPState",
            "describe_error_frame"]
 
@@ -91,11 +91,6 @@ class FrameBatchBus(Protocol):
     def send_frames(self, frames: Sequence[tuple[int, bytes]], timestamp_s: float) -> None:
         """Send ``(can_id, payload)`` standard data frames stamped ``timestamp_s``."""
         ...
-
-
-#: The driver's command limits are the session's :class:`~rmp_can.limits.MotionLimits`
-#: (the name is kept for callers of the driver).
-DriverLimits = MotionLimits
 
 
 class RMPDriver:

@@ -65,8 +65,9 @@ from aopi_hw.advise.plot import (
     timeline,
 )
 from aopi_hw.errors import AopiError
-from aopi_hw.learning.operators import OPERATORS, OperatorSpec
+from aopi_hw.learning.operators import DEFAULT_LIMITS, OPERATORS, OperatorSpec
 from aopi_hw.store.dataset import Dataset
+from rmp_can.limits import MotionLimits
 
 __all__ = ["AdviseApp", "COMPACT_BELOW", "MIN_SIZE"]
 
@@ -286,7 +287,8 @@ class AdviseApp(App[None]):
 
     def __init__(self, dataset_path: str | Path, run_id: int | None = None,
                  executor: Callable[[], int] | None = None, *, advisor: str = "advisor",
-                 sigma_inv: Sequence[float] | None = None, execute_on_start: bool = False) -> None:
+                 sigma_inv: Sequence[float] | None = None, execute_on_start: bool = False,
+                 limits: MotionLimits = DEFAULT_LIMITS) -> None:
         super().__init__()
         self.dataset_path = Path(dataset_path)
         self.initial_run_id = run_id
@@ -294,6 +296,7 @@ class AdviseApp(App[None]):
         self.execute_on_start = execute_on_start
         self.advisor = advisor
         self.sigma_inv = sigma_inv
+        self.limits = limits
         self.dataset: Dataset | None = None
         self.advising: Advising | None = None
         self.execution: Execution | None = None
@@ -337,7 +340,8 @@ class AdviseApp(App[None]):
         self.query_one("#preview").border_title = "preview"
         self.query_one("#history").border_title = "history (u: undo)"
         self.dataset = Dataset.open(self.dataset_path, create=False)
-        self.advising = Advising(self.dataset, advisor=self.advisor, sigma_inv=self.sigma_inv)
+        self.advising = Advising(self.dataset, advisor=self.advisor, sigma_inv=self.sigma_inv,
+                                 limits=self.limits)
         try:
             self.show_run(self.initial_run_id)
         except AopiError as exc:

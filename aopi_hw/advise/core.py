@@ -48,7 +48,6 @@ from aopi_hw.learning.derive import derive_from
 from aopi_hw.learning.observation import Goal, check_workspace, parse_goal
 from aopi_hw.learning.operators import (
     DEFAULT_LIMITS,
-    ActionLimits,
     OperatorSpec,
     Segment,
     apply,
@@ -56,6 +55,8 @@ from aopi_hw.learning.operators import (
 )
 from aopi_hw.learning.policy import LWLPolicy
 from aopi_hw.store.dataset import AdviceRecord, Dataset, RunInfo, RunPoints
+from aopi_hw.store.ending import RunStatus
+from rmp_can.limits import MotionLimits
 
 __all__ = [
     "AdviceError",
@@ -201,7 +202,7 @@ class Execution:
 
 def latest_execution_id(dataset: Dataset) -> int:
     """The id of the latest complete execution run (:class:`AdviceError` if there is none)."""
-    runs = [r for r in dataset.runs(kind="execution", status="complete") if r.n_points > 0]
+    runs = [r for r in dataset.runs(kind="execution", status=RunStatus.COMPLETE) if r.n_points > 0]
     if not runs:
         raise AdviceError(f"{dataset.path} holds no complete execution with points yet: "
                           "execute the policy first (aopi run or aopi practice)")
@@ -339,7 +340,7 @@ class Advising:
     dataset: Dataset
     advisor: str = "advisor"
     sigma_inv: Sequence[float] | None = None
-    limits: ActionLimits = DEFAULT_LIMITS
+    limits: MotionLimits = DEFAULT_LIMITS
     decisions: list[Decision] = field(default_factory=list)
     _policy: LWLPolicy | None = field(default=None, init=False, repr=False)
     _policy_version: int | None = field(default=None, init=False, repr=False)
@@ -354,7 +355,7 @@ class Advising:
             info = self.dataset.run(rid)
         except DatasetError as exc:
             raise AdviceError(str(exc)) from exc
-        if info.status == "recording":
+        if info.status == RunStatus.RECORDING:
             raise AdviceError(f"run {rid} is still recording; advise it once it has ended")
         if info.n_points == 0:
             raise AdviceError(f"run {rid} has no points to advise")

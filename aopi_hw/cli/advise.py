@@ -18,7 +18,12 @@ import argparse
 import sys
 from typing import Any
 
-from aopi_hw.cli.common import default_advisor, emit_json
+from aopi_hw.cli.common import (
+    add_limit_arguments,
+    default_advisor,
+    emit_json,
+    limits_from_args,
+)
 from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range
 
@@ -37,6 +42,7 @@ def add_parser(sub: Any) -> None:
                    help="who advises (default $AOPI_ADVISOR or login name)")
     p.add_argument("--dry-run", action="store_true", help="scripted: preview only, commit nothing")
     p.add_argument("--json", action="store_true", help="scripted: print JSON")
+    add_limit_arguments(p)
     p.set_defaults(func=run)
 
 
@@ -58,7 +64,8 @@ def run_app(args: argparse.Namespace) -> int:
 
     with Dataset.open(args.dataset, mode="r") as ds:
         warn_if_demonstration(Advising(ds).load(args.run).info)
-    AdviseApp(args.dataset, args.run, advisor=args.advisor or default_advisor()).run()
+    AdviseApp(args.dataset, args.run, advisor=args.advisor or default_advisor(),
+              limits=limits_from_args(args)).run()
     return 0
 
 
@@ -90,7 +97,8 @@ def run_scripted(args: argparse.Namespace) -> int:
     sel = Selection.parse(args.segment)
     # read-only until the commit (a dry run never writes)
     with Dataset.open(args.dataset, mode="r" if args.dry_run else "w") as ds:
-        advising = Advising(ds, advisor=args.advisor or default_advisor())
+        advising = Advising(ds, advisor=args.advisor or default_advisor(),
+                            limits=limits_from_args(args))
         ex = advising.load(args.run)
         warn_if_demonstration(ex.info)
         pv = advising.preview(ex, args.op, args.param, sel, with_policy=args.dry_run)

@@ -12,9 +12,11 @@ import sys
 from collections.abc import Iterator
 from typing import Any
 
+from aopi_hw.control.arming import ArmMode
 from aopi_hw.errors import AopiError, InvalidGoalError
 from aopi_hw.learning.observation import check_workspace, parse_goal
 from rmp_can.argtypes import int_range
+from rmp_can.limits import MotionLimits
 
 #: argparse type of ``--seed``: a whole number >= 0 (numpy's generators refuse negatives).
 seed_type = int_range(0, 2**63 - 1)
@@ -55,7 +57,7 @@ def add_robot_arguments(p: argparse.ArgumentParser) -> None:
                    help="SCHED_FIFO priority with --rt (1-99, default 50)")
     g.add_argument("--cpu", type=int_range(0, 4095), action="append", metavar="N",
                    help="with --rt: pin the control process to CPU N (repeatable)")
-    g.add_argument("--arm", choices=("key", "deadman", "now"), default=None,
+    g.add_argument("--arm", choices=[m.value for m in ArmMode], default=None,
                    help="on a robot nothing moves until armed: key = press Enter in this "
                         "terminal (the default; space stops), deadman = while the pad's "
                         "deadman is held (aopi run), now = armed by this option (scripts, CI). "
@@ -107,9 +109,8 @@ def add_limit_arguments(p: argparse.ArgumentParser) -> None:
                         "max_linear_accel_mps2, max_yaw_accel_radps2); options above win")
 
 
-def limits_from_args(args: argparse.Namespace) -> Any:
+def limits_from_args(args: argparse.Namespace) -> MotionLimits:
     """The session's :class:`~rmp_can.limits.MotionLimits` from the options (and file)."""
-    from rmp_can.limits import MotionLimits
     settings: dict[str, Any] = {}
     path = getattr(args, "limits", None)
     if path:
@@ -170,13 +171,13 @@ def session_factory(args: argparse.Namespace, base_seed: int) -> Any:
                        stale_after_s=getattr(args, "stale_after", None) or 0.1)
         try:
             s.keys = keys
-            if i > 0 and mode != "key":
+            if i > 0 and mode is not ArmMode.KEY:
                 input(f"place the robot at the start pose for episode {i + 1} and press Enter ")
             s.driver.reset_integrators()
-            if mode == "key" and not arm_session(s, i):
+            if mode is ArmMode.KEY and not arm_session(s, i):
                 s.close()
                 raise OperatorQuit("the operator quit before arming; nothing moved")
-            if mode == "now":
+            if mode is ArmMode.NOW:
                 print("robot ARMED by --arm now: it moves as soon as the run starts "
                       "(Ctrl-C stops it)", file=sys.stderr)
         except BaseException:
@@ -190,31 +191,32 @@ class OperatorQuit(AopiError):
     """The operator quit at the arming prompt (exit status 130)."""
 
 
-def arm_mode(args: argparse.Namespace) -> str:
+def arm_mode(args: argparse.Namespace) -> ArmMode:
     """``--arm``, defaulting to ``now`` for --sim and ``key`` for a robot; ``key`` needs a
     terminal (checked before anything is opened)."""
-    mode = getattr(args, "arm", None) or ("now" if getattr(args, "sim", False) else "key")
-    if mode == "key" and not getattr(args, "sim", False):
+    given = getattr(args, "arm", None)
+    mode = (ArmMode(given) if given else
+            ArmMode.NOW if getattr(args, "sim", False) else ArmMode.KEY)
+    if mode is ArmMode.KEY and not getattr(args, "sim", False):
         from aopi_hw.teleop.keyboard import TerminalKeys
         if not TerminalKeys.available():
             raise AopiError("nothing moves on a robot until the operator arms it, and stdin is "
                             "not a terminal to press Enter in: run this in a terminal, or pass "
                             "--arm now to arm it from the command line")
-    if mode == "deadman" and not (getattr(args, "joystick", None)
+    if mode is ArmMode.DEADMAN and not (getattr(args, "joystick", None)
                                   or getattr(args, "keyboard", False)):
         raise AopiError("--arm deadman needs the pad: add --joystick [PATH|NAME] (or --keyboard)")
     return mode
 
 
-def open_console(mode: str) -> Any:
+def open_console(mode: ArmMode) -> Any:
     """The operator's keys (Enter arms, space stops) for ``--arm key``, else None."""
-    if mode != "key":
+    if mode is not ArmMode.KEY:
         return None
     from aopi_hw.teleop.keyboard import TerminalKeys
     return TerminalKeys(name="console")
 
 
-ARM_KEYS_HELP = "[Enter] arm  [q] quit"
 RUN_KEYS_HELP = "space=STOP"
 
 

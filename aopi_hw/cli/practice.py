@@ -85,7 +85,7 @@ def build_loop(args: argparse.Namespace, execute: Any = None) -> Any:
 
 def run(args: argparse.Namespace) -> int:
     from aopi_hw.advise.app import AdviseApp
-    from aopi_hw.cli.common import default_advisor
+    from aopi_hw.cli.common import default_advisor, limits_from_args
     from aopi_hw.store.dataset import Dataset
 
     with Dataset.open(args.dataset, mode="r") as ds:
@@ -94,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
                             "(aopi teach)")
     loop = build_loop(args)
     AdviseApp(args.dataset, None, loop, advisor=args.advisor or default_advisor(),
-              execute_on_start=True).run()
+              execute_on_start=True, limits=limits_from_args(args)).run()
     print(f"practice: {len(loop.steps)} of {loop.runs} goals executed: runs "
           + ", ".join(str(s.run_id) for s in loop.steps))
     return 0

@@ -70,6 +70,7 @@ def _print_result(ep: Any, goal: tuple[float, float, float]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from aopi_hw.control.arming import ArmMode
     from aopi_hw.control.episode import run_episode
     from aopi_hw.control.sources import PolicySource
     from aopi_hw.experiment.evaluation import EXECUTION_RULES
@@ -77,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from aopi_hw.store.dataset import Dataset
     from aopi_hw.teleop.cli_support import teleop_requested
     from aopi_hw.teleop.status_line import StatusLine
-    if getattr(args, "arm", None) != "deadman" and (
+    if getattr(args, "arm", None) != ArmMode.DEADMAN and (
             teleop_requested(args) or args.pad_config or args.pad_preset):
         raise AopiError("--joystick, --keyboard, --pad-config and --pad-preset arm the run by "
                         "the pad's deadman: add --arm deadman")

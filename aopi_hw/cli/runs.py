@@ -16,6 +16,7 @@ import sys
 from typing import Any
 
 from aopi_hw.cli.common import dataset_argument, dataset_path, emit_json
+from aopi_hw.store.ending import RunStatus
 
 #: The JSON fields of one run, in order (a contract: scripts read them).
 RUN_FIELDS = ("id", "kind", "teacher", "status", "in_training", "kept", "goal", "start_pose",
@@ -33,8 +34,7 @@ def add_parser(sub: Any) -> None:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     dataset_argument(p)
     p.add_argument("--kind", choices=("demonstration", "execution"), help="only runs of this kind")
-    p.add_argument("--status", choices=("recording", "complete", "discarded", "aborted",
-                                        "safety_stop", "interrupted"),
+    p.add_argument("--status", choices=[s.value for s in RunStatus],
                    help="only runs with this status")
     p.add_argument("--json", action="store_true", help="print JSON (stable field names)")
     p.set_defaults(func=run)
@@ -99,7 +99,7 @@ def run(args: argparse.Namespace) -> int:
     print("\n".join(table(infos)))
     print("*: in D (training set); ok: strict success (at rest, e_xy < 1 m, e_th < pi/2)")
     for r in infos:
-        if r.status == "recording" and writer_alive(r.writer) is False:
+        if r.status == RunStatus.RECORDING and writer_alive(r.writer) is False:
             print(f"run {r.id}: still 'recording', but the process recording it is gone: the "
                   "next command that writes to the dataset closes it as interrupted",
                   file=sys.stderr)

@@ -30,7 +30,7 @@ from aopi_hw.cli.common import (
 from aopi_hw.control.loop import TerminationRules
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
-from aopi_hw.store.ending import EndReason
+from aopi_hw.store.ending import EndReason, RunStatus
 from rmp_can.argtypes import int_range
 
 #: A person ends a demonstration from the pad (save / discard / abort), or after 10 min.
@@ -150,7 +150,7 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, first: A
             results.append(ep)
             if not args.json:
                 stored = ep.points_stored or 0
-                note = "" if ep.status == "complete" or not stored else " (not in D)"
+                note = "" if ep.status == RunStatus.COMPLETE or not stored else " (not in D)"
                 print(f"demo {i + 1}/{len(goals)}: run {ep.run_id} {ep.status} "
                       f"[{ep.result.reason}], {stored} points stored{note}")
                 print(f"  goal ({goal[0]:.2f}, {goal[1]:.2f}, {goal[2]:.2f}): "

@@ -34,9 +34,9 @@ from dataclasses import dataclass
 from typing import Any
 
 from aopi_hw.control.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
-from aopi_hw.control.safety import SafetyLimits
 from aopi_hw.learning.observation import pose_errors
-from aopi_hw.store.ending import EndReason, RunEnd
+from aopi_hw.store.ending import EndReason, RunEnd, RunStatus
+from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 
@@ -53,7 +53,7 @@ SUCCESS_HEADING_RAD = math.pi / 2
 @dataclass(frozen=True, slots=True)
 class EpisodeResult:
     run_id: int | None
-    status: str
+    status: RunStatus
     result: RunResult
     final_pose: tuple[float, float, float]      # ground truth in simulation, else odometry
     odometry_pose: tuple[float, float, float]
@@ -105,20 +105,20 @@ _ABORTING_REASONS = frozenset({EndReason.STOP_REQUESTED, EndReason.OVERRUN,
 
 
 
-def status_for(end: RunEnd) -> str:
+def status_for(end: RunEnd) -> RunStatus:
     """The dataset status of a run that ended so."""
     if end.reason is EndReason.SAFETY_STOP:
-        return "safety_stop"
+        return RunStatus.SAFETY_STOP
     if end.reason is EndReason.SOURCE_DONE:
         if end.detail == "discard":
-            return "discarded"
-        return "aborted" if end.detail in _ABORTING_DETAILS else "complete"
-    return "aborted" if end.reason in _ABORTING_REASONS else "complete"
+            return RunStatus.DISCARDED
+        return RunStatus.ABORTED if end.detail in _ABORTING_DETAILS else RunStatus.COMPLETE
+    return RunStatus.ABORTED if end.reason in _ABORTING_REASONS else RunStatus.COMPLETE
 
 
 def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                 dataset: Any = None, teacher: str | None = None,
-                rules: TerminationRules | None = None, limits: SafetyLimits | None = None,
+                rules: TerminationRules | None = None, limits: MotionLimits | None = None,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
@@ -181,7 +181,7 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
         loop.source = KeyStop(loop.source, keys, loop.request_stop)
     if on_loop is not None:
         on_loop(loop)
-    status = "aborted"
+    status = RunStatus.ABORTED
     ep: EpisodeResult | None = None
     try:
         result = loop.run()

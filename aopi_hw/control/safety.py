@@ -30,10 +30,6 @@ from typing import Any, Protocol
 
 from rmp_can.limits import MotionLimits
 
-#: The session's motion limits (one object for the driver, this layer, the operators and
-#: the teacher); the old name is kept for callers.
-SafetyLimits = MotionLimits
-
 
 class SafetyFault(str, Enum):
     """Why the safety layer latched a stop."""

@@ -41,7 +41,7 @@ demonstrations would always be the best teacher). So, as a person does:
 
 Speed and acceleration limits come from a limits object (attributes ``max_linear_mps``,
 ``max_yaw_rate_radps``, ``max_linear_accel_mps2``, ``max_yaw_accel_radps2``; the session's
-:class:`~aopi_hw.control.safety.SafetyLimits` by default): a person teaching drives at a fraction
+:class:`~aopi_hw.control.safety.MotionLimits` by default): a person teaching drives at a fraction
 of them (``speed_fraction``, ``yaw_fraction``, ``accel_fraction``).
 """
 
@@ -56,8 +56,8 @@ from typing import Any
 import numpy as np
 
 from aopi_hw.control.loop import SourceAction, TickInput
-from aopi_hw.control.safety import SafetyLimits
 from rmp_can.angles import wrap_mod  # the observation's bits, in scalar math
+from rmp_can.limits import MotionLimits
 
 
 @dataclass(frozen=True, slots=True)
@@ -121,7 +121,7 @@ def pose_law(pose: tuple[float, float, float], goal: tuple[float, float, float],
 class SyntheticTeacher:
     """Stands in for the person with the joystick (see the module docstring).
 
-    ``limits``: the speed and acceleration limits (default :class:`SafetyLimits`);
+    ``limits``: the speed and acceleration limits (default :class:`MotionLimits`);
     ``seed``: every random draw (the demonstration's style, the eye, the stick);
     ``pose_provider``: what the person sees (default: the robot's odometry).
     """
@@ -133,7 +133,7 @@ class SyntheticTeacher:
                  period_s: float = 1.0 / 30.0, limits: Any = None,
                  pose_provider: Callable[[], tuple[float, float, float]] | None = None) -> None:
         self.p = params or TeacherParams()
-        self.limits = limits if limits is not None else SafetyLimits()
+        self.limits = limits if limits is not None else MotionLimits()
         self.period_s = period_s
         self.rng = np.random.default_rng(seed)
         self.pose_provider = pose_provider

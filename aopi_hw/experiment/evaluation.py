@@ -132,7 +132,7 @@ def record_synthetic_demonstrations(dataset: Any, goals: np.ndarray, seed: int, 
                                     realism: SimRealism = EXPERIMENT_REALISM,
                                     limits: Any = None) -> list[EpisodeResult]:
     """The synthetic teacher drives a fresh emulated robot to each goal; each run is stored.
-    ``limits``: the session's limits (teacher and safety layer; default SafetyLimits())."""
+    ``limits``: the session's limits (teacher and safety layer; default MotionLimits())."""
     from aopi_hw.control.sources import SyntheticTeacher
 
     episodes = []

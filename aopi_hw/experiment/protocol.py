@@ -57,7 +57,6 @@ import numpy as np
 
 from aopi_hw.advise.core import Advising
 from aopi_hw.advise.practice import ExecutionRequest, PracticeLoop
-from aopi_hw.control.safety import SafetyLimits
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment.advisor import AdvisorLike, ExecutionView, SyntheticAdvisor, commit_review
 from aopi_hw.experiment.evaluation import (
@@ -74,9 +73,10 @@ from aopi_hw.experiment.evaluation import (
 from aopi_hw.experiment.evaluation import test_goals as seeded_test_goals
 from aopi_hw.learning.derive import derive_policy
 from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
-from aopi_hw.learning.operators import ActionLimits
 from aopi_hw.learning.tuning import widths
 from aopi_hw.store.dataset import Dataset
+from aopi_hw.store.ending import RunStatus
+from rmp_can.limits import MotionLimits
 
 __all__ = [
     "PAPER",
@@ -195,8 +195,7 @@ def _validation_session_seed(seed: int, i: int) -> int:
 
 
 #: One limits object for the session: safety layer, teacher and operators.
-LIMITS = SafetyLimits()
-OPERATOR_LIMITS = ActionLimits(LIMITS.max_linear_mps, LIMITS.max_yaw_rate_radps)
+LIMITS = MotionLimits()
 
 
 # ----------------------------------------------------------------------------- goal benches
@@ -273,7 +272,7 @@ class ValidationBench(_Bench):
 
 def _dataset_size(ds: Dataset) -> dict[str, Any]:
     z, _, groups = ds.training_set()
-    demos = ds.runs(kind="demonstration", status="complete")
+    demos = ds.runs(kind="demonstration", status=RunStatus.COMPLETE)
     advice = ds.advice_list(include_retracted=False)
     advised_runs = {a.run_id for a in advice}
     return {"n_points": int(len(z)), "n_demonstrations": len(demos),
@@ -490,7 +489,7 @@ class _Runner:
         """Show the execution to the advisor; advise it, or teleoperate its goal."""
         with Dataset.open(st.path, create=False) as ds:
             advising = Advising(ds, advisor=self.advisor.name, sigma_inv=st.sigma_inv,
-                                limits=OPERATOR_LIMITS)
+                                limits=LIMITS)
             ex = advising.load(run_id)
             if ex.info.meta.get("purpose") != "practice" or self.benches.is_held_out(ex.info.goal):
                 raise AopiError(f"run {run_id} is not a practice execution; it may not be advised")
@@ -515,7 +514,7 @@ class _Runner:
                 if review.poor:
                     demo = self._demonstrate(ds, goal, j, st.name)
                     entry["demonstration"] = demo
-                    if demo["status"] == "complete":
+                    if demo["status"] == RunStatus.COMPLETE:
                         st.effort.teleop_demos += 1
                         st.effort.teleop_s += demo["duration_s"]
                         contributed = True

@@ -28,7 +28,8 @@ change the actions (the observations are kept). The result is then added to D.
 
 The moving average uses the points of the segment only (the window shrinks at its ends).
 After every operator the actions are clipped to ``|v| <= max_linear_mps`` and
-``|w| <= max_yaw_rate_radps`` (:class:`ActionLimits`). Segments use Python half-open indices
+``|w| <= max_yaw_rate_radps`` (the session's :class:`~rmp_can.limits.MotionLimits`, the
+same object the safety layer and the driver hold). Segments use Python half-open indices
 ``start:end`` everywhere. Plugins add operators through the entry-point group
 ``aopi_hw.operators`` (each entry point loads an
 :class:`OperatorSpec`); they are loaded on the
@@ -38,7 +39,6 @@ first :func:`get` / :func:`list_operators` and a broken or clashing plugin is lo
 from __future__ import annotations
 
 import logging
-import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from importlib.metadata import entry_points
@@ -50,14 +50,15 @@ from numpy.typing import ArrayLike
 
 from aopi_hw.errors import InvalidGoalError, OperatorError
 from aopi_hw.learning.observation import Goal, observe_batch
+from rmp_can.limits import MotionLimits
 
 __all__ = [
+    "clip_actions",
     "ENTRY_POINT_GROUP",
     "OPERATORS",
     "SMOOTHING_HALF_WIDTH",
     "START_TURN_FRACTION",
     "TIGHTNESS_FACTOR",
-    "ActionLimits",
     "OperatorSpec",
     "Segment",
     "apply",
@@ -68,7 +69,7 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 ENTRY_POINT_GROUP = "aopi_hw.operators"
-#: Operator 2: commanded yaw rate as a fraction of the limit (0.5 * 1.5 = 0.75 rad/s).
+#: Operator 2: commanded yaw rate as a fraction of the limit (0.5 * 1.0 = 0.5 rad/s by default).
 START_TURN_FRACTION = 0.5
 #: Operators 3 and 6: half-width of the centred moving average, points (5 = +-1/6 s at 30 Hz).
 SMOOTHING_HALF_WIDTH = 5
@@ -76,30 +77,16 @@ SMOOTHING_HALF_WIDTH = 5
 TIGHTNESS_FACTOR = 1.5
 
 
-@dataclass(frozen=True)
-class ActionLimits:
-    """Velocity limits every operator respects: ``|v| <= max_linear_mps`` (m/s, > 0) and
-    ``|w| <= max_yaw_rate_radps`` (rad/s, > 0). Defaults suit an RMP 200 at teaching speeds."""
-
-    max_linear_mps: float = 1.0
-    max_yaw_rate_radps: float = 1.5
-
-    def __post_init__(self) -> None:
-        for name in ("max_linear_mps", "max_yaw_rate_radps"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise OperatorError(
-                    f"ActionLimits.{name} must be a positive finite number, got {v!r}")
-
-    def clip(self, actions: np.ndarray) -> np.ndarray:
-        """A clipped copy of actions (n, 2)."""
-        out = np.array(actions, dtype=float)
-        np.clip(out[:, 0], -self.max_linear_mps, self.max_linear_mps, out=out[:, 0])
-        np.clip(out[:, 1], -self.max_yaw_rate_radps, self.max_yaw_rate_radps, out=out[:, 1])
-        return out
+#: The limits operators clip to when none are given: the session's defaults.
+DEFAULT_LIMITS = MotionLimits()
 
 
-DEFAULT_LIMITS = ActionLimits()
+def clip_actions(actions: np.ndarray, limits: MotionLimits) -> np.ndarray:
+    """A copy of actions (n, 2) with ``|v|`` and ``|w|`` clipped to the limits."""
+    out = np.array(actions, dtype=float)
+    np.clip(out[:, 0], -limits.max_linear_mps, limits.max_linear_mps, out=out[:, 0])
+    np.clip(out[:, 1], -limits.max_yaw_rate_radps, limits.max_yaw_rate_radps, out=out[:, 1])
+    return out
 
 
 def _frozen(a: ArrayLike, shape: tuple[int | None, ...], name: str) -> np.ndarray:
@@ -167,7 +154,7 @@ class Segment:
         return Segment(self.observations, actions, self.poses, self.goal, self.times)
 
 
-OperatorFn = Callable[[Segment, object, ActionLimits], Segment]
+OperatorFn = Callable[[Segment, object, MotionLimits], Segment]
 
 
 @dataclass(frozen=True)
@@ -185,16 +172,16 @@ class OperatorSpec:
     parameter_doc: str = ""
 
     def __call__(self, segment: Segment, param: object = None,
-                 limits: ActionLimits = DEFAULT_LIMITS) -> Segment:
+                 limits: MotionLimits = DEFAULT_LIMITS) -> Segment:
         if not isinstance(segment, Segment):
             raise OperatorError(
                 f"operator {self.number} needs a Segment, got {type(segment).__name__}")
-        if not isinstance(limits, ActionLimits):
-            raise OperatorError(f"limits must be ActionLimits, got {type(limits).__name__}")
+        if not isinstance(limits, MotionLimits):
+            raise OperatorError(f"limits must be MotionLimits, got {type(limits).__name__}")
         if self.choices is not None:
             param = _choice(self, param)
         out = self.function(segment, param, limits)
-        return out.with_actions(limits.clip(out.actions))
+        return out.with_actions(clip_actions(out.actions, limits))
 
 
 def _choice(spec: OperatorSpec, param: object) -> str:
@@ -223,7 +210,7 @@ def _moving_average(x: np.ndarray, half_width: int) -> np.ndarray:
 
 
 # ----------------------------------------------------------------------------- operators
-def reset_goal(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def reset_goal(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 0: recompute every observation towards a new goal; actions unchanged.
 
     ``param``: a :class:`~aopi_hw.learning.observation.Goal` or 3 numbers
@@ -241,7 +228,7 @@ def reset_goal(segment: Segment, param: object, limits: ActionLimits) -> Segment
     return Segment(z, segment.actions, segment.poses, goal, segment.times)
 
 
-def no_turning(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def no_turning(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 1: rotational speed w_k <- 0 rad/s; translation unchanged."""
     _no_param(1, param)
     a = np.array(segment.actions)
@@ -249,7 +236,7 @@ def no_turning(segment: Segment, param: object, limits: ActionLimits) -> Segment
     return segment.with_actions(a)
 
 
-def start_turning(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def start_turning(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 2: w_k <- +START_TURN_FRACTION * max_yaw_rate ("ccw") or minus that ("cw")."""
     sign = 1.0 if param == "ccw" else -1.0
     a = np.array(segment.actions)
@@ -257,7 +244,7 @@ def start_turning(segment: Segment, param: object, limits: ActionLimits) -> Segm
     return segment.with_actions(a)
 
 
-def smooth_rotational_speed(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def smooth_rotational_speed(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 3: w_k <- moving average of w over |j - k| <= SMOOTHING_HALF_WIDTH in the segment."""
     _no_param(3, param)
     a = np.array(segment.actions)
@@ -265,7 +252,7 @@ def smooth_rotational_speed(segment: Segment, param: object, limits: ActionLimit
     return segment.with_actions(a)
 
 
-def turn_tightness(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def turn_tightness(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 4: w_k <- f * w_k with f = TIGHTNESS_FACTOR ("more") or 1/TIGHTNESS_FACTOR ("less").
 
     The turning radius v/w becomes radius/f. Where |f * w_k| would exceed the yaw-rate limit,
@@ -284,7 +271,7 @@ def turn_tightness(segment: Segment, param: object, limits: ActionLimits) -> Seg
     return segment.with_actions(a)
 
 
-def no_translation(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def no_translation(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 5: translational speed v_k <- 0 m/s; rotation unchanged."""
     _no_param(5, param)
     a = np.array(segment.actions)
@@ -292,7 +279,7 @@ def no_translation(segment: Segment, param: object, limits: ActionLimits) -> Seg
     return segment.with_actions(a)
 
 
-def smooth_translational_speed(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def smooth_translational_speed(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 6: v_k <- moving average of v over |j - k| <= SMOOTHING_HALF_WIDTH in the segment."""
     _no_param(6, param)
     a = np.array(segment.actions)
@@ -300,7 +287,7 @@ def smooth_translational_speed(segment: Segment, param: object, limits: ActionLi
     return segment.with_actions(a)
 
 
-def translational_acceleration(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def translational_acceleration(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 7 (the paper's): v_k <- (1 + (k+1)/n) v_k for "ac" (n = 10: 1.1, 1.2, ..., 2.0);
     the mirrored ramp v_k <- (1 - (k+1)/n) v_k for "de" (0.9, 0.8, ..., 0.0: slows to a stop at
     the segment's end). Rotational speed unchanged; v is then clipped to the limit."""
@@ -312,7 +299,7 @@ def translational_acceleration(segment: Segment, param: object, limits: ActionLi
     return segment.with_actions(a)
 
 
-def stop_all_motion(segment: Segment, param: object, limits: ActionLimits) -> Segment:
+def stop_all_motion(segment: Segment, param: object, limits: MotionLimits) -> Segment:
     """Op 8: v_k <- 0 m/s and w_k <- 0 rad/s."""
     _no_param(8, param)
     return segment.with_actions(np.zeros_like(segment.actions))
@@ -403,7 +390,7 @@ def apply(
     start: int,
     end: int,
     param: object = None,
-    limits: ActionLimits = DEFAULT_LIMITS,
+    limits: MotionLimits = DEFAULT_LIMITS,
 ) -> Segment:
     """Apply ``op`` to points ``start:end`` (half-open, 0 <= start < end <= len(run)) of a run.
 

@@ -38,6 +38,7 @@ from scipy.optimize import minimize
 
 from aopi_hw.errors import TuningError
 from aopi_hw.learning.policy import ANGLE_DIMS, per_dim_sq_diffs
+from rmp_can.angles import wrap_array
 
 __all__ = ["CACHE_BYTES", "DEFAULT_SCHEME", "LEGACY_SCHEME", "WIDTH_BOUNDS", "TuningResult",
            "TuningScheme", "cv_error", "heuristic_sigma_inv", "sigma_inv_from_widths",
@@ -114,7 +115,7 @@ def _prepare(
             raise TuningError("leave-one-execution-out needs at least 2 distinct groups")
     if wrap_angles:
         for k in ANGLE_DIMS:
-            z[:, k] = np.mod(z[:, k] + math.pi, 2 * math.pi) - math.pi
+            z[:, k] = wrap_array(z[:, k])
     return z, a, g
 
 
@@ -129,7 +130,7 @@ def heuristic_sigma_inv(observations: ArrayLike, wrap_angles: bool = True) -> np
         raise TuningError(f"observations must have shape (N >= 1, 3), got {z.shape}")
     if wrap_angles:
         for k in ANGLE_DIMS:
-            z[:, k] = np.mod(z[:, k] + math.pi, 2 * math.pi) - math.pi
+            z[:, k] = wrap_array(z[:, k])
     std = np.maximum(z.std(axis=0), 1e-3)
     h = 1.06 * std * z.shape[0] ** (-1.0 / 7.0)
     return 1.0 / (2.0 * h * h)

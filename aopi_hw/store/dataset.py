@@ -71,7 +71,7 @@ from aopi_hw.errors import (
     SchemaVersionError,
 )
 from aopi_hw.store.edits import RunEdits
-from aopi_hw.store.ending import RunEnd
+from aopi_hw.store.ending import END_STATUSES, RunEnd, RunStatus
 from aopi_hw.store.files import (
     CHECK_BUDGET_S,
     FileState,
@@ -114,12 +114,10 @@ __all__ = [
 
 log = logging.getLogger(__name__)
 
-RunStatus = Literal["recording", "complete", "discarded", "aborted", "safety_stop", "interrupted"]
 OpenMode = Literal["r", "w", "c"]
 _KINDS = ("demonstration", "execution")
 _TEACHERS = ("synthetic", "human", "policy")
 #: How a recorder may end a run ('interrupted' is only set on reopening after a crash).
-_END_STATUSES = ("complete", "discarded", "aborted", "safety_stop")
 _TRAINING_RUN = ("r.kind = 'demonstration' AND (r.status = 'complete' OR (r.kept = 1 AND "
                  "r.status IN ('aborted', 'safety_stop', 'interrupted')))")
 #: Who closes a dead process's run (the provenance record's ``who``).
@@ -229,7 +227,7 @@ class RunRecorder:
         self._next_idx += len(rows)
         self._pending = []
 
-    def finish(self, status: RunStatus = "complete", *, end: RunEnd | None = None,
+    def finish(self, status: RunStatus = RunStatus.COMPLETE, *, end: RunEnd | None = None,
                final_pose: ArrayLike | None = None, final_pose_source: str | None = None,
                position_error_m: float | None = None, heading_error_rad: float | None = None,
                success: bool | None = None, end_pose_success: bool | None = None) -> None:
@@ -239,8 +237,9 @@ class RunRecorder:
         ``final_pose_source`` ('ground_truth' or 'odometry'), the final errors
         ``position_error_m`` (m, >= 0) and ``heading_error_rad`` (rad, >= 0), ``success``
         (the strict rule) and ``end_pose_success`` (the lenient one). Each may be None."""
-        if status not in _END_STATUSES:
-            raise DatasetError(f"a run ends as one of {_END_STATUSES}, got {status!r}")
+        if status not in END_STATUSES:
+            raise DatasetError(f"a run ends as one of {', '.join(END_STATUSES)}, "
+                               f"got {status!r}")
         if not self._open:
             raise DatasetError(f"run {self.run_id} is already finished")
         if end is not None and not isinstance(end, RunEnd):
@@ -250,7 +249,7 @@ class RunRecorder:
                                f"got {final_pose_source!r}")
         pose: Sequence[float | None] = (_vec(final_pose, 3, "final_pose", True)
                                         or [None, None, None])
-        values = (status, _now(), None if end is None else end.reason.value,
+        values = (RunStatus(status).value, _now(), None if end is None else end.reason.value,
                   None if end is None else end.detail, *pose, final_pose_source,
                   _opt_error(position_error_m, "position_error_m"),
                   _opt_error(heading_error_rad, "heading_error_rad"),
@@ -270,14 +269,14 @@ class RunRecorder:
 
     def discard(self) -> None:
         """End the run as 'discarded' (kept for audit, never in the training set)."""
-        self.finish("discarded")
+        self.finish(RunStatus.DISCARDED)
 
     def __enter__(self) -> RunRecorder:
         return self
 
     def __exit__(self, exc_type: object, exc: object, tb: object) -> None:
         if self._open:
-            self.finish("aborted" if exc_type is not None else "complete")
+            self.finish(RunStatus.ABORTED if exc_type is not None else RunStatus.COMPLETE)
 
 
 class Dataset(RunEdits):
@@ -495,7 +494,8 @@ class Dataset(RunEdits):
                 continue
             who = ("" if writer is None
                    else f" (process {writer.get('pid')} on {writer.get('host')})")
-            self._set_status(run_id, "recording", "interrupted", action="interrupted",
+            self._set_status(run_id, RunStatus.RECORDING, RunStatus.INTERRUPTED,
+                             action="interrupted",
                              who=RECOVERY_WHO,
                              reason="left recording by a process that ended without closing "
                                     f"it{who}")
@@ -634,7 +634,7 @@ class Dataset(RunEdits):
         return RunInfo(
             id=row[0], kind=row[1], teacher=row[2], goal=(row[3], row[4], row[5]),
             start_pose=(row[6], row[7], row[8]), robot_model=row[9], software_version=row[10],
-            created_utc=row[11], ended_utc=row[12], status=row[13], notes=row[14],
+            created_utc=row[11], ended_utc=row[12], status=RunStatus(row[13]), notes=row[14],
             meta=json.loads(row[15]), n_points=row[16], end_reason=row[17], end_detail=row[26],
             final_pose=final, final_pose_source=row[21], position_error_m=row[22],
             heading_error_rad=row[23], success=None if row[24] is None else bool(row[24]),
@@ -661,7 +661,7 @@ class Dataset(RunEdits):
             args.append(kind)
         if status is not None:
             sql += " AND r.status = ?"
-            args.append(status)
+            args.append(RunStatus(status).value)
         return [self._run_info(r) for r in self._c.execute(sql + " ORDER BY r.id", args)]
 
     def run(self, run_id: int) -> RunInfo:
@@ -671,17 +671,18 @@ class Dataset(RunEdits):
             raise DatasetError(f"no run with id {run_id} in {self.path}")
         return self._run_info(row)
 
-    def mark_interrupted(self, status: RunStatus = "interrupted") -> list[int]:
+    def mark_interrupted(self, status: RunStatus = RunStatus.INTERRUPTED) -> list[int]:
         """End *every* run still 'recording' as ``status`` (default 'interrupted'), whether
         its process lives or not; returns their ids. Opening for writing already closes the
         runs of dead processes; this is for a caller who knows better (tests, tools)."""
-        if status not in _END_STATUSES + ("interrupted",):
-            raise DatasetError(f"a run ends as one of {_END_STATUSES + ('interrupted',)}, "
-                               f"got {status!r}")
+        allowed = (*END_STATUSES, RunStatus.INTERRUPTED)
+        if status not in allowed:
+            raise DatasetError(f"a run ends as one of {', '.join(allowed)}, got {status!r}")
         self._ensure_writable()
         ids = [r[0] for r in self._c.execute("SELECT id FROM runs WHERE status = 'recording'")]
         for run_id in ids:
-            self._set_status(run_id, "recording", status, action="interrupted", who=RECOVERY_WHO,
+            self._set_status(run_id, RunStatus.RECORDING, RunStatus(status), action="interrupted",
+                             who=RECOVERY_WHO,
                              reason="closed by mark_interrupted()")
         return ids
 
@@ -730,9 +731,9 @@ class Dataset(RunEdits):
 
         spec = op if isinstance(op, OperatorSpec) else get(op)
         info = self.run(run_id)
-        if info.status == "recording":
+        if info.status == RunStatus.RECORDING:
             raise DatasetError(f"run {run_id} is still recording; advise it once it has ended")
-        if info.status == "discarded":
+        if info.status == RunStatus.DISCARDED:
             raise DatasetError(f"run {run_id} is discarded; undo the discard first "
                                f"(aopi discard {run_id} --undo) to advise it")
         if not isinstance(advisor, str) or not advisor:

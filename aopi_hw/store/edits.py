@@ -14,14 +14,14 @@ from contextlib import AbstractContextManager
 from typing import TYPE_CHECKING, Any
 
 from aopi_hw.errors import DatasetError
-from aopi_hw.store.ending import EndReason
+from aopi_hw.store.ending import EndReason, RunStatus
 from aopi_hw.store.records import RunChange, RunInfo, RunKind, Teacher
-from aopi_hw.store.schema import RUN_STATUSES, now_utc
+from aopi_hw.store.schema import now_utc
 
 _KINDS = ("demonstration", "execution")
 _TEACHERS = ("synthetic", "human", "policy")
 #: Unfinished statuses whose demonstration points the user may keep in D.
-KEEPABLE = ("aborted", "safety_stop", "interrupted")
+KEEPABLE = (RunStatus.ABORTED, RunStatus.SAFETY_STOP, RunStatus.INTERRUPTED)
 
 
 class RunEdits:
@@ -68,13 +68,14 @@ class RunEdits:
         """Take a run out of D (it stays listed, with its points); :meth:`restore` undoes it."""
         info = self.run(run_id)
         who = self._who(who)
-        if info.status == "recording":
+        if info.status == RunStatus.RECORDING:
             raise DatasetError(f"run {run_id} is still recording; discard it once it has ended")
-        if info.status == "discarded":
+        if info.status == RunStatus.DISCARDED:
             last = self._last_discard(run_id)
             by = f" by {last.who} at {last.created_utc}" if last else " by its teacher"
             raise DatasetError(f"run {run_id} is already discarded{by}")
-        self._set_status(run_id, info.status, "discarded", action="discard", who=who, reason=reason)
+        self._set_status(run_id, info.status, RunStatus.DISCARDED, action="discard", who=who,
+                         reason=reason)
         return self.run_changes(run_id)[-1]
 
     def _last_discard(self, run_id: int) -> RunChange | None:
@@ -92,18 +93,18 @@ class RunEdits:
         while recording, `source_done:discard`, is restored as complete)."""
         info = self.run(run_id)
         who = self._who(who)
-        if info.status != "discarded":
+        if info.status != RunStatus.DISCARDED:
             raise DatasetError(f"run {run_id} is not discarded (status {info.status}): "
                                "nothing to undo")
         last = self._last_discard(run_id)
-        if last is not None and last.old_value in RUN_STATUSES:
+        if last is not None and last.old_value in set(RunStatus):
             old = last.old_value
         elif info.end_reason == EndReason.SOURCE_DONE.value and info.end_detail == "discard":
-            old = "complete"
+            old = RunStatus.COMPLETE
         else:
             raise DatasetError(f"run {run_id} was discarded when it was recorded; there is no "
                                "earlier status to go back to")
-        self._set_status(run_id, "discarded", old, action="restore", who=who, reason=reason)
+        self._set_status(run_id, RunStatus.DISCARDED, old, action="restore", who=who, reason=reason)
         return self.run_changes(run_id)[-1]
 
     def relabel(self, run_id: int, *, who: str, reason: str = "", kind: RunKind | None = None,
@@ -113,7 +114,7 @@ class RunEdits:
         all or nothing. Refuses a change that changes nothing."""
         info = self.run(run_id)
         who = self._who(who)
-        if info.status == "recording":
+        if info.status == RunStatus.RECORDING:
             raise DatasetError(f"run {run_id} is still recording; relabel it once it has ended")
         if kind is not None and kind not in _KINDS:
             raise DatasetError(f"run kind must be one of {_KINDS}, got {kind!r}")
@@ -124,7 +125,7 @@ class RunEdits:
                 f"run {run_id} is {info.status}: only an {', '.join(KEEPABLE[:-1])} or "
                 f"{KEEPABLE[-1]} run can be kept in D"
                 + (" (undo the discard: aopi discard --undo)"
-                   if info.status == "discarded" else ""))
+                   if info.status == RunStatus.DISCARDED else ""))
         kept_new = None if kept is None else int(kept)
         changes = [(f, old, new) for f, old, new in (("kind", info.kind, kind),
                                                      ("teacher", info.teacher, teacher),

@@ -1,5 +1,6 @@
-"""How a run ends: a typed reason and a free-text detail, one definition for the loop, the
-episode, the dataset and the reports.
+"""How a run ends: a typed reason and a free-text detail, and the status it leaves the run
+in; one definition for the loop, the episode, the dataset (its SQL CHECK is generated from
+:class:`RunStatus`), the commands and the reports.
 
 ``str(RunEnd)`` is the display form (``"source_done:save"``, ``"safety_stop:estop"``);
 :meth:`RunEnd.parse` reads it back (for records written before the enum existed). Code
@@ -9,7 +10,7 @@ decides on :attr:`RunEnd.reason`, never on string prefixes.
 from __future__ import annotations
 
 from dataclasses import dataclass
-from enum import Enum
+from enum import Enum, StrEnum
 
 
 class EndReason(str, Enum):
@@ -25,6 +26,23 @@ class EndReason(str, Enum):
     OVERRUN = "overrun"                  # sustained control-tick overruns
     SAFETY_STOP = "safety_stop"          # a latched safety stop; detail: the safety fault
     TRANSPORT_ERROR = "transport_error"  # the bus or port failed; detail: the error
+
+
+class RunStatus(StrEnum):
+    """Where a run stands in the dataset. A StrEnum: it is stored, printed and compared as
+    its value (``RunStatus.COMPLETE == "complete"``)."""
+
+    RECORDING = "recording"      # being written (or its writer died: see INTERRUPTED)
+    COMPLETE = "complete"        # ended normally; a demonstration in this state is in D
+    DISCARDED = "discarded"      # set aside by a person (nothing is deleted; restorable)
+    ABORTED = "aborted"          # ended by a stop, an error or the teacher's abort
+    SAFETY_STOP = "safety_stop"  # ended by a latched safety stop
+    INTERRUPTED = "interrupted"  # found still recording after its writer died
+
+
+#: The statuses a run may be finished with (by its writer, or by recovery).
+END_STATUSES = (RunStatus.COMPLETE, RunStatus.DISCARDED, RunStatus.ABORTED,
+                RunStatus.SAFETY_STOP)
 
 
 #: Reasons that mean "the source brought the robot to rest" (the strict success rule).

@@ -12,7 +12,7 @@ import numpy as np
 from numpy.typing import ArrayLike
 
 from aopi_hw.errors import DatasetError
-from aopi_hw.store.ending import EndReason, RunEnd
+from aopi_hw.store.ending import EndReason, RunEnd, RunStatus
 
 #: What a run is, and who drove it.
 RunKind = Literal["demonstration", "execution"]
@@ -42,7 +42,7 @@ class RunInfo:
     software_version: str
     created_utc: str
     ended_utc: str | None
-    status: str
+    status: RunStatus
     notes: str
     meta: dict[str, Any]
     n_points: int

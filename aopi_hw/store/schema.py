@@ -20,19 +20,18 @@ connection gets TEMP views of the current shape over the old tables (:func:`lega
 from __future__ import annotations
 
 import sqlite3
-from collections.abc import Callable
+from collections.abc import Callable, Iterable
 from datetime import UTC, datetime
 
 from aopi_hw import __version__
+from aopi_hw.store.ending import RunStatus
 
-__all__ = ["APPLICATION_ID", "MIGRATIONS", "RUN_STATUSES", "SCHEMA_VERSION", "legacy_views",
+__all__ = ["APPLICATION_ID", "MIGRATIONS", "SCHEMA_VERSION", "legacy_views",
            "now_utc"]
 
 #: ``PRAGMA application_id`` of our files: ASCII "AOPI".
 APPLICATION_ID = 0x414F5049
 
-#: Every status a run can have (see :class:`aopi_hw.store.dataset.Dataset`).
-RUN_STATUSES = ("recording", "complete", "discarded", "aborted", "safety_stop", "interrupted")
 
 
 def now_utc() -> str:
@@ -98,7 +97,15 @@ _V1_RUN_COLUMNS = ("id, kind, teacher, goal_x_m, goal_y_m, goal_theta_rad, start
                    "start_theta_rad, robot_model, software_version, created_utc, ended_utc, "
                    "status, notes, meta_json")
 
-_RUNS_V2 = """
+
+def _sql_in(values: Iterable[str]) -> str:
+    """``'a', 'b', ...``: the values as an SQL list (for a CHECK ... IN (...))."""
+    return ", ".join("'" + v.replace("'", "''") + "'" for v in values)
+
+
+# The schema-2 runs table. Its status CHECK is generated from RunStatus, so a status added
+# to the enum without a migration fails every write of it (tests/aopi_hw pins the set).
+_RUNS_V2 = f"""
 CREATE TABLE runs (
     id INTEGER PRIMARY KEY,
     kind TEXT NOT NULL CHECK (kind IN ('demonstration', 'execution')),
@@ -109,10 +116,9 @@ CREATE TABLE runs (
     software_version TEXT NOT NULL,
     created_utc TEXT NOT NULL,
     ended_utc TEXT,
-    status TEXT NOT NULL CHECK (status IN ('recording', 'complete', 'discarded', 'aborted',
-                                           'safety_stop', 'interrupted')),
+    status TEXT NOT NULL CHECK (status IN ({_sql_in(RunStatus)})),
     notes TEXT NOT NULL DEFAULT '',
-    meta_json TEXT NOT NULL DEFAULT '{}',
+    meta_json TEXT NOT NULL DEFAULT '{{}}',
     end_reason TEXT,
     end_detail TEXT,
     final_x_m REAL, final_y_m REAL, final_theta_rad REAL,

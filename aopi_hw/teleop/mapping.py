@@ -26,7 +26,7 @@ File format (every key below; unknown keys are refused)::
     deadzone = 0.1             # 0 <= deadzone <= 0.9, of full deflection
 
     [scale]
-    linear_mps = 0.5           # m/s at full stick, 0 < x <= 3.54 (the RMP's limit)
+    linear_mps = 0.5           # m/s at full stick, 0 < x <= 3.54 (the RMP 200's full scale)
     angular_radps = 1.0        # rad/s at full stick, 0 < x <= 2.29
     turbo_linear_mps = 1.0     # optional, default = linear_mps
     turbo_angular_radps = 1.5  # optional, default = angular_radps
@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 from aopi_hw.teleop.devices import TeleopError
+from rmp_can.units import PROFILES
 
 log = logging.getLogger(__name__)
 
@@ -65,8 +66,11 @@ PRESETS: tuple[str, ...] = ("xbox", "ps4", "f710")
 _ALL_PRESETS = PRESETS + ("keyboard",)
 
 MAX_INDEX = 255                 # js_event.number is a __u8
-MAX_LINEAR_SCALE_MPS = 3.54     # RMP 200 protocol limit
-MAX_ANGULAR_SCALE_RADPS = 2.29
+#: A pad is not tied to one model: its scales may reach the largest full-scale command of
+#: any model profile (rmp_can.units; 3.54 m/s and 2.29 rad/s, the RMP 200's). The session's
+#: MotionLimits, checked against the robot's own profile, clamp every command on top.
+MAX_LINEAR_SCALE_MPS = max(p.max_linear_mps for p in PROFILES.values())
+MAX_ANGULAR_SCALE_RADPS = max(p.max_yaw_rate_radps for p in PROFILES.values())
 MAX_DEADZONE = 0.9
 
 _TOP_KEYS = {"preset", "name", "description", "axes", "scale", "buttons"}
@@ -200,7 +204,7 @@ def _number(src: str, table: str, key: str, v: Any, lo: float, hi: float,
     f = float(v)
     ok = math.isfinite(f) and (f > lo if lo_open else f >= lo) and f <= hi
     if not ok:
-        rng = f"{lo} < x <= {hi}" if lo_open else f"{lo} <= x <= {hi}"
+        rng = f"{lo} < x <= {hi:.3g}" if lo_open else f"{lo} <= x <= {hi:.3g}"
         raise MappingError(f"{_where(src, table, key)}: must be {rng}, got {v!r}")
     return f
 

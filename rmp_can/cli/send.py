@@ -19,8 +19,9 @@ from rmp_can.argtypes import finite_float, float_range, non_negative_seconds
 from rmp_can.bus import add_bus_arguments
 from rmp_can.cli.status import add_model_argument
 from rmp_can.clock import Clock, MonotonicClock
-from rmp_can.driver import DriverLimits, RMPDriver
+from rmp_can.driver import RMPDriver
 from rmp_can.errors import ConfigurationError, RMPError
+from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 STOP_REPEATS = 3
@@ -41,10 +42,10 @@ def add_parser(sub: Any) -> None:
                    help="command rate, at most 1000 Hz (default 30 Hz; the RMP needs one every "
                         "<300 ms)")
     p.add_argument("--max-linear", type=float_range(0.0, 10.0),
-                   default=DriverLimits().max_linear_mps, metavar="MPS",
+                   default=MotionLimits().max_linear_mps, metavar="MPS",
                    help="host-side speed limit, at most 10 (default %(default)s m/s)")
     p.add_argument("--max-yaw-rate", type=float_range(0.0, 10.0),
-                   default=DriverLimits().max_yaw_rate_radps, metavar="RADPS",
+                   default=MotionLimits().max_yaw_rate_radps, metavar="RADPS",
                    help="host-side turn-rate limit, at most 10 (default %(default)s rad/s)")
     p.set_defaults(func=run)
 
@@ -90,7 +91,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigurationError("--for must be >= 0")
     if args.rate <= 0:
         raise ConfigurationError("--rate must be > 0")
-    limits = DriverLimits(args.max_linear, args.max_yaw_rate)
+    limits = MotionLimits(args.max_linear, args.max_yaw_rate)
     clock = MonotonicClock()
     with RMPDriver.open(args, profile=args.model, clock=clock, limits=limits) as driver:
         probe = driver.make_velocity_command(args.velocity, args.yaw_rate)

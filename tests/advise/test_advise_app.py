@@ -86,7 +86,7 @@ def test_several_advice_and_parameters(dataset_path, h):
             with Dataset.open(dataset_path, create=False) as ds:
                 recs = ds.advice_list()
                 assert [(r.op_number, r.parameter) for r in recs] == [(7, "de"), (2, "ccw")]
-                np.testing.assert_allclose(ds.advice_points(recs[1].id)["actions"][:, 1], 0.75)
+                np.testing.assert_allclose(ds.advice_points(recs[1].id)["actions"][:, 1], 0.5)
             assert app.query_one("#history").option_count == 2
     asyncio.run(go())
 

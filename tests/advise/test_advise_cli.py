@@ -141,3 +141,14 @@ def test_advice_list_and_undo(dataset_path, h, capsys, monkeypatch):
     monkeypatch.delenv("AOPI_DATASET")
     rc, _, err = scripted(capsys, "advice", "list")
     assert rc == 1 and "AOPI_DATASET" in err
+
+
+@pytest.mark.parametrize("limit, want", [(None, 0.5), ("0.6", 0.3)])
+def test_advise_clips_to_the_sessions_limits(dataset_path, run_ids, capsys, limit, want):
+    """`aopi advise --max-yaw-rate` is the session's MotionLimits: operator 2 turns at half
+    of it (default 1.0 rad/s, the safety layer's; before, advice had its own 1.5)."""
+    argv = ["advise", "--dataset", str(dataset_path), "--run", str(run_ids["exec"]), "--op", "2",
+            "--param", "ccw", "--segment", "0:5", "--dry-run", "--json"]
+    rc, out, _ = scripted(capsys, *argv, *(["--max-yaw-rate", limit] if limit else []))
+    assert rc == 0
+    np.testing.assert_allclose([p["action"][1] for p in json.loads(out)["points"]], want)

@@ -11,13 +11,14 @@ from aopi_hw.learning import operators as ops
 from aopi_hw.learning.observation import observe_batch
 from aopi_hw.learning.operators import (
     OPERATORS,
-    ActionLimits,
     OperatorSpec,
     Segment,
     apply,
     get,
     list_operators,
 )
+from rmp_can.errors import ConfigurationError
+from rmp_can.limits import MotionLimits
 
 
 def seg(v, w, goal=(2.0, 1.0, 0.5)):
@@ -64,9 +65,10 @@ def test_op1_no_turning_and_op5_no_translation_and_op8_stop():
 
 def test_op2_start_turning_directions():
     s = seg([0.3, 0.3], [0.0, -0.4])
-    np.testing.assert_allclose(get(2)(s, "ccw").actions, [[0.3, 0.75], [0.3, 0.75]])
-    np.testing.assert_allclose(get(2)(s, "cw").actions, [[0.3, -0.75], [0.3, -0.75]])
-    lim = ActionLimits(max_linear_mps=1.0, max_yaw_rate_radps=2.0)
+    # half the session's default yaw-rate limit (1.0 rad/s, the safety layer's)
+    np.testing.assert_allclose(get(2)(s, "ccw").actions, [[0.3, 0.5], [0.3, 0.5]])
+    np.testing.assert_allclose(get(2)(s, "cw").actions, [[0.3, -0.5], [0.3, -0.5]])
+    lim = MotionLimits(max_linear_mps=1.0, max_yaw_rate_radps=2.0)
     np.testing.assert_allclose(get(2)(s, "CCW", lim).actions[:, 1], [1.0, 1.0])
 
 
@@ -99,10 +101,11 @@ def test_op4_turn_tightness():
 
 
 def test_op4_keeps_the_radius_at_the_yaw_limit():
-    out = get(4)(seg([0.5], [1.2]), "more").actions[0]
-    # 1.8 rad/s > 1.5: w clipped to 1.5 and v scaled by 1.5/1.8 so v/w is still (0.5/1.2)/1.5
-    np.testing.assert_allclose(out, [0.5 * 1.5 / 1.8, 1.5])
-    assert out[0] / out[1] == pytest.approx((0.5 / 1.2) / 1.5)
+    out = get(4)(seg([0.5], [0.9]), "more").actions[0]
+    # 1.35 rad/s > 1.0 (the default limit): w clipped to 1.0 and v scaled by 1.0/1.35 so v/w
+    # is still (0.5/0.9)/1.5
+    np.testing.assert_allclose(out, [0.5 * 1.0 / 1.35, 1.0])
+    assert out[0] / out[1] == pytest.approx((0.5 / 0.9) / 1.5)
 
 
 def test_op0_reset_goal_recomputes_observations():
@@ -155,8 +158,10 @@ def test_segment_validation():
         Segment(np.zeros((2, 3)), np.zeros((2, 2)), np.zeros((2, 3)), np.zeros(3), np.array([1.0, 0.0]))
     with pytest.raises(OperatorError):
         get(1)("not a segment")
-    with pytest.raises(OperatorError):
-        ActionLimits(max_linear_mps=-1.0)
+    with pytest.raises(ConfigurationError):
+        MotionLimits(max_linear_mps=-1.0)
+    with pytest.raises(OperatorError, match="MotionLimits"):
+        get(1)(seg([0.3], [0.1]), None, (1.0, 1.0))
 
 
 def test_operators_are_pure():
@@ -218,7 +223,7 @@ def test_plugins_are_loaded_and_broken_ones_logged(monkeypatch, caplog):
 def test_every_operator_respects_limits(actions, number):
     a = np.array(actions)
     s = seg(a[:, 0], a[:, 1])
-    lim = ActionLimits(0.8, 1.2)
+    lim = MotionLimits(0.8, 1.2)
     spec = get(number)
     for param in spec.choices or (None,):
         out = spec(s, param, lim)

@@ -4,19 +4,20 @@ import math
 
 import pytest
 
-from aopi_hw.control.safety import RobotCondition, SafetyLayer, SafetyLimits
+from aopi_hw.control.safety import RobotCondition, SafetyLayer
+from rmp_can.limits import MotionLimits
 
 OK = RobotCondition(stale=False)
 
 
 def test_clamps_to_velocity_limits_after_ramping():
-    s = SafetyLayer(SafetyLimits(1.0, 1.5, 100.0, 100.0), period_s=0.1)
+    s = SafetyLayer(MotionLimits(1.0, 1.5, 100.0, 100.0), period_s=0.1)
     d = s.filter(5.0, -9.0, OK)
     assert (d.linear_mps, d.yaw_rate_radps) == (1.0, -1.5) and d.limited and not d.stopped
 
 
 def test_acceleration_limit_per_tick():
-    s = SafetyLayer(SafetyLimits(2.0, 2.0, 1.5, 3.0), period_s=0.1)
+    s = SafetyLayer(MotionLimits(2.0, 2.0, 1.5, 3.0), period_s=0.1)
     d1 = s.filter(1.0, 1.0, OK)
     assert d1.linear_mps == pytest.approx(0.15) and d1.yaw_rate_radps == pytest.approx(0.3)
     d2 = s.filter(1.0, 1.0, OK, dt_s=0.2)  # a longer gap allows a larger step
@@ -37,7 +38,7 @@ def test_non_finite_action_stops(v, w):
     (RobotCondition(stale=False, estop=True), "estop"),
 ])
 def test_bad_robot_condition_stops_at_once_bypassing_the_ramp(cond, reason):
-    s = SafetyLayer(SafetyLimits(1.0, 1.0, 0.1, 0.1), period_s=1 / 30)
+    s = SafetyLayer(MotionLimits(1.0, 1.0, 0.1, 0.1), period_s=1 / 30)
     for _ in range(300):
         s.filter(1.0, 0.5, OK)
     assert s.last.linear_mps == pytest.approx(1.0)
@@ -55,4 +56,4 @@ def test_stop_request_stops_and_a_fault_beside_it_still_latches():
 @pytest.mark.parametrize("bad", [0.0, -1.0, math.nan, math.inf])
 def test_limits_validate(bad):
     with pytest.raises(ValueError):
-        SafetyLimits(max_linear_mps=bad)
+        MotionLimits(max_linear_mps=bad)

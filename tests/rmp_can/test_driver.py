@@ -13,8 +13,9 @@ import pytest
 from rmp_can import codec, ids
 from rmp_can.candump import parse_line
 from rmp_can.clock import FakeClock
-from rmp_can.driver import DriverLimits, RMPDriver, RMPState
+from rmp_can.driver import RMPDriver, RMPState
 from rmp_can.errors import CommandRangeError, ConfigurationError, TransportError
+from rmp_can.limits import MotionLimits
 from rmp_can.link import make_link_pair
 from rmp_can.messages import Command
 from rmp_can.units import RMP200
@@ -176,11 +177,11 @@ def _decoded(msgs):
 
 
 def test_velocity_is_clamped_to_limits_and_protocol_range(rig):
-    r = rig(limits=DriverLimits(max_linear_mps=1.0, max_yaw_rate_radps=0.5))
+    r = rig(limits=MotionLimits(max_linear_mps=1.0, max_yaw_rate_radps=0.5))
     cmd = r.driver.send_velocity(10.0, -10.0)
     assert (cmd.velocity_counts, cmd.turn_counts) == (332, round(-0.5 * 446.9071))
     assert _decoded(r.sent()) == [cmd]
-    r2 = rig(limits=DriverLimits.protocol("rmp200"))
+    r2 = rig(limits=MotionLimits.protocol("rmp200"))
     cmd = r2.driver.send_velocity(1e6, 1e6)
     assert (cmd.velocity_counts, cmd.turn_counts) == (1176, 1024)
     cmd = r2.driver.send_velocity(-1e6, -1e6)
@@ -436,14 +437,14 @@ def test_bad_driver_options_are_configuration_errors():
     with pytest.raises(ConfigurationError):
         RMPDriver([])
     with pytest.raises(ConfigurationError):
-        DriverLimits(max_linear_mps=math.nan)
+        MotionLimits(max_linear_mps=math.nan)
     a.shutdown()
     b.shutdown()
 
 
 def test_rmp100_profile_scales(rig, cycle):
     from rmp_can.units import RMP100
-    r = rig(profile="rmp100", limits=DriverLimits.protocol("rmp100"))
+    r = rig(profile="rmp100", limits=MotionLimits.protocol("rmp100"))
     r.push(cycle(1, left_mps=0.5, right_mps=0.5, profile=RMP100))
     assert r.driver.poll().linear_mps == pytest.approx(0.5, abs=1 / 401)
     assert r.driver.send_velocity(1.0, 0.0).velocity_counts == 401
