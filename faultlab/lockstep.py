@@ -72,7 +72,7 @@ class RobotPort:
         self.received: list[Received] = []
 
     def poll(self) -> list[tuple[int, bytes]]:
-        frames = self.inner.poll()
+        frames: list[tuple[int, bytes]] = self.inner.poll()
         node = self.node
         for can_id, data in frames:
             if can_id != ids.COMMAND:
@@ -190,7 +190,7 @@ class Hooked:
 
     def act(self, tick: TickInput) -> SourceAction:
         self.fire_due(self.clock.now())
-        act = self.inner.act(tick)
+        act: SourceAction = self.inner.act(tick)
         if self._per_tick is not None:
             self._per_tick(self.clock.now())
         return act

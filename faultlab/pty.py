@@ -158,7 +158,8 @@ class _Timed:
         while self.actions and self.actions[0][0] <= now - self.t0:
             self.onsets.append(now)
             self.actions.pop(0)[1]()
-        return self.inner.act(tick)
+        act: SourceAction = self.inner.act(tick)
+        return act
 
 
 def _actions(spec: PtySpec, emu: EmulatorProcess, cable: CableProcess

@@ -153,7 +153,7 @@ class Firmware:
         self.base_battery_v = params.battery_full_v
         self.ui_battery_v = params.ui_battery_v
         self._uptime_s = 0.0
-        self._tick_key: tuple | None = None
+        self._tick_key: tuple[object, ...] | None = None
         self._battery_due_s = 0.0
         self._apply_mode()
         self._bind_packers()

@@ -323,7 +323,7 @@ class VirtualRMP:
             return o._replace(data=b"\xff\xff" + o.data[2:])
         return o._replace(corrupt=True)
 
-    def _send(self, outgoing: list) -> None:
+    def _send(self, outgoing: list[Outgoing]) -> None:
         send = self.port.send_frame
         for o in outgoing:
             send(o.can_id, o.data, o.t_s, o.corrupt)

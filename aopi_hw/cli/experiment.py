@@ -203,7 +203,8 @@ def worker_count(jobs: int, n_seeds: int) -> int:
 
 def _check_address(address: str) -> None:
     """Refuse an address dask cannot even try (an unknown scheme) before connecting."""
-    from distributed.comm import parse_address, registry
+    from distributed.comm import registry
+    from distributed.comm.addressing import parse_address
 
     try:
         registry.get_backend(parse_address(address)[0])

@@ -128,7 +128,8 @@ class ExecutionView:
     @property
     def distance_m(self) -> np.ndarray:
         """Distance of each point to the goal position (m)."""
-        return np.hypot(self.goal[0] - self.path[:, 0], self.goal[1] - self.path[:, 1])
+        d: np.ndarray = np.hypot(self.goal[0] - self.path[:, 0], self.goal[1] - self.path[:, 1])
+        return d
 
     @property
     def heading_error_rad(self) -> np.ndarray:

@@ -121,9 +121,9 @@ def interval(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> 
 
 def _policy_cp(seed_res: dict[str, Any], policy: str, choice: str) -> dict[str, Any]:
     """The checkpoint record of a policy (baseline: checkpoint 0)."""
-    if policy == "baseline":
-        return seed_res["baseline"]["checkpoint"]
-    return seed_res[policy][choice]
+    cp: dict[str, Any] = (seed_res["baseline"]["checkpoint"] if policy == "baseline"
+                          else seed_res[policy][choice])
+    return cp
 
 
 def _value(cp: dict[str, Any], key: str, where: str) -> float:
@@ -661,7 +661,7 @@ def write_outputs(per_seed: Sequence[dict[str, Any]], config: dict[str, Any], ru
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     per_seed = sorted(per_seed, key=lambda r: r["seed"])
-    results = _jsonable({"config": config, "seeds": [r["seed"] for r in per_seed],
+    results: dict[str, Any] = _jsonable({"config": config, "seeds": [r["seed"] for r in per_seed],
                          "paper": PAPER, "claims": [list(c) for c in CLAIMS],
                          "summary": aggregate(per_seed), "per_seed": list(per_seed)})
     (out / "results.json").write_text(

@@ -206,7 +206,8 @@ def _moving_average(x: np.ndarray, half_width: int) -> np.ndarray:
     k = np.arange(n)
     lo = np.maximum(k - half_width, 0)
     hi = np.minimum(k + half_width + 1, n)
-    return (c[hi] - c[lo]) / (hi - lo)
+    mean: np.ndarray = (c[hi] - c[lo]) / (hi - lo)
+    return mean
 
 
 # ----------------------------------------------------------------------------- operators

@@ -133,7 +133,8 @@ def heuristic_sigma_inv(observations: ArrayLike, wrap_angles: bool = True) -> np
             z[:, k] = wrap_array(z[:, k])
     std = np.maximum(z.std(axis=0), 1e-3)
     h = 1.06 * std * z.shape[0] ** (-1.0 / 7.0)
-    return 1.0 / (2.0 * h * h)
+    s: np.ndarray = 1.0 / (2.0 * h * h)
+    return s
 
 
 class _CVProblem:
@@ -423,12 +424,14 @@ PRIOR_WIDTHS: tuple[float, float, float] = (0.5, 0.3, 0.5)
 
 def widths(sigma_inv: ArrayLike) -> np.ndarray:
     """Kernel widths ``h_k = 1 / sqrt(sigma_inv_k)`` (m^2, rad, rad) of bandwidths (3,)."""
-    return 1.0 / np.sqrt(np.asarray(sigma_inv, dtype=float))
+    h: np.ndarray = 1.0 / np.sqrt(np.asarray(sigma_inv, dtype=float))
+    return h
 
 
 def sigma_inv_from_widths(h: ArrayLike) -> np.ndarray:
     """The inverse of :func:`widths`: ``sigma_inv_k = 1 / h_k**2``."""
-    return 1.0 / np.square(np.asarray(h, dtype=float))
+    s: np.ndarray = 1.0 / np.square(np.asarray(h, dtype=float))
+    return s
 
 
 @dataclass(frozen=True)

@@ -298,5 +298,5 @@ def writer_alive(writer: dict[str, Any] | None) -> bool | None:
         pass  # exists, owned by someone else
     start = _start_ticks(pid)
     if start is not None and writer.get("start_ticks") is not None:
-        return start == writer["start_ticks"]
+        return bool(start == writer["start_ticks"])
     return True

@@ -141,8 +141,8 @@ def _vec(x: ArrayLike | None, n: int, name: str, allow_none: bool = False) -> li
         raise DatasetError(f"{name} is required")
     # the recorder's hot path (five vectors a tick): a flat tuple, list or float array of
     # the right length needs no numpy round trip; the same floats as the general path
-    tx = type(x)
-    if tx is tuple or tx is list:
+    tx: type = type(x)   # exact types: a subclass takes the general path
+    if tx in (tuple, list):
         seq = cast("Sequence[Any]", x)
         vals: list[float] | None = None
         if len(seq) == n:

@@ -32,7 +32,7 @@ def _f(x: Any, default: float = math.nan) -> float:
 
 def safety_text(rec: Any, *, armed_seen: bool = True) -> str:
     """The safety state in a few words: ``ok``, ``not armed``, ``STOP estop`` ..."""
-    reason = getattr(rec, "safety_reason", None)
+    reason: str | None = getattr(rec, "safety_reason", None)
     if not reason or reason == "limited":
         return "ok"
     if reason in _IDLE_REASONS and not armed_seen:
