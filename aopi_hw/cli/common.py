@@ -9,14 +9,17 @@ import json
 import os
 import signal
 import sys
-from collections.abc import Iterator
-from typing import Any
+from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING, Any
 
 from aopi_hw.control.arming import ArmMode
 from aopi_hw.errors import AopiError, InvalidGoalError
 from aopi_hw.learning.observation import check_workspace, parse_goal
 from rmp_can.argtypes import int_range
 from rmp_can.limits import MotionLimits
+
+if TYPE_CHECKING:
+    from aopi_hw.control.session import Session
 
 #: argparse type of ``--seed``: a whole number >= 0 (numpy's generators refuse negatives).
 seed_type = int_range(0, 2**63 - 1)
@@ -140,7 +143,7 @@ def limits_from_args(args: argparse.Namespace) -> MotionLimits:
         raise AopiError(str(exc)) from None
 
 
-def session_factory(args: argparse.Namespace, base_seed: int) -> Any:
+def session_factory(args: argparse.Namespace, base_seed: int) -> Callable[[int], Session]:
     """A function i -> a fresh Session (sim: a new emulated robot per episode at the
     origin, seeded base_seed + i; robot: the one robot, odometry reset per episode). The
     robot's bus configuration is checked here, before anything is opened or created."""

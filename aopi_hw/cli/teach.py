@@ -31,6 +31,7 @@ from aopi_hw.control.loop import TerminationRules
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment.evaluation import TEACH_RULES, demo_session_seed, demonstration_goals
 from aopi_hw.store.ending import EndReason, RunStatus
+from aopi_hw.store.records import Teacher
 from rmp_can.argtypes import int_range
 
 #: A person ends a demonstration from the pad (save / discard / abort), or after 10 min.
@@ -121,7 +122,7 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, first: A
         for i, goal in enumerate(goals):
             with (first if i == 0 else sessions(i)) as session:
                 source = make_source(args, session, i, pad)
-                teacher = "synthetic" if args.synthetic else "human"
+                teacher: Teacher = "synthetic" if args.synthetic else "human"
                 status = None
                 # the callbacks bind this demonstration's holder (a default argument, a
                 # bound method), not the loop variable

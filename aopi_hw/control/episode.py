@@ -31,11 +31,21 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, cast
 
-from aopi_hw.control.loop import ControlLoop, LoopHealth, RunResult, TerminationRules, TickRecord
+from aopi_hw.control.loop import (
+    ActionSource,
+    ControlLoop,
+    LoopHealth,
+    RunResult,
+    TerminationRules,
+    TickRecord,
+)
+from aopi_hw.control.session import Session
 from aopi_hw.learning.observation import pose_errors
+from aopi_hw.store.dataset import Dataset, RunRecorder
 from aopi_hw.store.ending import EndReason, RunEnd, RunStatus
+from aopi_hw.store.records import RunKind, Teacher
 from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
@@ -116,13 +126,13 @@ def status_for(end: RunEnd) -> RunStatus:
     return RunStatus.ABORTED if end.reason in _ABORTING_REASONS else RunStatus.COMPLETE
 
 
-def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
-                dataset: Any = None, teacher: str | None = None,
+def run_episode(session: Session, source: ActionSource, goal: tuple[float, float, float], *,
+                dataset: Dataset | None = None, teacher: Teacher | None = None,
                 rules: TerminationRules | None = None, limits: MotionLimits | None = None,
                 period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
-                on_recorder: Callable[[Any], None] | None = None,
+                on_recorder: Callable[[RunRecorder], None] | None = None,
                 record_if: Callable[[TickRecord], bool] | None = None,
                 on_tick: Callable[[TickRecord], None] | None = None,
                 commit_every: int | str | None = "auto") -> EpisodeResult:
@@ -132,25 +142,25 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
     ``commit_every``: ticks per commit; ``"auto"``: every tick, except
     :data:`LOCKSTEP_COMMIT_TICKS` in a lockstep simulation; None: once, at the run's end."""
     if commit_every == "auto":
-        commit_every = LOCKSTEP_COMMIT_TICKS if getattr(session, "lockstep", False) else 1
+        commit_every = LOCKSTEP_COMMIT_TICKS if session.lockstep else 1
     elif commit_every is not None and not isinstance(commit_every, int):
         raise ValueError(f"commit_every must be 'auto', an int or None, got {commit_every!r}")
-    kind = getattr(source, "kind", "execution")
+    kind = cast(RunKind, getattr(source, "kind", "execution"))  # teleop, teacher: demonstration
     state = session.driver.poll()
     start = (float(state.x_m), float(state.y_m), float(state.theta_rad))
-    recorder = None
+    recorder: RunRecorder | None = None
     if dataset is not None:
         meta = dict(meta or {})
         # where the raw frames of this run are, and the clock time its t_s = 0 is at, so an
         # export can put the raw CAN log on the run's time line
         meta.setdefault("clock_start_s", float(session.clock.now()))
         meta.setdefault("wall_start_s", time.time())
-        if getattr(session, "can_log", None):
+        if session.can_log:
             meta.setdefault("can_log", os.path.abspath(session.can_log))
             # lockstep logs carry the emulator's time line; every other log the wall clock
-            meta.setdefault("can_log_timebase", "clock" if getattr(session, "lockstep", False)
-                            else "wall")
-        recorder = dataset.begin_run(kind, teacher or getattr(source, "name", "policy"), goal,
+            meta.setdefault("can_log_timebase", "clock" if session.lockstep else "wall")
+        # the policy and the synthetic teacher are named as teachers; other sources pass one
+        recorder = dataset.begin_run(kind, teacher or cast(Teacher, source.name), goal,
                                      start, session.model, meta=meta, commit_every=commit_every)
     demo = kind == "demonstration"
     if recorder is not None and on_recorder is not None:
@@ -172,10 +182,10 @@ def run_episode(session: Any, source: Any, goal: tuple[float, float, float], *,
                         rec.measured, extra)
 
     loop = ControlLoop(session.driver, source, goal, clock=session.clock, period_s=period_s,
-                       limits=limits if limits is not None else getattr(session, "limits", None),
+                       limits=limits if limits is not None else session.limits,
                        termination=rules, on_tick=record, on_status=on_status,
                        track_m=session.track_m)
-    keys = getattr(session, "keys", None)
+    keys = session.keys
     if keys is not None:  # the operator's stop key, read each tick
         from aopi_hw.control.arming import KeyStop
         loop.source = KeyStop(loop.source, keys, loop.request_stop)

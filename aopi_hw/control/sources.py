@@ -51,11 +51,11 @@ import math
 from collections import deque
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
 
 import numpy as np
 
 from aopi_hw.control.loop import SourceAction, TickInput
+from aopi_hw.learning.policy import LWLPolicy, PolicyCache, Predictor, TrajectoryQueries
 from rmp_can.angles import wrap_mod  # the observation's bits, in scalar math
 from rmp_can.limits import MotionLimits
 
@@ -130,7 +130,7 @@ class SyntheticTeacher:
     kind = "demonstration"
 
     def __init__(self, params: TeacherParams | None = None, *, seed: int = 0,
-                 period_s: float = 1.0 / 30.0, limits: Any = None,
+                 period_s: float = 1.0 / 30.0, limits: MotionLimits | None = None,
                  pose_provider: Callable[[], tuple[float, float, float]] | None = None) -> None:
         self.p = params or TeacherParams()
         self.limits = limits if limits is not None else MotionLimits()
@@ -234,38 +234,36 @@ class SyntheticTeacher:
 
 
 class PolicySource:
-    """The LWL policy as an action source. ``policy`` has ``predict_with_info(z)``
-    (an :class:`aopi_hw.learning.policy.LWLPolicy`, or a ``PolicyCache`` via ``get()``); an
-    out-of-support observation gives the policy's defined fallback (zero by default) and is
-    flagged in the tick's ``extra``."""
+    """The LWL policy as an action source. ``policy``: an
+    :class:`~aopi_hw.learning.policy.LWLPolicy` (asked through its
+    :meth:`~aopi_hw.learning.policy.LWLPolicy.along_trajectory` cache, rebuilt when the
+    policy object changes), a :class:`~aopi_hw.learning.policy.PolicyCache` (its current
+    policy each tick), or any :class:`~aopi_hw.learning.policy.Predictor`. An
+    out-of-support observation gives the policy's defined fallback and is flagged in the
+    tick's ``extra``."""
 
     name = "policy"
     kind = "execution"
 
-    def __init__(self, policy: Any) -> None:
+    def __init__(self, policy: LWLPolicy | PolicyCache | Predictor) -> None:
         self._policy = policy
         self.out_of_support_ticks = 0
-        self._queries: Any = None
-        self._queries_of: Any = None
+        self._queries: TrajectoryQueries | None = None
+        self._queries_of: LWLPolicy | None = None
 
     def start(self, goal: tuple[float, float, float], t_s: float) -> None:
         self.out_of_support_ticks = 0
         self._queries = self._queries_of = None
 
     def act(self, tick: TickInput) -> SourceAction:
-        pol = self._policy.get() if hasattr(self._policy, "get") else self._policy
-        if hasattr(pol, "along_trajectory"):
+        pol = self._policy.get() if isinstance(self._policy, PolicyCache) else self._policy
+        predictor: Predictor = pol
+        if isinstance(pol, LWLPolicy):
             # one run's observations follow each other: answer from a cached neighbourhood
-            if self._queries_of is not pol:
+            if self._queries is None or self._queries_of is not pol:
                 self._queries, self._queries_of = pol.along_trajectory(), pol
-            fast = self._queries.predict_flagged
-        else:
-            fast = getattr(pol, "predict_flagged", None)
-        if fast is not None:
-            a, oos = fast(tick.observation)
-        else:
-            pred = pol.predict_with_info(tick.observation)
-            a, oos = pred.action, bool(pred.out_of_support)
+            predictor = self._queries
+        a, oos = predictor.predict_flagged(tick.observation)
         if oos:
             self.out_of_support_ticks += 1
         return SourceAction(float(a[0]), float(a[1]), extra={"out_of_support": oos})

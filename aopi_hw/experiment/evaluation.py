@@ -27,9 +27,11 @@ import numpy as np
 
 from aopi_hw.control.episode import EpisodeResult, run_episode
 from aopi_hw.control.loop import TerminationRules
+from aopi_hw.control.session import Session
 from aopi_hw.control.sources import PolicySource
 from aopi_hw.errors import AopiError, InvalidGoalError
 from aopi_hw.learning.observation import sample_goals
+from aopi_hw.learning.policy import LWLPolicy, Predictor
 
 log = logging.getLogger(__name__)
 
@@ -226,7 +228,8 @@ class Evaluation:
         return "\n".join(lines)
 
 
-def evaluate_policy(policy: Any, goals: np.ndarray, session_for: Callable[[int], Any], *,
+def evaluate_policy(policy: LWLPolicy | Predictor, goals: np.ndarray,
+                    session_for: Callable[[int], Session], *,
                     dataset: Any = None, rules: TerminationRules = EXECUTION_RULES,
                     limits: Any = None, meta: dict[str, Any] | None = None,
                     progress: Callable[[int, EpisodeResult], None] | None = None,

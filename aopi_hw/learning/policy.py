@@ -52,6 +52,7 @@ __all__ = [
     "DEFAULT_TREE_TOL",
     "LWLPolicy",
     "PolicyCache",
+    "Predictor",
     "Prediction",
     "TrajectoryQueries",
     "TrainingSource",
@@ -524,6 +525,14 @@ class TrajectoryQueries:
         d2 = p._sq_dists(q, None, self._cols)
         action, oos = p._kernel(d2, None, False, self._at)  # type: ignore[misc]
         return action, bool(oos)
+
+
+class Predictor(Protocol):
+    """What an action source asks of a policy each tick: the action at one observation and
+    whether it lay out of support (:class:`LWLPolicy`, :class:`TrajectoryQueries`, a
+    scripted stand-in in tests)."""
+
+    def predict_flagged(self, z: ArrayLike) -> tuple[np.ndarray, bool]: ...
 
 
 class TrainingSource(Protocol):

@@ -16,6 +16,7 @@ from aopi_hw.teleop.keyboard import KeyboardDevice
 from aopi_hw.teleop.mapping import PRESETS, PadMapping, load_mapping, load_preset
 from aopi_hw.teleop.source import DEFAULT_INPUT_TIMEOUT_S, TeleopSource
 from rmp_can.argtypes import positive_seconds
+from rmp_can.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -122,7 +123,7 @@ def mapping_for(args: argparse.Namespace, device_name: str | None = None, *,
     return load_preset(guessed)
 
 
-def open_teleop_source(args: argparse.Namespace, clock: Any, *, js_glob: str = DEFAULT_JS_GLOB,
+def open_teleop_source(args: argparse.Namespace, clock: Clock, *, js_glob: str = DEFAULT_JS_GLOB,
                        evdev_module: Any | None = None,
                        keyboard_fd: int | None = None) -> TeleopSource:
     """Open the device the arguments name and build the :class:`TeleopSource`.

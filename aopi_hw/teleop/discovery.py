@@ -24,6 +24,7 @@ from typing import Any, Literal
 from aopi_hw.teleop.devices import BackendUnavailable, InputDevice, NoDeviceError
 from aopi_hw.teleop.evdev_dev import BTN_JOYSTICK, EV_ABS, EV_KEY, EvdevDevice, load_evdev
 from aopi_hw.teleop.js import JoystickDevice, read_js_name
+from rmp_can.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -131,7 +132,7 @@ def find_device(spec: str | None = "auto", *, js_glob: str = DEFAULT_JS_GLOB,
     return matches[0]
 
 
-def open_device(spec: str | None = "auto", *, clock: Any, js_glob: str = DEFAULT_JS_GLOB,
+def open_device(spec: str | None = "auto", *, clock: Clock, js_glob: str = DEFAULT_JS_GLOB,
                 evdev_module: Any | None = None) -> InputDevice:
     """Find (:func:`find_device`) and open the device with its backend."""
     info = find_device(spec, js_glob=js_glob, evdev_module=evdev_module)

@@ -41,6 +41,7 @@ from aopi_hw.teleop.devices import (
     InputEvent,
     NoDeviceError,
 )
+from rmp_can.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -99,7 +100,7 @@ class EvdevDevice:
     """A gamepad read through evdev. Use :meth:`open` for a path; the constructor wraps an
     already-open device object (python-evdev's ``InputDevice`` or a fake)."""
 
-    def __init__(self, dev: Any, *, clock: Any) -> None:
+    def __init__(self, dev: Any, *, clock: Clock) -> None:
         self._dev: Any | None = dev
         self._clock = clock
         self.name: str = str(getattr(dev, "name", "") or getattr(dev, "path", "evdev"))
@@ -122,7 +123,7 @@ class EvdevDevice:
                  self.num_axes, self.num_buttons)
 
     @classmethod
-    def open(cls, path: str, *, clock: Any, evdev_module: Any | None = None) -> EvdevDevice:
+    def open(cls, path: str, *, clock: Clock, evdev_module: Any | None = None) -> EvdevDevice:
         """Open ``/dev/input/eventN`` with python-evdev (or an injected module)."""
         mod = evdev_module if evdev_module is not None else load_evdev()
         try:

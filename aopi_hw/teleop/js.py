@@ -41,9 +41,9 @@ import logging
 import os
 import stat
 import struct
-from typing import Any
 
 from aopi_hw.teleop.devices import DeviceError, DeviceLost, InputEvent, NoDeviceError
+from rmp_can.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -133,7 +133,7 @@ class JoystickDevice:
     it cannot be opened (e.g. permissions: add the user to the ``input`` group).
     """
 
-    def __init__(self, path: str, *, clock: Any) -> None:
+    def __init__(self, path: str, *, clock: Clock) -> None:
         self.path: str | None = path
         self._clock = clock
         try:

@@ -45,6 +45,7 @@ import sys
 from typing import Any
 
 from aopi_hw.teleop.devices import DeviceLost, InputEvent
+from rmp_can.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -183,7 +184,7 @@ class KeyboardDevice:
     num_axes: int | None = 2
     num_buttons: int | None = len(KEY_BUTTONS)
 
-    def __init__(self, *, clock: Any, fd: int | None = None, first_hold_s: float = 0.5,
+    def __init__(self, *, clock: Clock, fd: int | None = None, first_hold_s: float = 0.5,
                  hold_s: float = 0.25, configure_tty: bool = True) -> None:
         if not (hold_s > 0 and first_hold_s >= hold_s):
             raise ValueError(f"need 0 < hold_s <= first_hold_s, got {hold_s}, {first_hold_s}")

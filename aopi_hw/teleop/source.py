@@ -62,6 +62,7 @@ from typing import Any
 from aopi_hw.control.loop import SourceAction, TickInput
 from aopi_hw.teleop.devices import DeviceLost, InputDevice, InputEvent
 from aopi_hw.teleop.mapping import PadMapping
+from rmp_can.clock import Clock
 
 log = logging.getLogger(__name__)
 
@@ -84,7 +85,7 @@ class TeleopSource:
     name = "teleop"
     kind = "demonstration"
 
-    def __init__(self, device: InputDevice, mapping: PadMapping, *, clock: Any,
+    def __init__(self, device: InputDevice, mapping: PadMapping, *, clock: Clock,
                  input_timeout_s: float = DEFAULT_INPUT_TIMEOUT_S,
                  event_timeout_s: float | None = None) -> None:
         if not (math.isfinite(input_timeout_s) and input_timeout_s > 0):
