@@ -28,11 +28,6 @@ from rmp_can.candump import CandumpFrame, parse_line
 from rmp_can.errors import CodecError, ConfigurationError, UnknownMessageError
 from rmp_can.units import PROFILES, ModelProfile, get_profile
 
-#: Suffixes read by our own candump parser (a superset of python-can's ``.log`` reader).
-CANDUMP_SUFFIXES = (".log", ".candump", ".txt", "")
-#: Suffixes python-can's LogReader reads (checked against its reader table at run time).
-LOGREADER_SUFFIXES = (".asc", ".blf", ".csv", ".trc", ".mf4", ".db")
-
 
 def add_parser(sub: Any) -> None:
     p = sub.add_parser("decode", help="decode a CAN capture (candump, .asc, .blf, .csv, .trc, "
