@@ -24,18 +24,18 @@ demo: $(STAMP)
 
 # the whole suite once, on both cores (pytest-xdist)
 test: $(STAMP)
-	$(PY) -m pytest -q -n 2
+	$(PY) -m pytest -q -n 2 --dist loadgroup
 
 # the determinism tests (tests/determinism) under several OpenBLAS kernels, numpy's SIMD
 # levels off and glibc's libm without FMA: every configuration must give the same digests
 test-determinism: $(STAMP)
 	mkdir -p out
-	$(PY) tools/check_determinism.py --out out/determinism.json
+	$(PY) -m tools.check_determinism --out out/determinism.json
 
 # The socketcan-marked tests for real, in a QEMU guest with vcan0/vcan1 (no AF_CAN here);
 # the kernel, busybox and initramfs are cached in build/vcan-guest/. VCAN_ARGS: e.g. -- -x
 test-vcan: $(STAMP)
-	$(PY) tools/vcan_guest.py $(VCAN_ARGS)
+	$(PY) -m tools.vcan_guest $(VCAN_ARGS)
 
 # layering contracts (import-linter), style (ruff) and types (mypy: strict for rmp_can)
 lint: $(STAMP)
@@ -48,12 +48,12 @@ BENCH_LOOP_S ?= 60
 
 bench: $(STAMP)
 	mkdir -p out
-	$(PY) tools/bench_codec.py --out out/bench_codec.json
-	$(PY) tools/bench_policy.py --out out/bench_policy.json
-	$(PY) tools/bench_emulator.py --out out/bench_emulator.json
-	if command -v valgrind >/dev/null; then $(PY) tools/bench_instructions.py --out out/bench_instructions.json; \
+	$(PY) -m tools.bench_codec --out out/bench_codec.json
+	$(PY) -m tools.bench_policy --out out/bench_policy.json
+	$(PY) -m tools.bench_emulator --out out/bench_emulator.json
+	if command -v valgrind >/dev/null; then $(PY) -m tools.bench_instructions --out out/bench_instructions.json; \
 	else echo "valgrind not installed: tools/bench_instructions.py skipped"; fi
-	$(PY) tools/bench_loop.py --duration $(BENCH_LOOP_S) --out out/bench_loop.json
+	$(PY) -m tools.bench_loop --duration $(BENCH_LOOP_S) --out out/bench_loop.json
 
 # FUZZ_N: inputs for the long fuzz (the suite runs a short hypothesis version of it)
 FUZZ_N ?= 1000000
@@ -61,7 +61,7 @@ FUZZ_N ?= 1000000
 fuzz: $(STAMP)
 	$(PY) -m pip install --quiet --disable-pip-version-check -c constraints.txt -e ".[fuzz]" \
 	  || echo "atheris did not install: fuzzing with the random/mutation engine"
-	$(PY) tools/fuzz.py --iterations $(FUZZ_N)
+	$(PY) -m tools.fuzz --iterations $(FUZZ_N)
 
 # (the *.so/*.c/*.sha256 beside the sources: leftovers of the compiled build that issue 26
 # removed; Python would import such a .so ahead of its .py)

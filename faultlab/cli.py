@@ -1,4 +1,4 @@
-"""``python tools/fault_campaign.py`` (or ``python -m faultlab``): run the campaign, print
+"""``python -m tools.fault_campaign`` (or ``python -m faultlab``): run the campaign, print
 the table (or JSON). Exit status 1 if any scenario did not survive."""
 
 from __future__ import annotations

@@ -1,13 +1,12 @@
 """Benchmark: status frames decoded per second by rmp_can.codec and by cantools (same frames,
 same run). JSON out.
 
-    python tools/bench_codec.py [--frames N] [--repeat R] [--out FILE]
+    python -m tools.bench_codec [--frames N] [--repeat R] [--out FILE]
 """
 
 from __future__ import annotations
 
 import argparse
-import os
 import platform
 import random
 import sys
@@ -16,9 +15,7 @@ from collections.abc import Sequence
 from importlib.resources import files
 
 from rmp_can import codec, ids
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from tools.benchio import emit
 
 
 def make_frames(n: int, seed: int = 1) -> list[tuple[int, bytes]]:

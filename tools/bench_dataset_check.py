@@ -9,7 +9,7 @@ Builds datasets of recorded-like runs (10 min of 30 Hz ticks each, 18,000 points
   throughput (larger files are checked in part, with a warning);
 - ``aopi salvage`` of the largest file with one damaged page.
 
-Usage: ``python tools/bench_dataset_check.py [--quick] [--out FILE]`` (``--quick``: 1 and 6
+Usage: ``python -m tools.bench_dataset_check [--quick] [--out FILE]`` (``--quick``: 1 and 6
 runs only). The docs/reliability.md figures come from the full run.
 """
 
@@ -29,9 +29,7 @@ from typing import Any
 from aopi_hw.store.dataset import Dataset
 from aopi_hw.store.files import CHECK_BUDGET_S
 from aopi_hw.store.salvage import salvage
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from tools.benchio import emit
 
 POINTS_PER_RUN = 18_000  # 10 min at 30 Hz
 

@@ -22,7 +22,7 @@ rounds; ``*_per_ref`` divide each speed by it, so a figure measured on a busy or
 machine can be compared with one measured on a quiet one. ``--breakdown`` adds where each
 simulated second of the ``execution`` case goes (ms of wall time per simulated second).
 
-    python tools/bench_emulator.py [--sim-s 20] [--repeat 5] [--breakdown] [--out FILE]
+    python -m tools.bench_emulator [--sim-s 20] [--repeat 5] [--breakdown] [--out FILE]
 
 Machine-independent cost: ``--count alone|pair|execution --count-s S`` runs one case
 untimed, for instruction counts under valgrind (see docs/emulator.md, "Lockstep speed").
@@ -54,10 +54,8 @@ import can  # noqa: E402
 from rmp_can import codec  # noqa: E402
 from rmp_can.clock import FakeClock  # noqa: E402
 from rmp_can.link import make_link_pair  # noqa: E402
+from tools.benchio import emit, make_policy  # noqa: E402
 from virtual_rmp.node import VirtualRMP  # noqa: E402
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit, make_policy  # noqa: E402  (tools/ is not a package)
 
 TARGET_PAIR_X = 250       # issue 26: the pure build, a quiet 2-core machine
 TARGET_EXECUTION_X = 150

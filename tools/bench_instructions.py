@@ -7,7 +7,7 @@ start-up (imports, the policy) cancelled out and none of the machine's noise (ot
 frequency, a neighbour on the host). ``PYTHONHASHSEED=0`` makes dict layouts, and so the
 counts, repeat exactly.
 
-    python tools/bench_instructions.py [--cases alone,pair,execution] [--from-s 1 --to-s 3]
+    python -m tools.bench_instructions [--cases alone,pair,execution] [--from-s 1 --to-s 3]
 
 JSON out: per case ``M instructions per simulated s`` and ``k instructions per 10 ms status
 cycle``. Needs ``valgrind`` on PATH (Debian: ``apt install valgrind``). Under valgrind numpy
@@ -27,8 +27,7 @@ import subprocess
 import sys
 from collections.abc import Sequence
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from tools.benchio import emit
 
 HERE = os.path.dirname(os.path.abspath(__file__))
 CASES = ("alone", "pair", "execution")

@@ -11,7 +11,7 @@
    its lateness against the 30 Hz grid it was meant to keep.
 3. lockstep: simulated seconds per wall second of a whole policy execution.
 
-    python tools/bench_loop.py --duration 600 --out out/bench_loop.json
+    python -m tools.bench_loop --duration 600 --out out/bench_loop.json
 """
 
 from __future__ import annotations
@@ -28,9 +28,7 @@ from typing import Any
 import numpy as np
 
 from rmp_can.errors import TransportError
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit, make_policy  # noqa: E402  (tools/ is not a package)
+from tools.benchio import emit, make_policy
 
 PERIOD_S = 1.0 / 30.0
 

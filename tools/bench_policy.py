@@ -11,7 +11,7 @@ Measures per-query latency of ``LWLPolicy.predict`` (single query) for N = 900, 
 ``LWLPolicy.along_trajectory`` (the control loop's path, ``trajectory_us``), the time of one
 CV evaluation and of a whole tuning at N = 3,000.
 
-Usage: ``python tools/bench_policy.py [--quick] [--out FILE] [--strict]`` (``--strict``: exit 1
+Usage: ``python -m tools.bench_policy [--quick] [--out FILE] [--strict]`` (``--strict``: exit 1
 when a target is missed; timings on a shared machine are noisy, so it is off by default).
 """
 
@@ -31,9 +31,7 @@ import scipy
 from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals, wrap_angle
 from aopi_hw.learning.policy import LWLPolicy
 from aopi_hw.learning.tuning import cv_error, tune_sigma_inv
-
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from tools.benchio import emit
 
 TICK_S = 1.0 / 30.0
 POINTS_PER_RUN = 100

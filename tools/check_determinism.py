@@ -15,7 +15,7 @@ change that makes this machine compute like another CPU:
 
 Prints a table of which passed; exits 1 if any failed. ``--out FILE`` writes the JSON.
 
-Usage: ``python tools/check_determinism.py [--out FILE] [--tests PATH] [-k EXPR]``
+Usage: ``python -m tools.check_determinism [--out FILE] [--tests PATH] [-k EXPR]``
 """
 
 from __future__ import annotations
@@ -28,8 +28,7 @@ import time
 from collections.abc import Sequence
 from typing import Any
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from tools.benchio import emit
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 TESTS = "tests/determinism"

@@ -2,9 +2,9 @@
 deframer (``rmp_can.usbframe.USBDeframer.feed``) and the candump-line parser
 (``rmp_can.candump.parse_line``).
 
-    .venv/bin/python tools/fuzz.py                         # 1,000,000 inputs (make fuzz)
-    .venv/bin/python tools/fuzz.py --iterations 200000 --engine random --seed 3
-    .venv/bin/python tools/fuzz.py --engine atheris        # coverage-guided (pip install atheris)
+    .venv/bin/python -m tools.fuzz                         # 1,000,000 inputs (make fuzz)
+    .venv/bin/python -m tools.fuzz --iterations 200000 --engine random --seed 3
+    .venv/bin/python -m tools.fuzz --engine atheris        # coverage-guided (pip install atheris)
 
 Each target takes raw bytes and checks: no exception escapes other than the package's own
 (``rmp_can.errors.RMPError`` subclasses), and what is accepted is consistent (a decoded
@@ -26,15 +26,10 @@ import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
-if str(ROOT) not in sys.path:
-    sys.path.insert(0, str(ROOT))
-
-from rmp_can import codec, messages, usbframe  # noqa: E402
-from rmp_can.candump import CandumpFrame, format_log_line, parse_line  # noqa: E402
-from rmp_can.errors import RMPError  # noqa: E402
+from rmp_can import codec, messages, usbframe
+from rmp_can.candump import CandumpFrame, format_log_line, parse_line
+from rmp_can.errors import RMPError
 
 _IDS = sorted(codec.KNOWN_IDS)
 _MESSAGE_TYPES = (messages.Header, messages.Attitude, messages.WheelSpeeds,

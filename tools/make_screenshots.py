@@ -1,6 +1,6 @@
 """Regenerate the advising terminal's screenshots in docs/screenshots/ (SVG, headless).
 
-    .venv/bin/python tools/make_screenshots.py [--out docs/screenshots]
+    .venv/bin/python -m tools.make_screenshots [--out docs/screenshots]
 
 On the emulated RMP 200 (lockstep, seed 1): 3 synthetic demonstrations and one policy
 execution are recorded into a temporary dataset, then the app is driven with Textual's

@@ -1,6 +1,6 @@
 """Regenerate the figures and timings the README quotes, on this machine.
 
-    .venv/bin/python tools/measure_docs.py [--skip-experiment] [--out docs/day]
+    .venv/bin/python -m tools.measure_docs [--skip-experiment] [--out docs/day]
 
 - the main job: ``aopi demo`` (its wall time and success rate) and the reduced comparison
   ``aopi experiment --quick`` (its wall time and the --quick settings from the code);

@@ -1,6 +1,6 @@
 """Where a simulated second of a lockstep policy execution goes, by component.
 
-    python tools/profile_lockstep.py [--out FILE]
+    python -m tools.profile_lockstep [--out FILE]
 
 Records 9 synthetic demonstrations (``aopi teach --sim --synthetic``), then runs three
 ``aopi run --sim`` executions with cProfile switched on only inside ``ControlLoop.run``, and
@@ -24,8 +24,7 @@ import tempfile
 from collections.abc import Sequence
 from typing import Any
 
-sys.path.insert(0, os.path.dirname(os.path.abspath(__file__)))
-from benchio import emit  # noqa: E402  (tools/ is not a package)
+from tools.benchio import emit
 
 GOALS = ("2.0,-1.5,-0.8", "2.5,0.5,0.3", "1.5,-0.5,-1.0")
 

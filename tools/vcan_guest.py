@@ -9,9 +9,9 @@ RAM (tmpfs), so the guest sees the same paths, the project and its ``.venv`` inc
 can write anywhere without touching the host. A second, writable 9p share carries the job
 script in and pytest's output and exit status out.
 
-    python tools/vcan_guest.py                      # what `make test-vcan` runs
-    python tools/vcan_guest.py -- -k two_buses -x   # extra pytest arguments after --
-    python tools/vcan_guest.py --job 'ip -details link show vcan0'   # any shell job
+    python -m tools.vcan_guest                      # what `make test-vcan` runs
+    python -m tools.vcan_guest -- -k two_buses -x   # extra pytest arguments after --
+    python -m tools.vcan_guest --job 'ip -details link show vcan0'   # any shell job
 
 Pieces are cached under ``build/vcan-guest/`` (ignored by git): the kernel and the modules
 it needs, busybox-static, the initramfs; ``build/vcan-guest/last/`` keeps the last run's

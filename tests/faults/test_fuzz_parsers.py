@@ -4,24 +4,13 @@ a few thousand examples each. Only the package's own errors may escape."""
 
 from __future__ import annotations
 
-import importlib.util
-import sys
-from pathlib import Path
-
 import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from rmp_can import usbframe
 from rmp_can.candump import CandumpParseError, parse_line
-
-_p = Path(__file__).resolve().parents[2] / "tools" / "fuzz.py"
-fz = sys.modules.get("fuzz")
-if fz is None:
-    _spec = importlib.util.spec_from_file_location("fuzz", _p)
-    fz = importlib.util.module_from_spec(_spec)
-    sys.modules["fuzz"] = fz
-    _spec.loader.exec_module(fz)
+from tools import fuzz as fz
 
 FUZZ = settings(max_examples=3000, deadline=None, derandomize=True,
                 suppress_health_check=[HealthCheck.too_slow, HealthCheck.data_too_large])

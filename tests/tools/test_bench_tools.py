@@ -3,25 +3,14 @@ bench_emulator's cases check that nothing was skipped. Timing itself is never as
 
 from __future__ import annotations
 
-import importlib.util
 import math
-import sys
 from pathlib import Path
 
 import can
 
+from tools import bench_emulator, bench_instructions, bench_loop, profile_lockstep
+
 ROOT = Path(__file__).resolve().parents[2]
-
-
-def _load(name: str):
-    if name in sys.modules:
-        return sys.modules[name]
-    sys.path.insert(0, str(ROOT / "tools"))         # the tools import their benchio helper
-    spec = importlib.util.spec_from_file_location(name, ROOT / "tools" / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 class FlakyLink:
@@ -50,7 +39,7 @@ class FlakyLink:
 
 
 def test_bench_loop_counts_transport_write_timeouts_and_finishes():
-    bench = _load("bench_loop")
+    bench = bench_loop
     from aopi_hw.control.loop import ControlLoop, TerminationRules
     from aopi_hw.control.session import open_sim
     from aopi_hw.control.sources import ConstantSource
@@ -70,7 +59,7 @@ def test_bench_loop_counts_transport_write_timeouts_and_finishes():
 
 
 def test_bench_emulator_cases_run_and_check_their_work():
-    bench = _load("bench_emulator")
+    bench = bench_emulator
     wall_x, cpu_x = bench.bench_emulator_alone(0.2)
     assert wall_x > 0 and cpu_x > 0
     for transport in ("link", "virtual"):
@@ -84,14 +73,14 @@ def test_bench_emulator_cases_run_and_check_their_work():
 
 
 def test_bench_instructions_refuses_bad_options(capsys):
-    bench = _load("bench_instructions")
+    bench = bench_instructions
     assert bench.main(["--cases", "nope"]) == 2
     assert "unknown case" in capsys.readouterr().err
     assert bench.main(["--from-s", "3", "--to-s", "1"]) == 2
 
 
 def test_profile_lockstep_assigns_every_part_of_the_path():
-    prof = _load("profile_lockstep")
+    prof = profile_lockstep
     assert prof.component("/x/virtual_rmp/dynamics.py", "_block").startswith("emulator")
     assert prof.component("/x/rmp_can/_codec_gen.py", "pack_cycle").startswith("codec")
     assert prof.component("/x/rmp_can/status.py", "accept").startswith("driver")

@@ -6,7 +6,6 @@ keep the host safe (read-only root, overlay, the guest's own /proc, /sys and /de
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import sys
 import textwrap
@@ -14,13 +13,9 @@ from pathlib import Path
 
 import pytest
 
+from tools import vcan_guest as vg
+
 ROOT = Path(__file__).resolve().parents[2]
-vg = sys.modules.get("vcan_guest")
-if vg is None:
-    _spec = importlib.util.spec_from_file_location("vcan_guest", ROOT / "tools" / "vcan_guest.py")
-    vg = importlib.util.module_from_spec(_spec)
-    sys.modules["vcan_guest"] = vg
-    _spec.loader.exec_module(vg)
 
 FAKE_QEMU = """#!{python}
 # plays the guest: finds the results share on the command line and acts out $FAKE_GUEST
