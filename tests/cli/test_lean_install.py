@@ -1,5 +1,6 @@
-"""The robot stack installs lean: `pip install .` without extras gives a working `rmp-can
-status` against `virtual-rmp`, and commands of a missing extra say which one to install."""
+"""The robot stack installs lean: the core install brings none of the extras' packages, the
+robot commands (`rmp-can status` against `virtual-rmp`) work without them, and commands of a
+missing extra say which one to install. No registry, no compiler: metadata and import hooks."""
 
 from __future__ import annotations
 
@@ -36,35 +37,85 @@ def test_a_missing_extra_is_named(monkeypatch, tmp_path, capsys, argv, module, e
     assert list(tmp_path.iterdir()) == []                # nothing written
 
 
-@pytest.mark.slow
-def test_pip_install_without_extras_runs_the_robot_stack(tmp_path):
-    venv = tmp_path / "lean"
-    subprocess.run([sys.executable, "-m", "venv", str(venv)], check=True)
-    py = venv / "bin" / "python"
-    subprocess.run([str(py), "-m", "pip", "install", "--quiet", "--disable-pip-version-check",
-                    "-c", str(ROOT / "constraints.txt"), str(ROOT)], check=True, timeout=900)
-    listed = subprocess.run([str(py), "-m", "pip", "list", "--format=freeze"],
-                            capture_output=True, text=True, check=True).stdout.lower()
-    for heavy in ("textual", "rich", "matplotlib", "distributed", "dask", "tqdm", "pytest",
-                  "cantools"):
-        assert f"{heavy}==" not in listed, f"{heavy} installed without its extra"
+#: What the extras bring; none of it may be needed by the robot stack.
+EXTRA_MODULES = ("textual", "rich", "matplotlib", "distributed", "dask", "tqdm", "pytest",
+                 "cantools", "hypothesis", "rosbags", "mcap", "mcap_ros2", "evdev")
+CORE = {"python-can", "numpy", "scipy", "pyserial"}
+
+
+def _closure(names: set[str]) -> set[str]:
+    """Every distribution ``pip install`` of ``names`` (no extras) brings in, from the
+    installed packages' own metadata (their requirements, markers evaluated here)."""
+    from importlib.metadata import PackageNotFoundError, requires
+
+    from packaging.requirements import Requirement
+    from packaging.utils import canonicalize_name
+
+    seen: set[str] = set()
+    todo = [canonicalize_name(n) for n in names]
+    while todo:
+        name = todo.pop()
+        if name in seen:
+            continue
+        seen.add(name)
+        try:
+            reqs = requires(name) or []
+        except PackageNotFoundError:
+            continue
+        for text in reqs:
+            req = Requirement(text)
+            if req.marker is None or req.marker.evaluate({"extra": ""}):
+                todo.append(canonicalize_name(req.name))
+    return seen
+
+
+def test_the_core_install_brings_no_extra():
+    """What `pip install .` installs: the four core dependencies and what they need, none of
+    the extras' packages (computed from metadata: no registry, no network)."""
+    import tomllib
+
+    from packaging.requirements import Requirement
+
+    meta = tomllib.loads((ROOT / "pyproject.toml").read_text())["project"]
+    assert {Requirement(r).name for r in meta["dependencies"]} == CORE
+    installed = _closure(CORE)
+    for heavy in EXTRA_MODULES:
+        assert heavy.replace("_", "-") not in installed, f"{heavy} comes with the core install"
+
+
+def test_the_robot_stack_runs_without_the_extras(tmp_path):
+    """`virtual-rmp` on a pty and `rmp-can status -i rmp_usb` against it, in processes that
+    cannot import any extra's module (an import hook refuses them), and `aopi advise` there
+    names the extra to install."""
+    hook = tmp_path / "hook"
+    hook.mkdir()
+    (hook / "sitecustomize.py").write_text(
+        "import sys\n"
+        f"BLOCKED = {EXTRA_MODULES!r}\n"
+        "class _NoExtras:\n"
+        "    def find_spec(self, name, path=None, target=None):\n"
+        "        if name.partition('.')[0] in BLOCKED:\n"
+        "            raise ModuleNotFoundError(f\"No module named {name!r}\", name=name)\n"
+        "sys.meta_path.insert(0, _NoExtras())\n")
+    env = {**os.environ, "HOME": str(tmp_path), "PYTHONPATH": str(hook)}
     link = tmp_path / "rmp"
-    emu = subprocess.Popen([str(venv / "bin" / "virtual-rmp"), "--pty-link", str(link)],
-                           stdin=subprocess.PIPE, stdout=subprocess.DEVNULL,
-                           stderr=subprocess.PIPE, cwd=tmp_path)
+    emu = subprocess.Popen([sys.executable, "-c", "from virtual_rmp.cli import main; main()",
+                            "--pty-link", str(link)], stdin=subprocess.PIPE,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, cwd=tmp_path,
+                           env=env)
     try:
-        deadline = time.monotonic() + 60
-        while not link.exists() and time.monotonic() < deadline:
-            time.sleep(0.1)
-        st = subprocess.run([str(venv / "bin" / "rmp-can"), "status", "-i", "rmp_usb", "-c",
-                             str(link), "--json"], capture_output=True, text=True, timeout=60,
-                            cwd=tmp_path, env={**os.environ, "HOME": str(tmp_path)})
+        while not link.exists():     # no deadline: the emulator either makes it or fails
+            assert emu.poll() is None, emu.communicate()[1].decode()
+            time.sleep(0.05)
+        st = subprocess.run([sys.executable, "-m", "rmp_can.cli", "status", "-i", "rmp_usb",
+                             "-c", str(link), "--json"], capture_output=True, text=True,
+                            cwd=tmp_path, env=env)
         assert st.returncode == 0, st.stderr
         assert '"mode": "balance"' in st.stdout
-        adv = subprocess.run([str(venv / "bin" / "aopi"), "advise", "--dataset", "x.db"],
-                             capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        adv = subprocess.run([sys.executable, "-m", "aopi_hw.cli", "advise", "--dataset",
+                              "x.db"], capture_output=True, text=True, cwd=tmp_path, env=env)
         assert adv.returncode == 2 and "pip install 'aopi-hw[advise]'" in adv.stderr
         assert not (tmp_path / "x.db").exists()
     finally:
         emu.terminate()
-        emu.wait(10)
+        emu.wait()

@@ -1,4 +1,6 @@
-"""``aopi experiment``: a tiny run writes every output, and the same seed gives the same JSON."""
+"""``aopi experiment``: the tiny run (tests/experiment/conftest.py) writes every output; the
+report redraws from results.json. (The same numbers on a cluster:
+tests/experiment/test_experiment_dask.py.)"""
 
 from __future__ import annotations
 
@@ -8,32 +10,24 @@ import pytest
 
 from aopi_hw.cli import SUBCOMMANDS, main
 
-TINY = ["--seeds", "1,2", "--budget", "2", "--test-goals", "1", "--validation-goals", "1",
-        "--demos", "3", "--eval-every", "1", "--hybrid-demos", "1", "--no-progress"]
+from .conftest import DATASETS, TINY_ARGS
 
-
-@pytest.fixture(scope="module")
-def two_runs(tmp_path_factory):
-    outs = []
-    for k, jobs in enumerate(("1", "2")):
-        out = tmp_path_factory.mktemp(f"exp{k}")
-        assert main(["experiment", *TINY, "--jobs", jobs, "--out", str(out)]) == 0
-        outs.append(out)
-    return outs
+pytestmark = pytest.mark.xdist_group("tiny_experiment")
 
 
 def test_registered() -> None:
     assert SUBCOMMANDS["experiment"] == "aopi_hw.cli.experiment"
 
 
-def test_tiny_run_writes_all_outputs(two_runs) -> None:
-    out = two_runs[0]
+def test_tiny_run_writes_all_outputs(tiny_experiment) -> None:
+    out = tiny_experiment
     for name in ("results.json", "run.json", "report.md", "preregistration.json",
                  "fig5_success.png", "fig6_final_errors.png", "fig7_intermediate.png",
                  "fig8_dataset_size.png"):
         assert (out / name).stat().st_size > 0, name
-    for name in ("baseline", "advised", "hybrid", "teleoperation"):
-        assert (out / "seed1" / f"{name}.db").exists()
+    for seed in (1, 2):
+        for name in DATASETS:
+            assert (out / f"seed{seed}" / f"{name}.db").exists()
     for png in out.glob("*.png"):
         assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     res = json.loads((out / "results.json").read_text())
@@ -52,25 +46,14 @@ def test_tiny_run_writes_all_outputs(two_runs) -> None:
         assert text.lower() in report.lower(), text
     run = json.loads((out / "run.json").read_text())
     assert run["machine"]["cpu_count"] >= 1 and run["wall_s"] > 0
+    assert run["jobs"] == 1 and run["workers"] == 1 and run["scheduler"] is None
     pre = json.loads((out / "preregistration.json").read_text())
     assert pre["seeds"] == [1, 2] and pre["config"] == res["config"] and pre["claims"]
 
 
-def test_same_seed_same_json(two_runs) -> None:
-    """In this process (--jobs 1) and on two worker processes of a dask LocalCluster
-    (--jobs 2): the same numbers, bit for bit (tests/experiment/test_experiment_dask.py
-    runs them on a cluster through --scheduler)."""
-    a, b = ((o / "results.json").read_bytes() for o in two_runs)
-    assert a == b  # bit-identical numbers, whatever --jobs
-    for name in ("baseline", "advised", "hybrid", "teleoperation"):
-        assert (two_runs[1] / "seed2" / f"{name}.db").exists()  # written by the client
-    run = json.loads((two_runs[1] / "run.json").read_text())
-    assert run["jobs"] == 2 and run["workers"] == 2 and run["scheduler"] is None
-
-
 def test_refuses_a_non_empty_out(tmp_path, capsys) -> None:
     (tmp_path / "x").write_text("x")
-    assert main(["experiment", *TINY, "--out", str(tmp_path)]) == 1
+    assert main(["experiment", *TINY_ARGS, "--out", str(tmp_path)]) == 1
     assert "not empty" in capsys.readouterr().err
 
 
@@ -96,11 +79,17 @@ def test_default_seeds_are_the_preregistered_twenty() -> None:
     assert seeds_for(build_parser().parse_args(["experiment"])) == list(range(1, 21))
 
 
-def test_report_redraws_from_results_and_refuses_overlapping_merges(two_runs, tmp_path) -> None:
+def test_report_redraws_from_results_and_refuses_overlapping_merges(tiny_experiment,
+                                                                   tmp_path) -> None:
+    import shutil
+
     from aopi_hw.experiment.report import rewrite
 
-    rewrite(two_runs[0], tmp_path / "again")
-    assert (tmp_path / "again" / "results.json").read_bytes() == (two_runs[0] / "results.json").read_bytes()
+    rewrite(tiny_experiment, tmp_path / "again")
+    assert (tmp_path / "again" / "results.json").read_bytes() == \
+        (tiny_experiment / "results.json").read_bytes()
     assert (tmp_path / "again" / "fig7_intermediate.png").exists()
+    copy = tmp_path / "copy"
+    shutil.copytree(tiny_experiment, copy)
     with pytest.raises(ValueError, match="more than one run"):
-        rewrite(two_runs, tmp_path / "merged")  # both runs hold seeds 1 and 2
+        rewrite([tiny_experiment, copy], tmp_path / "merged")  # both hold seeds 1 and 2

@@ -14,44 +14,57 @@ import pytest
 from aopi_hw.cli import main
 from aopi_hw.errors import AopiError
 
+from .conftest import DATASETS, TINY_ARGS, TINY_SEEDS
+
 pytest.importorskip("distributed")
 
-#: The smallest protocol that still runs every strategy: 2 seeds, 2 demonstrations, one
-#: practice execution, one checkpoint, one test and one validation goal.
+#: The smallest protocol that still runs every strategy (for the tests that only build a
+#: configuration or run single tasks): 2 seeds, 2 demonstrations, one practice execution.
 MINI = ["--seeds", "1,2", "--budget", "1", "--test-goals", "1", "--validation-goals", "1",
         "--demos", "2", "--eval-every", "1", "--hybrid-demos", "1", "--no-progress"]
-DATASETS = ("baseline", "advised", "hybrid", "teleoperation")
 
 
-@pytest.fixture(scope="module")
-def in_process(tmp_path_factory):
-    out = tmp_path_factory.mktemp("jobs1")
-    assert main(["experiment", *MINI, "--jobs", "1", "--out", str(out)]) == 0
-    return out
-
-
-def test_a_cluster_gives_the_results_of_one_process(in_process, tmp_path) -> None:
-    from aopi_hw.cli.experiment import local_cluster
+def _same_as_in_process(out, in_process) -> None:
+    """results.json byte for byte, and every dataset written by this process with its runs."""
     from aopi_hw.store.dataset import Dataset
 
-    out = tmp_path / "cluster"
-    with local_cluster(2) as cluster:
-        address = cluster.scheduler_address
-        assert address.startswith("tcp://127.0.0.1:")
-        assert main(["experiment", *MINI, "--scheduler", address, "--out", str(out)]) == 0
-        assert len(cluster.workers) == 2
     assert (out / "results.json").read_bytes() == (in_process / "results.json").read_bytes()
-    run = json.loads((out / "run.json").read_text())
-    assert run["scheduler"] == address and run["workers"] == 2
-    assert set(run["cpu_s_per_task"]) == {f"{s}:{t}" for s in (1, 2)
-                                          for t in ("baseline", "teleoperation", "advised")}
-    for seed in (1, 2):  # the tasks returned their datasets; this process wrote them
+    for seed in TINY_SEEDS:  # the tasks returned their datasets; this process wrote them
         for name in DATASETS:
             path = out / f"seed{seed}" / f"{name}.db"
             with Dataset.open(path, create=False) as ds, \
                     Dataset.open(in_process / f"seed{seed}" / f"{name}.db", create=False) as ref:
                 assert [r.id for r in ds.runs()] == [r.id for r in ref.runs()]
         assert not list((out / f"seed{seed}").glob("*.part"))
+
+
+@pytest.mark.xdist_group("tiny_experiment")
+def test_a_cluster_gives_the_results_of_one_process(tiny_experiment, tmp_path) -> None:
+    """--scheduler (a LocalCluster of 2 worker processes standing in for dask scheduler +
+    dask worker) gives the in-process run's results byte for byte."""
+    from aopi_hw.cli.experiment import local_cluster
+
+    out = tmp_path / "cluster"
+    with local_cluster(2) as cluster:
+        address = cluster.scheduler_address
+        assert address.startswith("tcp://127.0.0.1:")
+        assert main(["experiment", *TINY_ARGS, "--scheduler", address, "--out", str(out)]) == 0
+        assert len(cluster.workers) == 2
+    _same_as_in_process(out, tiny_experiment)
+    run = json.loads((out / "run.json").read_text())
+    assert run["scheduler"] == address and run["workers"] == 2
+    assert set(run["cpu_s_per_task"]) == {f"{s}:{t}" for s in TINY_SEEDS
+                                          for t in ("baseline", "teleoperation", "advised")}
+
+
+@pytest.mark.xdist_group("tiny_experiment")
+def test_jobs_two_gives_the_results_of_one_process(tiny_experiment, tmp_path) -> None:
+    """--jobs 2 (this command's own LocalCluster) likewise."""
+    out = tmp_path / "jobs2"
+    assert main(["experiment", *TINY_ARGS, "--jobs", "2", "--out", str(out)]) == 0
+    _same_as_in_process(out, tiny_experiment)
+    run = json.loads((out / "run.json").read_text())
+    assert run["jobs"] == 2 and run["workers"] == 2 and run["scheduler"] is None
 
 
 def test_records_do_not_depend_on_the_order_tasks_finish(tmp_path) -> None:

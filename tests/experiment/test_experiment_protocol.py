@@ -3,12 +3,13 @@ same budget and checkpoint schedule, chooses on validation only; a tiny run of a
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment import protocol
-from aopi_hw.experiment.advisor import SyntheticAdvisor
 from aopi_hw.experiment.protocol import (
     ProtocolConfig,
     TestBench,
@@ -19,15 +20,13 @@ from aopi_hw.experiment.protocol import (
     evaluation_goals,
     practice_goals,
     run_baseline,
-    run_chain,
     validation_goals,
     validation_score,
 )
 from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS
 from aopi_hw.store.dataset import Dataset
 
-TINY = ProtocolConfig(n_demos=3, n_test_goals=2, n_validation_goals=2, budget=4, eval_every=2,
-                      hybrid_demos=1)
+from .conftest import DATASETS, tiny_config
 
 
 def _rows(a: np.ndarray) -> set[tuple[float, ...]]:
@@ -76,57 +75,48 @@ def test_the_final_policy_is_chosen_on_validation_never_on_test() -> None:
     assert validation_score(_cp(0.5, 0.0)) > validation_score(_cp(0.4, 1.0))
 
 
-class SpyAdvisor:
-    """Records every view it is shown; advises like the synthetic advisor."""
-
-    def __init__(self) -> None:
-        self.inner = SyntheticAdvisor(seed=1)
-        self.name = "spy"
-        self.goals: list[np.ndarray] = []
-
-    def review(self, view):
-        self.goals.append(np.array(view.goal))
-        return self.inner.review(view)
-
-
 @pytest.fixture(scope="module")
-def tiny_run(tmp_path_factory):
-    out = tmp_path_factory.mktemp("tiny")
-    seed = 1
-    base = run_baseline(seed, TINY, out)
-    spy = SpyAdvisor()
-    res = {}
-    for chain in ("advised", "teleoperation"):
-        res.update(run_chain(seed, chain, TINY, out, base, advisor=spy))
-    return out, base, spy, res
+def tiny_run(tiny_experiment):
+    """Seed 1 of the session's tiny experiment: its datasets, baseline and strategy records."""
+    res = json.loads((tiny_experiment / "results.json").read_text())
+    seed = next(s for s in res["per_seed"] if s["seed"] == 1)
+    strategies = {k: seed[k] for k in ("advised", "hybrid", "teleoperation")}
+    return tiny_experiment / "seed1", seed["baseline"], strategies
 
 
+@pytest.mark.xdist_group("tiny_experiment")
 def test_tiny_run_keeps_held_out_goals_out_of_practice_and_advice(tiny_run) -> None:
-    out, _, spy, res = tiny_run
-    seed = 1
-    assert set(res) == {"advised", "hybrid", "teleoperation"}
-    test, val = TestBench(seed, TINY), ValidationBench(seed, TINY)
-    assert spy.goals and not any(test.is_test_goal(g) or val.holds(g) for g in spy.goals)
-    assert _rows(np.array(spy.goals)) <= _rows(practice_goals(seed, TINY.budget))
-    for name in ("baseline", "advised", "hybrid", "teleoperation"):
+    out, _, res = tiny_run
+    seed, cfg = 1, tiny_config()
+    test, val = TestBench(seed, cfg), ValidationBench(seed, cfg)
+    # the goals the advisor was shown (every practice execution's)
+    shown = [np.array(x["goal"]) for r in res.values() for x in r["practice"]]
+    assert shown and not any(test.is_test_goal(g) or val.holds(g) for g in shown)
+    assert _rows(np.array(shown)) <= _rows(practice_goals(seed, cfg.budget))
+    advised = 0
+    for name in DATASETS:
         with Dataset.open(out / f"{name}.db", create=False) as ds:
             for run in ds.runs():
                 assert not test.is_test_goal(run.goal) and not val.holds(run.goal)
                 if run.kind == "execution":
                     assert run.meta["purpose"] == "practice"
             for rec in ds.advice_list():
-                assert 0 <= rec.op_number <= 8 and rec.advisor == "spy"
+                assert 0 <= rec.op_number <= 8
                 assert ds.run(rec.run_id).meta["purpose"] == "practice"
+                advised += 1
+    assert advised > 0
 
 
+@pytest.mark.xdist_group("tiny_experiment")
 def test_tiny_run_same_budget_same_schedule_validation_selection(tiny_run) -> None:
-    _, base, _, res = tiny_run
+    _, base, res = tiny_run
+    cfg = tiny_config()
     for name, r in res.items():
-        assert r["practice_runs"] == TINY.budget, name              # every strategy: all of it
-        assert [c["practice_runs"] for c in r["checkpoints"]] == TINY.schedule, name
+        assert r["practice_runs"] == cfg.budget, name              # every strategy: all of it
+        assert [c["practice_runs"] for c in r["checkpoints"]] == cfg.schedule, name
         for c in r["checkpoints"]:
-            assert c["test"]["n_goals"] == TINY.n_test_goals
-            assert c["validation"]["n_goals"] == TINY.n_validation_goals
+            assert c["test"]["n_goals"] == cfg.n_test_goals
+            assert c["validation"]["n_goals"] == cfg.n_validation_goals
             for rec in (c["test"], c["validation"]):
                 assert 0.0 <= rec["success_rate"] <= rec["end_pose_success_rate"] <= 1.0
         scores = [validation_score(c) for c in r["checkpoints"]]
@@ -137,7 +127,7 @@ def test_tiny_run_same_budget_same_schedule_validation_selection(tiny_run) -> No
     goals = {name: [tuple(x["goal"]) for x in r["practice"]] for name, r in res.items()}
     assert goals["advised"] == goals["teleoperation"] == goals["hybrid"]
     fork = res["hybrid"]["fork"]
-    assert fork["demonstrations"] <= TINY.hybrid_demos
+    assert fork["demonstrations"] <= cfg.hybrid_demos
     shared = fork["checkpoints_shared"]
     assert res["hybrid"]["checkpoints"][:shared] == res["teleoperation"]["checkpoints"][:shared]
     assert res["advised"]["effort"]["teleop_demos"] == 0

@@ -19,13 +19,13 @@ host) is judged on the same simulated seconds as a lockstep one; only the comman
 is wall time there, as on a robot.
 
 The checks on speeds (the commanded 0.5 m/s reached; the watchdog not tripping within
-0.2 s) also need the emulator to have read each command in time: a real-time emulator that
-is starved of CPU reads its bus late, in one long step, and its 0.4 s watchdog then trips on
-commands that were waiting for it. So real-time rigs measure, from the frames' receive
-timestamps, how far the emulator fell behind real time during the window (and how long the
-test itself went without sending); within 0.25 s, every check applies. Beyond that only the
-checks that hold for a late emulator apply (it moves the right way; it stops and stays
-stopped), and the test says so with a warning. Lockstep rigs always meet every check.
+0.2 s) also need the emulator to have read each command in time, which in a real-time rig
+depends on how busy the machine is: a starved emulator reads its bus late, in one long
+step, and its 0.4 s watchdog then trips on commands that were waiting for it. Those are
+real-time claims, measured by the benchmarks (tools/bench_loop.py), not judged here: the
+lockstep rigs make every check, always; the real-time rigs make the checks that hold
+however late the emulator runs (it moves the right way; it stops and stays stopped), always.
+No check depends on the machine's load.
 """
 
 from __future__ import annotations
@@ -36,17 +36,14 @@ import select
 import subprocess
 import sys
 import time
-import warnings
 from collections.abc import Callable
 
 import can
 import pytest
 
-from rmp_can import codec, ids
 from rmp_can.clock import FakeClock, MonotonicClock
 from rmp_can.driver import RMPDriver, RMPState
 from rmp_can.link import make_link_pair
-from rmp_can.tap import TapBus
 from virtual_rmp.node import VirtualRMP
 
 _channels = itertools.count()
@@ -56,9 +53,6 @@ CYCLE_S = 0.01           # one emulator status cycle = one servo frame
 REALTIME_FRAMES_PER_POLL = 10
 #: Liveness guard for real-time rigs (wall clock): no new cycle for this long is a hang.
 STALL_S = 60.0
-#: A real-time emulator that stays within this of real time, fed at least this often, reads
-#: every command well inside its 0.4 s watchdog.
-KEPT_TIME_S = 0.25
 
 
 class CountedBus(can.BusABC):
@@ -101,41 +95,6 @@ def counted_pair(make: Callable[[], can.BusABC]) -> tuple[CountedBus, CountedBus
     return a, b
 
 
-class Pacing:
-    """A tap listener: the receive time and servo-frame counter of every 0x402, and the
-    times the test sent, to tell how far a real-time emulator ran behind real time."""
-
-    def __init__(self) -> None:
-        self.frames: list[tuple[float, int]] = []     # (receive time s, servo frame)
-        self.sends: list[float] = []
-
-    def __call__(self, msg: can.Message) -> None:
-        # by id, not is_rx: SocketCAN marks every frame made on this host (all of vcan's)
-        # as not received; the emulator sends 0x402, the driver here only 0x413
-        if msg.is_error_frame:
-            return
-        if msg.arbitration_id == ids.WHEEL_SPEEDS:
-            # (a fresh emulator per test: the 16-bit counter does not wrap in 10 minutes)
-            self.frames.append((msg.timestamp,
-                                codec.decode(ids.WHEEL_SPEEDS, bytes(msg.data)).servo_frames))
-        elif msg.arbitration_id == ids.COMMAND:
-            self.sends.append(msg.timestamp)
-
-    def lag_s(self, start: RMPState, end: RMPState) -> float:
-        """The longest the emulator or the test's sending ran behind real time from half a
-        second before ``start`` to ``end``: the spread of (receive time - emulator time)
-        over the 0x402 frames, and the longest gap between sends."""
-        lo, hi = start.servo_frames - 50, end.servo_frames
-        window = [(t, n) for t, n in self.frames if lo <= n <= hi]
-        if len(window) < 2:
-            return float("inf")
-        d = [t - n * CYCLE_S for t, n in window]
-        t0, t1 = window[0][0], window[-1][0]
-        sends = [t for t in self.sends if t0 <= t <= t1]
-        gaps = [b - a for a, b in itertools.pairwise(sends)] or [0.0]
-        return max(max(d) - min(d), max(gaps))
-
-
 class LockstepRig:
     """Driver and emulator in one process; time moves only in :meth:`advance`."""
 
@@ -169,8 +128,7 @@ class ProcessRig:
                                      stderr=subprocess.PIPE, text=True)
         line = self._ready_line(timeout_s=120.0)
         self.ready = line
-        self.pacing = Pacing()
-        self.bus = TapBus(make_bus(line), [self.pacing], owns_bus=True)
+        self.bus = make_bus(line)
         self.driver = RMPDriver(self.bus, clock=MonotonicClock(), owns_bus=True,
                                 max_frames_per_poll=REALTIME_FRAMES_PER_POLL)
 
@@ -298,19 +256,6 @@ def command(rig, linear_mps: float, yaw_rate_radps: float, *, repeat: bool = Tru
     return send, echoed
 
 
-def kept_time(rig, start: RMPState, end: RMPState) -> bool:
-    """Whether every check applies to the window (see the module docstring); warns if not."""
-    if not rig.realtime:
-        return True
-    lag_s = rig.pacing.lag_s(start, end)
-    if lag_s <= KEPT_TIME_S:
-        return True
-    warnings.warn(f"the emulator or this test ran {lag_s:.2f} s behind real time (machine "
-                  "overloaded): the speed checks were not judged, the direction and stop "
-                  "checks were", stacklevel=2)
-    return False
-
-
 def wait_for_cycles(rig, n: int, timeout_s: float = 120.0):
     deadline = time.monotonic() + timeout_s
     state = rig.driver.poll()
@@ -338,7 +283,7 @@ def test_velocity_command_moves_robot_and_stop_stops_it(rig):
     state = drive(rig, 4.0, send, since=echoed)
     later = drive(rig, 1.0, send, since=state)
     assert later.x_m - echoed.x_m > 0.05 and abs(later.y_m) < 0.05
-    if kept_time(rig, echoed, later):
+    if not rig.realtime:   # speeds: lockstep only (see the module doc)
         assert state.linear_mps == pytest.approx(0.5, abs=0.05)
         assert state.x_m - echoed.x_m > 0.8
         assert abs(state.y_m) < 0.05
@@ -358,7 +303,7 @@ def test_yaw_rate_command_turns_left(rig):
     state = drive(rig, 3.0, send, since=echoed)
     assert state.theta_rad - echoed.theta_rad > 0.05
     assert abs(state.x_m) < 0.05 and abs(state.y_m) < 0.05
-    if kept_time(rig, echoed, state):
+    if not rig.realtime:
         assert state.yaw_rate_radps == pytest.approx(0.5, abs=0.05)
         assert state.theta_rad - echoed.theta_rad > 0.8
 
@@ -367,7 +312,7 @@ def test_watchdog_stops_robot_when_commands_cease(rig):
     wait_for_cycles(rig, 2)
     send, echoed = command(rig, 0.5, 0.0)
     state = drive(rig, 4.0, send, since=echoed)
-    strict = kept_time(rig, echoed, state)
+    strict = not rig.realtime
     if strict:
         assert state.linear_mps == pytest.approx(0.5, abs=0.05)
     # one last, distinguishable command (165 counts, not 166), sent once: its echo marks when
@@ -375,7 +320,7 @@ def test_watchdog_stops_robot_when_commands_cease(rig):
     _, last = command(rig, 0.497, 0.0, repeat=False)
     assert last.echo_velocity_counts == 165
     soon = drive(rig, 0.2, since=last)
-    if strict and kept_time(rig, last, soon):
+    if strict:
         assert soon.linear_mps > 0.3
     state = drive(rig, 3.0, since=last)
     assert abs(state.linear_mps) < 0.02

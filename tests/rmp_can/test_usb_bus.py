@@ -164,6 +164,10 @@ def test_entry_point_and_pyserial_url():
         bus.shutdown()
 
 
+#: Liveness guard for the subprocess tests (wall clock): this long without progress is a hang.
+HANG_S = 600.0
+
+
 def test_detect_available_configs_lists_only_rmp_ftdi_ports(monkeypatch):
     ports = [SimpleNamespace(device="/dev/ttyUSB0", vid=0x0403, pid=0xE729),
              SimpleNamespace(device="/dev/ttyUSB1", vid=0x0403, pid=0x6001),
@@ -183,15 +187,15 @@ def test_python_can_logger_records_frames_from_the_pty(pty_pair, tmp_path, cycle
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE)
     try:
         with cycle_player(master):
-            end = time.monotonic() + 20
-            while time.monotonic() < end and proc.poll() is None:
-                if log_file.exists() and log_file.stat().st_size > 2000:
-                    break
+            # until the logger has written frames, however slowly the machine starts it (the
+            # timeouts are hang guards, not a speed claim)
+            hang = time.monotonic() + HANG_S
+            while not (log_file.exists() and log_file.stat().st_size > 2000):
+                assert proc.poll() is None, proc.communicate()[1].decode()
+                assert time.monotonic() < hang, "can.logger wrote nothing: hung"
                 time.sleep(0.05)
-            assert proc.poll() is None, proc.communicate()[1].decode()
-            time.sleep(0.05)
             proc.send_signal(signal.SIGINT)
-            out, err = proc.communicate(timeout=60)  # a loaded machine starts python slowly
+            out, err = proc.communicate(timeout=HANG_S)
     finally:
         if proc.poll() is None:
             proc.kill()
