@@ -101,11 +101,6 @@ class BrailleCanvas:
             f = k / steps
             self.dot(x0 + f * (x1 - x0), y0 + f * (y1 - y0), style, priority)
 
-    def tint(self, row: int, col: int, style: str, priority: int) -> None:
-        """Colour a cell without setting dots."""
-        if 0 <= row < self.height and 0 <= col < self.width:
-            self._paint(row, col, style, priority)
-
     def glyph(self, x: float, y: float, char: str, style: str = "", *, priority: int = 0,
               clamp: bool = True, displace: bool = False) -> bool:
         """Put ``char`` into the cell containing dot (x, y); returns whether it was placed.
