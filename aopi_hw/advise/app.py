@@ -29,7 +29,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any, cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 from rich.console import Group, RenderableType
@@ -49,7 +49,9 @@ from aopi_hw.advise.core import (
     AdviceError,
     Advising,
     Execution,
+    Param,
     Preview,
+    PreviewRequest,
     PreviewResult,
     Selection,
     compute_preview,
@@ -57,6 +59,7 @@ from aopi_hw.advise.core import (
 )
 from aopi_hw.advise.plot import (
     ZOOMS,
+    PathTransform,
     actions_table,
     column_to_index,
     nearest_index,
@@ -68,6 +71,22 @@ from aopi_hw.errors import AopiError
 from aopi_hw.learning.operators import DEFAULT_LIMITS, OPERATORS, OperatorSpec
 from aopi_hw.store.dataset import Dataset
 from rmp_can.limits import MotionLimits
+
+if TYPE_CHECKING:
+    from typing import TypedDict, Unpack
+
+    from textual.timer import Timer
+
+    from aopi_hw.store.records import AdviceRecord, RunInfo, RunPoints
+
+    class WidgetOptions(TypedDict, total=False):
+        """The keyword arguments of :class:`textual.widget.Widget` (the views pass them on)."""
+
+        name: str | None
+        id: str | None
+        classes: str | None
+        disabled: bool
+        markup: bool
 
 __all__ = ["AdviseApp", "COMPACT_BELOW", "MIN_SIZE"]
 
@@ -113,14 +132,14 @@ class PathView(Widget):
             super().__init__()
             self.index = index
 
-    def __init__(self, **kwargs: Any) -> None:
+    def __init__(self, **kwargs: Unpack[WidgetOptions]) -> None:
         super().__init__(**kwargs)
         self.execution: Execution | None = None
         self.marks: tuple[int, int] = (0, 0)
         self.zoom = ZOOMS[0]
         #: while a practice execution runs: ((n, 4) x, y, theta, v so far, its goal)
         self.live: tuple[np.ndarray, tuple[float, float, float]] | None = None
-        self._transform: Any = None
+        self._transform: PathTransform | None = None
 
     def render(self) -> RenderableType:
         w, h = self.content_size.width, max(1, self.content_size.height - 1)
@@ -155,7 +174,8 @@ class TimelineView(Widget):
             super().__init__()
             self.index = index
 
-    def __init__(self, component: int, label: str, unit: str, **kwargs: Any) -> None:
+    def __init__(self, component: int, label: str, unit: str,
+                 **kwargs: Unpack[WidgetOptions]) -> None:
         super().__init__(**kwargs)
         self.component, self.label, self.unit = component, label, unit
         self.execution: Execution | None = None
@@ -204,7 +224,7 @@ class TextPrompt(ModalScreen[str | None]):
         self.dismiss(None)
 
 
-def run_title(info: Any, points: Any) -> str:
+def run_title(info: RunInfo, points: RunPoints) -> str:
     """The title line of a run: id, kind, goal, size, and how it ended (end reason, final
     errors, strict success)."""
     from aopi_hw.advise.runview import summarize
@@ -219,7 +239,7 @@ def run_title(info: Any, points: Any) -> str:
             f"{sm.end if sm.end is not None else '?'}{errs} · {success}")
 
 
-def short_advice(rec: Any) -> str:
+def short_advice(rec: AdviceRecord) -> str:
     """A history-list line: ``#3 op 7 ac 10:20``."""
     p = rec.parameter
     if isinstance(p, list):
@@ -303,7 +323,7 @@ class AdviseApp(App[None]):
         self.marks: list[int] = [0, 0]
         self.active = 0
         self.op: OperatorSpec | None = None
-        self.param: Any = None
+        self.param: Param = None
         self.preview: Preview | None = None
         self.message = ""
         self.executing = False
@@ -311,7 +331,7 @@ class AdviseApp(App[None]):
         self._announce_op = False      # the next preview states the operator in the status line
         self._live: list[tuple[float, float, float, float]] = []
         self._live_goal: tuple[float, float, float] | None = None
-        self._live_timer: Any = None
+        self._live_timer: Timer | None = None
         if executor is not None and hasattr(executor, "on_tick"):
             executor.on_tick = self._on_live_tick  # called in the executing thread
 
@@ -473,7 +493,7 @@ class AdviseApp(App[None]):
         self.run_worker(lambda: self._compute_preview(req, gen), thread=True, group="preview",
                         name=f"preview-{gen}", exclusive=True, exit_on_error=False)
 
-    def _compute_preview(self, req: Any, gen: int) -> tuple[int, PreviewResult]:
+    def _compute_preview(self, req: PreviewRequest, gen: int) -> tuple[int, PreviewResult]:
         # in a worker thread: numpy only (the dataset connection stays in the UI thread)
         return gen, compute_preview(req, cancelled=lambda: gen != self._preview_gen)
 
@@ -507,7 +527,8 @@ class AdviseApp(App[None]):
                 fp = self.execution.final_pose if self.execution else (0, 0, 0)
                 return f"final pose ({fp[0]:.2f}, {fp[1]:.2f}, {fp[2]:.2f})"
             return "goal " + ",".join(f"{float(v):.2f}" for v in self.param)
-        return self.param if self.param is not None else "-"
+        # past operator 0 the parameter is one of the operator's choices, or None
+        return cast(str, self.param) if self.param is not None else "-"
 
     def refresh_history(self) -> None:
         hist = self.query_one("#history", OptionList)
@@ -710,7 +731,7 @@ class AdviseApp(App[None]):
         self.run_worker(self._execute, thread=True, exclusive=True, group="execute", name="execute",
                         exit_on_error=False)
 
-    def _on_live_tick(self, rec: Any) -> None:
+    def _on_live_tick(self, rec: object) -> None:
         # the executing thread: a list append is atomic; the UI thread draws on its timer
         pose = getattr(rec, "pose", None)
         if pose is not None:

@@ -37,9 +37,9 @@ repeating a scripted command, adds nothing.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, TypeAlias
 
 import numpy as np
 
@@ -58,6 +58,9 @@ from aopi_hw.store.dataset import AdviceRecord, Dataset, RunInfo, RunPoints
 from aopi_hw.store.ending import RunStatus
 from rmp_can.limits import MotionLimits
 
+if TYPE_CHECKING:
+    from numpy.typing import ArrayLike
+
 __all__ = [
     "AdviceError",
     "Advising",
@@ -75,6 +78,13 @@ __all__ = [
 ]
 
 log = logging.getLogger(__name__)
+
+#: An operator's parameter as given (see :func:`parse_param`): the text an advisor typed,
+#: a goal's 3 numbers, or None.
+ParamInput: TypeAlias = "Goal | ArrayLike | None"
+#: An operator's parsed parameter: a choice (``"cw"``, ``"ac"`` ...), a goal (m, m, rad)
+#: for operator 0, or None.
+Param: TypeAlias = "str | tuple[float, float, float] | None"
 
 
 class AdviceError(OperatorError):
@@ -142,7 +152,7 @@ def resolve_operator(op: OperatorSpec | int | str) -> OperatorSpec:
         raise AdviceError(str(exc)) from exc
 
 
-def parse_param(op: OperatorSpec | int | str, text: Any) -> Any:
+def parse_param(op: OperatorSpec | int | str, text: ParamInput) -> Param:
     """The operator's parameter from what an advisor typed (or a value already parsed).
 
     - choice operators (2, 4, 7): one of their choices (``cw``/``ccw``, ``less``/``more``,
@@ -223,7 +233,7 @@ class Preview:
 
     run_id: int
     op: OperatorSpec
-    param: Any
+    param: Param
     selection: Selection
     source_idx: np.ndarray
     times_s: np.ndarray
@@ -268,7 +278,7 @@ class PreviewRequest:
 
     run_id: int
     op: OperatorSpec
-    param: Any
+    param: Param
     selection: Selection
     before: Segment
     out: Segment
@@ -286,7 +296,8 @@ class PreviewResult:
     policy: LWLPolicy | None
 
 
-def compute_preview(req: PreviewRequest, cancelled: Any = None) -> PreviewResult:
+def compute_preview(req: PreviewRequest,
+                    cancelled: Callable[[], bool] | None = None) -> PreviewResult:
     """The preview of ``req``: pure numpy, no dataset (safe in any thread). ``cancelled()``
     is asked between the expensive steps; when it says True the result is None-filled."""
     now = after = None
@@ -392,8 +403,8 @@ class Advising:
         return self._policy
 
     # ------------------------------------------------------------------ advice
-    def synthesise(self, execution: Execution, op: OperatorSpec | int | str, param: Any,
-                   selection: Selection) -> tuple[OperatorSpec, Any, Segment]:
+    def synthesise(self, execution: Execution, op: OperatorSpec | int | str, param: ParamInput,
+                   selection: Selection) -> tuple[OperatorSpec, Param, Segment]:
         """Validate the choice and apply the operator: (spec, parsed param, corrected points)."""
         spec = resolve_operator(op)
         value = parse_param(spec, param)
@@ -408,7 +419,7 @@ class Advising:
             raise AdviceError(str(exc)) from exc
         return spec, value, out
 
-    def preview(self, execution: Execution, op: OperatorSpec | int | str, param: Any,
+    def preview(self, execution: Execution, op: OperatorSpec | int | str, param: ParamInput,
                 selection: Selection, *, with_policy: bool = True) -> Preview:
         """What committing would add and what the re-derived policy would do (writes nothing).
 
@@ -419,8 +430,9 @@ class Advising:
         self.adopt(result)
         return result.preview
 
-    def preview_request(self, execution: Execution, op: OperatorSpec | int | str, param: Any,
-                        selection: Selection, *, with_policy: bool = True) -> PreviewRequest:
+    def preview_request(self, execution: Execution, op: OperatorSpec | int | str,
+                        param: ParamInput, selection: Selection, *,
+                        with_policy: bool = True) -> PreviewRequest:
         """The dataset part of :meth:`preview` (validation, the corrected points, D): call it
         in the dataset's thread, then :func:`compute_preview` anywhere."""
         spec, value, out = self.synthesise(execution, op, param, selection)
@@ -441,7 +453,7 @@ class Advising:
         if result.policy is not None and pv.dataset_version == self.dataset.version:
             self._policy, self._policy_version = result.policy, pv.dataset_version
 
-    def commit(self, execution: Execution, op: OperatorSpec | int | str, param: Any,
+    def commit(self, execution: Execution, op: OperatorSpec | int | str, param: ParamInput,
                selection: Selection) -> int:
         """Record the advice and its synthesised points in one transaction; the advice id."""
         spec, value, out = self.synthesise(execution, op, param, selection)
@@ -488,7 +500,7 @@ class Advising:
         return self.dataset.advice_list(run_id)
 
 
-def _param_text(value: Any) -> str:
+def _param_text(value: object) -> str:
     if value is None:
         return "-"
     if isinstance(value, (tuple, list)):

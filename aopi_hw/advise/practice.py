@@ -20,13 +20,18 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
 
 from aopi_hw.advise.core import AdviceError
 from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
 from aopi_hw.store.dataset import Dataset
+
+if TYPE_CHECKING:
+    from aopi_hw.control.loop import ControlLoop, TickRecord
+    from aopi_hw.learning.derive import DerivedPolicy
+    from aopi_hw.learning.policy import Predictor
 
 __all__ = ["ExecutionRequest", "PracticeExhausted", "PracticeLoop", "PracticeStep",
            "practice_goals"]
@@ -59,11 +64,11 @@ class ExecutionRequest:
 
     index: int
     goal: Goal3
-    policy: Any
+    policy: Predictor
     policy_info: dict[str, Any]
     dataset: Dataset
-    on_loop: Callable[[Any], None]
-    on_tick: Callable[[Any], None] | None = None
+    on_loop: Callable[[ControlLoop], None]
+    on_tick: Callable[[TickRecord], None] | None = None
 
 
 @dataclass(frozen=True)
@@ -78,7 +83,15 @@ class PracticeStep:
 Executor = Callable[[ExecutionRequest], int]
 
 
-def _default_derive(ds: Dataset) -> Any:
+class Derived(Protocol):
+    """What ``derive(dataset)`` returns (:class:`~aopi_hw.learning.derive.DerivedPolicy`):
+    the policy, and optionally ``describe()``, the derivation for the run's meta."""
+
+    @property
+    def policy(self) -> Predictor: ...
+
+
+def _default_derive(ds: Dataset) -> DerivedPolicy:
     from aopi_hw.learning.derive import derive_policy
 
     return derive_policy(ds)
@@ -98,7 +111,7 @@ class PracticeLoop:
 
     def __init__(self, dataset_path: str | Path, goals: np.ndarray, execute: Executor, *,
                  runs: int | None = None, seed: int = 0,
-                 derive: Callable[[Dataset], Any] = _default_derive) -> None:
+                 derive: Callable[[Dataset], Derived] = _default_derive) -> None:
         g = np.asarray(goals, dtype=float).reshape(-1, 3)
         if g.shape[0] == 0:
             raise AdviceError("the practice set holds no goals")
@@ -113,8 +126,8 @@ class PracticeLoop:
         self._derive = derive
         self.steps: list[PracticeStep] = []
         #: called with every tick of a running execution (set by the advising app)
-        self.on_tick: Callable[[Any], None] | None = None
-        self._loop: Any = None
+        self.on_tick: Callable[[TickRecord], None] | None = None
+        self._loop: ControlLoop | None = None
         self._lock = threading.Lock()
 
     @property
@@ -158,7 +171,7 @@ class PracticeLoop:
     def __call__(self) -> int:
         return self.next_execution().run_id
 
-    def _set_loop(self, loop: Any) -> None:
+    def _set_loop(self, loop: ControlLoop | None) -> None:
         with self._lock:
             self._loop = loop
 

@@ -19,7 +19,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -29,6 +29,12 @@ from aopi_hw.store.dataset import RunInfo, RunPoints
 from aopi_hw.store.ending import RunEnd
 from aopi_hw.store.export import true_poses
 from rmp_can.angles import wrap
+
+if TYPE_CHECKING:
+    from matplotlib.axes import Axes
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from matplotlib.patches import Circle
 
 __all__ = ["PathSeries", "RunSummary", "plot_paths", "plot_run", "run_end_of", "summarize"]
 
@@ -136,7 +142,7 @@ def summarize(info: RunInfo, points: RunPoints) -> RunSummary:
 
 
 # ----------------------------------------------------------------------------- figures
-def _figure(width_in: float, height_in: float, dpi: int) -> tuple[Any, Any]:
+def _figure(width_in: float, height_in: float, dpi: int) -> tuple[Figure, FigureCanvasAgg]:
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -144,7 +150,7 @@ def _figure(width_in: float, height_in: float, dpi: int) -> tuple[Any, Any]:
     return fig, FigureCanvasAgg(fig)
 
 
-def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
+def _save(fig: Figure, path: str | os.PathLike[str]) -> Path:
     out = Path(path)
     tmp = out.with_name(f".{out.name}.tmp.png")
     try:
@@ -156,7 +162,7 @@ def _save(fig: Any, path: str | os.PathLike[str]) -> Path:
     return out
 
 
-def _goal(ax: Any, goal: Sequence[float], size_m: float, label: str | None = "goal") -> None:
+def _goal(ax: Axes, goal: Sequence[float], size_m: float, label: str | None = "goal") -> None:
     gx, gy, gth = (float(v) for v in goal)
     ax.add_patch(_circle((gx, gy), SUCCESS_POSITION_M))
     ax.annotate("", xy=(gx + size_m * math.cos(gth), gy + size_m * math.sin(gth)), xytext=(gx, gy),
@@ -164,13 +170,13 @@ def _goal(ax: Any, goal: Sequence[float], size_m: float, label: str | None = "go
     ax.plot([gx], [gy], marker="*", ms=12, color="black", ls="none", label=label)
 
 
-def _circle(xy: tuple[float, float], r: float) -> Any:
+def _circle(xy: tuple[float, float], r: float) -> Circle:
     from matplotlib.patches import Circle
 
     return Circle(xy, r, fill=False, ls=":", color="grey", lw=1.0)
 
 
-def _heading(ax: Any, pose: Sequence[float], size_m: float, color: str) -> None:
+def _heading(ax: Axes, pose: Sequence[float], size_m: float, color: str) -> None:
     x, y, th = (float(v) for v in pose)
     ax.annotate("", xy=(x + size_m * math.cos(th), y + size_m * math.sin(th)), xytext=(x, y),
                 arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.2})

@@ -11,14 +11,17 @@ from __future__ import annotations
 
 import argparse
 import os
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range
 
+if TYPE_CHECKING:
+    from aopi_hw.store.records import AdviceRecord
 
-def add_parser(sub: Any) -> None:
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("advice", help="list or undo advice", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     cmds = p.add_subparsers(dest="advice_command", metavar="ACTION", required=True)
@@ -47,7 +50,7 @@ def _dataset_path(args: argparse.Namespace) -> str:
     return str(args.dataset)
 
 
-def record_dict(rec: Any) -> dict[str, Any]:
+def record_dict(rec: AdviceRecord) -> dict[str, Any]:
     return {"id": rec.id, "run_id": rec.run_id, "op": rec.op_number, "op_name": rec.op_name,
             "param": rec.parameter, "segment": f"{rec.seg_start}:{rec.seg_end}",
             "n_points": rec.seg_end - rec.seg_start, "advisor": rec.advisor,

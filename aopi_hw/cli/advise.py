@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aopi_hw.cli.common import (
     add_limit_arguments,
@@ -27,8 +27,12 @@ from aopi_hw.cli.common import (
 from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range
 
+if TYPE_CHECKING:
+    from aopi_hw.advise.core import Preview
+    from aopi_hw.store.records import RunInfo
 
-def add_parser(sub: Any) -> None:
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("advise", help="advise an execution (terminal app or scripted)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file")
@@ -69,7 +73,7 @@ def run_app(args: argparse.Namespace) -> int:
     return 0
 
 
-def warn_if_demonstration(info: Any) -> None:
+def warn_if_demonstration(info: RunInfo) -> None:
     """Advice corrects the policy's own executions (the paper's Fig. 2); on a demonstration
     it is allowed, with a warning."""
     if info.kind != "execution":
@@ -78,7 +82,7 @@ def warn_if_demonstration(info: Any) -> None:
               file=sys.stderr)
 
 
-def scripted_result(preview: Any, advice_id: int | None) -> dict[str, Any]:
+def scripted_result(preview: Preview, advice_id: int | None) -> dict[str, Any]:
     """The JSON of one scripted advice: its id, the summary and every synthesised point."""
     out = {"advice_id": advice_id, "committed": advice_id is not None, **preview.summary()}
     seg = preview.segment_out

@@ -10,7 +10,7 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, cast
 
 from aopi_hw.control.arming import ArmMode
 from aopi_hw.errors import AopiError, InvalidGoalError
@@ -19,7 +19,14 @@ from rmp_can.argtypes import int_range
 from rmp_can.limits import MotionLimits
 
 if TYPE_CHECKING:
+    from types import FrameType
+
+    from aopi_hw.control.arming import Keys
+    from aopi_hw.control.loop import ControlLoop
+    from aopi_hw.control.rt import RTStep
     from aopi_hw.control.session import Session
+    from aopi_hw.store.dataset import Dataset
+    from aopi_hw.teleop.keyboard import TerminalKeys
 
 #: argparse type of ``--seed``: a whole number >= 0 (numpy's generators refuse negatives).
 seed_type = int_range(0, 2**63 - 1)
@@ -85,7 +92,7 @@ def add_policy_arguments(p: argparse.ArgumentParser) -> None:
                         "zero (stop), or the nearest point's action; flagged per tick either way")
 
 
-def apply_rt_options(args: argparse.Namespace) -> list[Any]:
+def apply_rt_options(args: argparse.Namespace) -> list[RTStep]:
     """Apply ``--rt`` (when given) and print what was applied or refused to stderr."""
     if not getattr(args, "rt", False):
         return []
@@ -151,7 +158,7 @@ def session_factory(args: argparse.Namespace, base_seed: int) -> Callable[[int],
 
     limits = limits_from_args(args)
     if args.sim:
-        def make(i: int) -> Any:
+        def make(i: int) -> Session:
             return open_sim(seed=base_seed + i, model=args.model, mode=args.mode,
                             realtime=args.realtime, can_log=_log_name(args, i), limits=limits)
         return make
@@ -169,7 +176,7 @@ def session_factory(args: argparse.Namespace, base_seed: int) -> Callable[[int],
     mode = arm_mode(args)
     keys = open_console(mode)
 
-    def make_robot(i: int) -> Any:
+    def make_robot(i: int) -> Session:
         s = open_robot(args, model=args.model, can_log=_log_name(args, i), limits=limits,
                        stale_after_s=getattr(args, "stale_after", None) or 0.1)
         try:
@@ -212,7 +219,7 @@ def arm_mode(args: argparse.Namespace) -> ArmMode:
     return mode
 
 
-def open_console(mode: ArmMode) -> Any:
+def open_console(mode: ArmMode) -> TerminalKeys | None:
     """The operator's keys (Enter arms, space stops) for ``--arm key``, else None."""
     if mode is not ArmMode.KEY:
         return None
@@ -223,8 +230,8 @@ def open_console(mode: ArmMode) -> Any:
 RUN_KEYS_HELP = "space=STOP"
 
 
-def arm_session(session: Any, i: int = 0, *, goal: tuple[float, float, float] = (0.0, 0.0, 0.0),
-                rearm: bool = False) -> bool:
+def arm_session(session: Session, i: int = 0, *,
+                goal: tuple[float, float, float] = (0.0, 0.0, 0.0), rearm: bool = False) -> bool:
     """Hold the robot at zero until the operator presses Enter (True) or quits (False)."""
     from aopi_hw.control.arming import hold_until_armed
     from aopi_hw.teleop.status_line import StatusLine
@@ -232,7 +239,9 @@ def arm_session(session: Any, i: int = 0, *, goal: tuple[float, float, float] = 
         "arm" if i == 0 else f"arm episode {i + 1} (robot at its start pose?)")
     status = StatusLine(sys.stderr, banner="NOT ARMED", keys=f"[Enter] {what} [q] quit")
     try:
-        return hold_until_armed(session.driver, session.clock, session.keys, goal,
+        # called only on a session with the console's keys (--arm key)
+        keys = cast("Keys", session.keys)
+        return hold_until_armed(session.driver, session.clock, keys, goal,
                                 on_status=status, on_refused=status.message,
                                 clear_faults=rearm)
     finally:
@@ -250,9 +259,9 @@ def _log_name(args: argparse.Namespace, i: int) -> str | None:
 
 
 @contextlib.contextmanager
-def stop_on_signals(get_loop: Any) -> Iterator[None]:
+def stop_on_signals(get_loop: Callable[[], ControlLoop | None]) -> Iterator[None]:
     """SIGINT/SIGTERM ask the running loop for a zero command and a clean exit."""
-    def handler(signum: int, _frame: Any) -> None:
+    def handler(signum: int, _frame: FrameType | None) -> None:
         loop = get_loop()
         if loop is not None:
             loop.request_stop(signal.Signals(signum).name)
@@ -266,7 +275,7 @@ def stop_on_signals(get_loop: Any) -> Iterator[None]:
             signal.signal(s, h)
 
 
-def open_dataset_read_only(path: str) -> Any:
+def open_dataset_read_only(path: str) -> Dataset:
     """Open an existing dataset for reading only (``aopi show``, ``aopi export``).
 
     Uses the dataset's read-only mode where it has one (``Dataset.open_readonly``); never
@@ -275,11 +284,11 @@ def open_dataset_read_only(path: str) -> Any:
 
     open_readonly = getattr(Dataset, "open_readonly", None)
     if open_readonly is not None:
-        return open_readonly(path)
+        return cast("Dataset", open_readonly(path))  # Dataset.open_readonly returns one
     return Dataset.open(path, create=False)
 
 
-def emit_json(obj: Any) -> None:
+def emit_json(obj: object) -> None:
     json.dump(obj, sys.stdout, indent=2)
     sys.stdout.write("\n")
 

@@ -17,14 +17,17 @@ import os
 import sys
 import tempfile
 import time
-from typing import Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.cli.common import emit_json, seed_type
 from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range
 
+if TYPE_CHECKING:
+    from aopi_hw.control.episode import EpisodeResult
 
-def add_parser(sub: Any) -> None:
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("demo", help="the main job on the emulated robot", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", help="keep the dataset here (must not exist yet); default: a "
@@ -75,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
         with Dataset.open(path) as ds:
             say(f"1. recording {args.demos} synthetic demonstrations on the emulated "
                 f"{args.model.upper()} (seed {args.seed})")
-            def show(i: int, ep: Any) -> None:
+            def show(i: int, ep: EpisodeResult) -> None:
                 g = ep.result.goal
                 say(f"   demo {i + 1}: goal ({g[0]:5.2f}, {g[1]:5.2f}, {g[2]:5.2f})  "
                     f"{ep.result.ticks:4d} points  teacher e_xy {ep.position_error_m:.2f} m  "

@@ -12,13 +12,12 @@ login name), when and why. Its points and the advice given on it leave the train
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from aopi_hw.cli.common import dataset_argument, dataset_path, emit_json, who, who_argument
 from rmp_can.argtypes import int_range
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("discard", help="take a run out of the training set (recorded, undoable)",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run_id", type=int_range(1), metavar="RUN", help="run id (see `aopi runs`)")

@@ -15,7 +15,7 @@ import argparse
 import csv
 import os
 import sys
-from typing import Any, cast
+from typing import cast
 
 import numpy as np
 
@@ -31,7 +31,7 @@ from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("evaluate", help="evaluate the policy on test goals", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file")

@@ -49,11 +49,16 @@ import time
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range, positive_seconds
+
+if TYPE_CHECKING:
+    from distributed import Client, LocalCluster
+
+    from aopi_hw.experiment.protocol import ProtocolConfig
 
 #: --quick: one seed and short budgets, so ``make demo`` can show it in a few minutes.
 QUICK: dict[str, int] = {"budget": 12, "eval_every": 6, "hybrid_demos": 4,
@@ -94,7 +99,7 @@ def _address(text: str) -> str:
     return text
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from aopi_hw.experiment.protocol import ProtocolConfig as C
 
     p = sub.add_parser("experiment", help="reproduce the paper's comparison (baseline, advised, "
@@ -145,7 +150,7 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def config_for(args: argparse.Namespace) -> Any:
+def config_for(args: argparse.Namespace) -> ProtocolConfig:
     from aopi_hw.experiment.protocol import ProtocolConfig
 
     kw: dict[str, Any] = dict(QUICK) if args.quick else {}
@@ -180,7 +185,7 @@ def _code_version() -> str | None:
     return res.stdout.strip() or None if res.returncode == 0 else None
 
 
-def preregistration(seeds: list[int], cfg: Any) -> dict[str, Any]:
+def preregistration(seeds: list[int], cfg: ProtocolConfig) -> dict[str, Any]:
     """What is fixed before anything runs: seeds, protocol, the claims and how they are
     judged, the code."""
     from aopi_hw.experiment.report import CLAIMS
@@ -224,7 +229,7 @@ def _dask_logs_follow_ours() -> Iterator[None]:
         log.setLevel(level)
 
 
-def local_cluster(workers: int) -> Any:
+def local_cluster(workers: int) -> LocalCluster:
     """A ``distributed.LocalCluster`` of ``workers`` processes on 127.0.0.1, one thread each
     (:data:`WORKER_ENV`), no dashboard; a context manager that stops them all."""
     import dask
@@ -238,7 +243,7 @@ def local_cluster(workers: int) -> Any:
 
 @contextlib.contextmanager
 def cluster_client(scheduler: str | None, workers: int,
-                   connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Any]:
+                   connect_timeout_s: float = CONNECT_TIMEOUT_S) -> Iterator[Client | None]:
     """A ``distributed.Client``: of the scheduler at ``scheduler``, or of a LocalCluster of
     ``workers`` processes on 127.0.0.1 (one thread each, no dashboard) that ends with it;
     None for one worker without a scheduler (the tasks run in this process)."""
@@ -268,8 +273,8 @@ def cluster_client(scheduler: str | None, workers: int,
         yield client
 
 
-def execute(seeds: list[int], cfg: Any, out: Path, client: Any = None, progress: bool = True,
-            cpu_s: dict[str, float] | None = None) -> list[dict[str, Any]]:
+def execute(seeds: list[int], cfg: ProtocolConfig, out: Path, client: Client | None = None,
+            progress: bool = True, cpu_s: dict[str, float] | None = None) -> list[dict[str, Any]]:
     """Every seed's baseline and its two chains (teleoperation with its hybrid fork; advised):
     in this process (``client`` None) or on the cluster of a ``distributed.Client``, writing
     the datasets under ``out/seedN/`` as tasks finish. Per-seed results, by seed.

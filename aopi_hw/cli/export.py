@@ -15,12 +15,11 @@ existing --out is refused.
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from aopi_hw.cli.common import emit_json, open_dataset_read_only
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     from aopi_hw.store.export import FORMATS
 
     p = sub.add_parser("export", help="write a run or a dataset as CSV, NumPy or a ROS 2 bag",

@@ -14,14 +14,18 @@ pose before pressing n.
 from __future__ import annotations
 
 import argparse
-from typing import Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.cli.common import add_robot_arguments, seed_type, session_factory
 from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range
 
+if TYPE_CHECKING:
+    from aopi_hw.advise.practice import ExecutionRequest, Executor, PracticeLoop
+    from aopi_hw.control.session import Session
 
-def add_parser(sub: Any) -> None:
+
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("practice", help="practice loop: execute, advise, re-derive, repeat",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file with demonstrations")
@@ -37,7 +41,7 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def make_executor(args: argparse.Namespace) -> Any:
+def make_executor(args: argparse.Namespace) -> Executor:
     """``execute(request) -> run id``: run the policy on the emulator (--sim) or the robot."""
     from aopi_hw.control.episode import run_episode
     from aopi_hw.control.session import open_robot
@@ -49,14 +53,14 @@ def make_executor(args: argparse.Namespace) -> Any:
     else:
         session_factory(args, args.seed)  # checks that a bus is configured
 
-        def factory(i: int) -> Any:
+        def factory(i: int) -> Session:
             # no input() prompt here: the app owns the terminal, and pressing n is the
             # advisor's confirmation that the robot is back at the start pose
             s = open_robot(args, model=args.model)
             s.driver.reset_integrators()
             return s
 
-    def execute(req: Any) -> int:
+    def execute(req: ExecutionRequest) -> int:
         with factory(req.index) as session:
             ep = run_episode(session, PolicySource(req.policy), req.goal, dataset=req.dataset,
                              teacher="policy", rules=EXECUTION_RULES, on_loop=req.on_loop,
@@ -69,7 +73,7 @@ def make_executor(args: argparse.Namespace) -> Any:
     return execute
 
 
-def build_loop(args: argparse.Namespace, execute: Any = None) -> Any:
+def build_loop(args: argparse.Namespace, execute: Executor | None = None) -> PracticeLoop:
     """The :class:`~aopi_hw.advise.practice.PracticeLoop` these options describe."""
     from aopi_hw.advise.practice import PracticeLoop, practice_goals
 

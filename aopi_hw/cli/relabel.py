@@ -13,14 +13,13 @@ recorded with who (``--by``), when and why; a relabel that changes nothing is re
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from aopi_hw.cli.common import dataset_argument, dataset_path, emit_json, who, who_argument
 from aopi_hw.errors import AopiError
 from rmp_can.argtypes import int_range
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("relabel", help="change a run's kind/teacher, or keep an unfinished "
                        "demonstration in D (recorded)", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)

@@ -19,7 +19,7 @@ from __future__ import annotations
 import argparse
 import sys
 from functools import partial
-from typing import Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.cli.common import (
     RUN_KEYS_HELP,
@@ -38,10 +38,15 @@ from aopi_hw.errors import AopiError
 from aopi_hw.store.ending import EndReason
 from rmp_can.angles import wrap
 
+if TYPE_CHECKING:
+    from aopi_hw.control.episode import EpisodeResult
+    from aopi_hw.control.loop import ActionSource, ControlLoop
+    from aopi_hw.store.dataset import RunRecorder
+
 EXIT_SAFETY_STOP = 3
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("run", help="execute the policy to a goal", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--goal", type=goal_type, required=True, help="goal X,Y,THETA (m, m, rad)")
@@ -57,7 +62,7 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def _print_result(ep: Any, goal: tuple[float, float, float]) -> None:
+def _print_result(ep: EpisodeResult, goal: tuple[float, float, float]) -> None:
     fp = ep.final_pose
     print(f"run {ep.run_id}: {ep.status} [{ep.result.reason}] after {ep.result.ticks} ticks "
           f"({ep.result.duration_s:.1f} s)")
@@ -82,7 +87,7 @@ def run(args: argparse.Namespace) -> int:
             teleop_requested(args) or args.pad_config or args.pad_preset):
         raise AopiError("--joystick, --keyboard, --pad-config and --pad-preset arm the run by "
                         "the pad's deadman: add --arm deadman")
-    current: list[Any] = [None]
+    current: list[ControlLoop | None] = [None]
     sessions = session_factory(args, args.seed)     # checks the robot options first
     pad = None
     if getattr(args, "arm", None) == "deadman":
@@ -102,7 +107,7 @@ def run(args: argparse.Namespace) -> int:
                 return 130
             with session, stop_on_signals(lambda: current[0]):
                 while True:
-                    source: Any = PolicySource(derived.policy)
+                    source: ActionSource = PolicySource(derived.policy)
                     if pad is not None:
                         from aopi_hw.control.arming import DeadmanGate
                         source = DeadmanGate(source, pad)
@@ -113,9 +118,9 @@ def run(args: argparse.Namespace) -> int:
                     # the callbacks bind this run's holder (a default argument, a bound
                     # method), not the loop variable: kept past the iteration, they never
                     # read the next run's recorder
-                    recorder: list[Any] = [None]
+                    recorder: list[RunRecorder | None] = [None]
 
-                    def points(rec: list[Any] = recorder) -> int | None:
+                    def points(rec: list[RunRecorder | None] = recorder) -> int | None:
                         return rec[0].n_points if rec[0] else None
 
                     if status is not None:

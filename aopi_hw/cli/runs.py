@@ -13,10 +13,13 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aopi_hw.cli.common import dataset_argument, dataset_path, emit_json
 from aopi_hw.store.ending import RunStatus
+
+if TYPE_CHECKING:
+    from aopi_hw.store.records import RunChange, RunInfo
 
 #: The JSON fields of one run, in order (a contract: scripts read them).
 RUN_FIELDS = ("id", "kind", "teacher", "status", "in_training", "kept", "goal", "start_pose",
@@ -29,7 +32,7 @@ _KIND = {"demonstration": "demo", "execution": "exec"}
 _TEACHER = {"synthetic": "synth", "human": "human", "policy": "policy"}
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("runs", help="list the runs of a dataset", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     dataset_argument(p)
@@ -40,7 +43,7 @@ def add_parser(sub: Any) -> None:
     p.set_defaults(func=run)
 
 
-def run_dict(info: Any, changes: list[Any]) -> dict[str, Any]:
+def run_dict(info: RunInfo, changes: list[RunChange]) -> dict[str, Any]:
     """The JSON of one run (fields :data:`RUN_FIELDS`)."""
     return {
         "id": info.id, "kind": info.kind, "teacher": info.teacher, "status": info.status,
@@ -66,7 +69,7 @@ def _goal_text(goal: tuple[float, float, float]) -> str:
     return text if len(text) <= 15 else ",".join(f"{v:.0f}" for v in goal)
 
 
-def table(infos: list[Any]) -> list[str]:
+def table(infos: list[RunInfo]) -> list[str]:
     """The listing, one line per run; each line is 79 characters (wider only for run ids
     above 999 or runs of more than 99999 points): the end reason without its detail, the
     goal to 0.1 m / 0.1 rad (whole numbers when wider than 15 characters)."""

@@ -10,12 +10,11 @@ the new file; keep the damaged one until you are sure.
 from __future__ import annotations
 
 import argparse
-from typing import Any
 
 from aopi_hw.cli.common import emit_json
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("salvage", help="copy the readable part of a damaged dataset",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("source", metavar="DATASET", help="the damaged dataset (only read)")

@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import argparse
 import os
-from typing import Any
 
 from aopi_hw.cli.common import emit_json, open_dataset_read_only
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("show", help="one run's summary and a PNG of its path and speeds",
                        description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("run", type=int, metavar="RUN", help="run id (see aopi runs)")

@@ -14,7 +14,7 @@ from __future__ import annotations
 import argparse
 import sys
 from functools import partial
-from typing import Any
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
@@ -34,11 +34,20 @@ from aopi_hw.store.ending import EndReason, RunStatus
 from aopi_hw.store.records import Teacher
 from rmp_can.argtypes import int_range
 
+if TYPE_CHECKING:
+    from collections.abc import Callable
+
+    from aopi_hw.control.episode import EpisodeResult
+    from aopi_hw.control.loop import ActionSource, ControlLoop
+    from aopi_hw.control.session import Session
+    from aopi_hw.store.dataset import RunRecorder
+    from aopi_hw.teleop.source import TeleopSource
+
 #: A person ends a demonstration from the pad (save / discard / abort), or after 10 min.
 TELEOP_RULES = TerminationRules(timeout_s=600.0, start_grace_s=float("inf"))
 
 
-def add_parser(sub: Any) -> None:
+def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None:
     p = sub.add_parser("teach", help="record demonstrations", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--dataset", required=True, help="dataset file (SQLite; created if missing, "
@@ -67,7 +76,8 @@ def goals_for(args: argparse.Namespace) -> np.ndarray:
     return demonstration_goals(args.seed, args.demos)
 
 
-def make_source(args: argparse.Namespace, session: Any, i: int, pad: Any) -> Any:
+def make_source(args: argparse.Namespace, session: Session, i: int,
+                pad: TeleopSource | None) -> ActionSource | None:
     from aopi_hw.control.sources import SyntheticTeacher
     if args.synthetic:
         return SyntheticTeacher(seed=demo_session_seed(args.seed, i),
@@ -111,24 +121,25 @@ def run(args: argparse.Namespace) -> int:
             pad.close()
 
 
-def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, first: Any, pad: Any,
-            person: bool) -> int:
+def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Callable[[int], Session],
+            first: Session, pad: TeleopSource | None, person: bool) -> int:
     from aopi_hw.control.episode import run_episode
     from aopi_hw.store.dataset import Dataset
 
-    results = []
-    current: list[Any] = [None]
+    results: list[EpisodeResult] = []
+    current: list[ControlLoop | None] = [None]
     with Dataset.open(args.dataset, mode="c") as ds, stop_on_signals(lambda: current[0]):
         for i, goal in enumerate(goals):
             with (first if i == 0 else sessions(i)) as session:
-                source = make_source(args, session, i, pad)
+                # never None: run() refuses both --synthetic and a pad, and neither
+                source = cast("ActionSource", make_source(args, session, i, pad))
                 teacher: Teacher = "synthetic" if args.synthetic else "human"
                 status = None
                 # the callbacks bind this demonstration's holder (a default argument, a
                 # bound method), not the loop variable
-                recorder: list[Any] = [None]
+                recorder: list[RunRecorder | None] = [None]
 
-                def points(rec: list[Any] = recorder) -> int:
+                def points(rec: list[RunRecorder | None] = recorder) -> int:
                     return rec[0].n_points if rec[0] is not None else 0
 
                 if person:
@@ -166,7 +177,7 @@ def _record(args: argparse.Namespace, goals: np.ndarray, sessions: Any, first: A
     return exit_code(results)
 
 
-def exit_code(results: list[Any]) -> int:
+def exit_code(results: list[EpisodeResult]) -> int:
     """130 after a stop request; 1 (with one line on stderr) when the robot connection or
     the input device was lost; else 0."""
     if any(e.end.reason is EndReason.STOP_REQUESTED for e in results):

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
-from typing import Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.teleop.devices import DeviceError, InputDevice, TeleopError
 from aopi_hw.teleop.discovery import DEFAULT_JS_GLOB, open_device
@@ -17,6 +17,9 @@ from aopi_hw.teleop.mapping import PRESETS, PadMapping, load_mapping, load_prese
 from aopi_hw.teleop.source import DEFAULT_INPUT_TIMEOUT_S, TeleopSource
 from rmp_can.argtypes import positive_seconds
 from rmp_can.clock import Clock
+
+if TYPE_CHECKING:
+    from aopi_hw.teleop.evdev_dev import EvdevModule
 
 log = logging.getLogger(__name__)
 
@@ -124,7 +127,7 @@ def mapping_for(args: argparse.Namespace, device_name: str | None = None, *,
 
 
 def open_teleop_source(args: argparse.Namespace, clock: Clock, *, js_glob: str = DEFAULT_JS_GLOB,
-                       evdev_module: Any | None = None,
+                       evdev_module: EvdevModule | None = None,
                        keyboard_fd: int | None = None) -> TeleopSource:
     """Open the device the arguments name and build the :class:`TeleopSource`.
 

@@ -19,10 +19,18 @@ import logging
 import os
 import re
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Literal
 
 from aopi_hw.teleop.devices import BackendUnavailable, InputDevice, NoDeviceError
-from aopi_hw.teleop.evdev_dev import BTN_JOYSTICK, EV_ABS, EV_KEY, EvdevDevice, load_evdev
+from aopi_hw.teleop.evdev_dev import (
+    BTN_JOYSTICK,
+    EV_ABS,
+    EV_KEY,
+    Capabilities,
+    EvdevDevice,
+    EvdevModule,
+    load_evdev,
+)
 from aopi_hw.teleop.js import JoystickDevice, read_js_name
 from rmp_can.clock import Clock
 
@@ -46,7 +54,7 @@ class DeviceInfo:
         return f"{self.path} ({self.backend}): {self.name}"
 
 
-def _natural(path: str) -> tuple[Any, ...]:
+def _natural(path: str) -> tuple[int | str, ...]:
     return tuple(int(t) if t.isdigit() else t for t in re.split(r"(\d+)", path))
 
 
@@ -61,19 +69,19 @@ def _js_name(path: str) -> str:
         os.close(fd)
 
 
-def _is_gamepad(caps: dict[int, Any]) -> bool:
+def _is_gamepad(caps: Capabilities) -> bool:
     keys = [int(k) for k in caps.get(EV_KEY, [])]
     return bool(caps.get(EV_ABS)) and any(BTN_JOYSTICK <= k < 0x140 for k in keys)
 
 
-def list_devices(*, js_glob: str = DEFAULT_JS_GLOB, evdev_module: Any | None = None,
+def list_devices(*, js_glob: str = DEFAULT_JS_GLOB, evdev_module: EvdevModule | None = None,
                  include_evdev: bool = True) -> list[DeviceInfo]:
     """The js devices matching ``js_glob`` (natural order: js2 before js10), then the evdev
     gamepads if python-evdev (or the injected ``evdev_module``) is available."""
     found = [DeviceInfo(p, _js_name(p), "js") for p in sorted(glob.glob(js_glob), key=_natural)]
     if include_evdev:
         try:
-            mod = evdev_module if evdev_module is not None else load_evdev()
+            mod: EvdevModule | None = evdev_module if evdev_module is not None else load_evdev()
         except BackendUnavailable:
             mod = None
         if mod is not None:
@@ -108,7 +116,8 @@ def _evdev_available() -> bool:
 
 
 def find_device(spec: str | None = "auto", *, js_glob: str = DEFAULT_JS_GLOB,
-                evdev_module: Any | None = None, include_evdev: bool = True) -> DeviceInfo:
+                evdev_module: EvdevModule | None = None,
+                include_evdev: bool = True) -> DeviceInfo:
     """Resolve ``spec`` (see the module docstring) to one :class:`DeviceInfo`."""
     if spec is not None and "/" in spec:
         backend: Backend = "evdev" if os.path.basename(spec).startswith("event") else "js"
@@ -133,7 +142,7 @@ def find_device(spec: str | None = "auto", *, js_glob: str = DEFAULT_JS_GLOB,
 
 
 def open_device(spec: str | None = "auto", *, clock: Clock, js_glob: str = DEFAULT_JS_GLOB,
-                evdev_module: Any | None = None) -> InputDevice:
+                evdev_module: EvdevModule | None = None) -> InputDevice:
     """Find (:func:`find_device`) and open the device with its backend."""
     info = find_device(spec, js_glob=js_glob, evdev_module=evdev_module)
     log.info("using input device %s", info)

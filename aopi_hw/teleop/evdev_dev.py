@@ -30,9 +30,9 @@ from __future__ import annotations
 
 import importlib
 import logging
-from collections.abc import Iterable
+from collections.abc import Iterable, Mapping, Sequence
 from types import ModuleType
-from typing import Any
+from typing import Any, Protocol, TypeAlias, cast
 
 from aopi_hw.teleop.devices import (
     BackendUnavailable,
@@ -53,6 +53,56 @@ EV_SYN, EV_KEY, EV_ABS = 0x00, 0x01, 0x03
 SYN_REPORT, SYN_DROPPED = 0, 3
 BTN_MISC, BTN_JOYSTICK, KEY_MAX = 0x100, 0x120, 0x2FF
 _MAX_EVENTS_PER_POLL = 4096
+
+#: A device's ``capabilities()``: by event type, its key codes (``EV_KEY``) or its
+#: ``(code, AbsInfo)`` pairs (``EV_ABS``).
+Capabilities: TypeAlias = "Mapping[int, Sequence[Any]]"  # Any: codes or pairs by type
+
+
+class AbsInfo(Protocol):
+    """What is read of an axis's ``AbsInfo``: its range (and ``value``, ``flat`` when there)."""
+
+    @property
+    def min(self) -> float: ...
+
+    @property
+    def max(self) -> float: ...
+
+
+class EvdevEvent(Protocol):
+    """One event of ``read_one()`` (and ``sec``, ``usec`` when there)."""
+
+    @property
+    def type(self) -> int: ...
+
+    @property
+    def code(self) -> int: ...
+
+    @property
+    def value(self) -> int: ...
+
+
+class EvdevInputDevice(Protocol):
+    """The surface of python-evdev's ``InputDevice`` this backend uses (see the module doc;
+    ``absinfo(code)`` and ``active_keys()`` are used when there)."""
+
+    @property
+    def name(self) -> str: ...
+
+    def capabilities(self, *, absinfo: bool = ...) -> Capabilities: ...
+
+    def read_one(self) -> EvdevEvent | None: ...
+
+    def close(self) -> None: ...
+
+
+class EvdevModule(Protocol):
+    """What is used of the ``evdev`` module (python-evdev, or a fake in tests)."""
+
+    def list_devices(self) -> list[str]: ...
+
+    def InputDevice(self, path: str) -> EvdevInputDevice: ...
+
 
 INSTALL_HINT = ("python-evdev is not installed: `pip install evdev` (needs a C compiler and "
                 "the kernel headers), or use the js backend (/dev/input/js*) or --keyboard")
@@ -90,7 +140,7 @@ def joydev_button_order(codes: Iterable[int]) -> list[int]:
             + [c for c in cs if BTN_MISC <= c < BTN_JOYSTICK])
 
 
-def _abs_fields(info: Any) -> tuple[float, float, float, float]:
+def _abs_fields(info: AbsInfo) -> tuple[float, float, float, float]:
     """(value, min, max, flat) of an AbsInfo-like object."""
     return (float(getattr(info, "value", 0)), float(info.min), float(info.max),
             float(getattr(info, "flat", 0)))
@@ -100,15 +150,15 @@ class EvdevDevice:
     """A gamepad read through evdev. Use :meth:`open` for a path; the constructor wraps an
     already-open device object (python-evdev's ``InputDevice`` or a fake)."""
 
-    def __init__(self, dev: Any, *, clock: Clock) -> None:
-        self._dev: Any | None = dev
+    def __init__(self, dev: EvdevInputDevice, *, clock: Clock) -> None:
+        self._dev: EvdevInputDevice | None = dev
         self._clock = clock
         self.name: str = str(getattr(dev, "name", "") or getattr(dev, "path", "evdev"))
         self.path: str | None = getattr(dev, "path", None)
         caps = dev.capabilities(absinfo=True)
         abs_caps = sorted(((int(c), info) for c, info in caps.get(EV_ABS, [])),
                           key=lambda ci: ci[0])
-        self._absinfo: dict[int, Any] = {c: info for c, info in abs_caps}
+        self._absinfo: dict[int, AbsInfo] = {c: info for c, info in abs_caps}
         self._axis_of: dict[int, int] = {c: i for i, (c, _) in enumerate(abs_caps)}
         self._button_of: dict[int, int] = {
             c: i for i, c in enumerate(joydev_button_order(caps.get(EV_KEY, [])))}
@@ -123,9 +173,10 @@ class EvdevDevice:
                  self.num_axes, self.num_buttons)
 
     @classmethod
-    def open(cls, path: str, *, clock: Clock, evdev_module: Any | None = None) -> EvdevDevice:
+    def open(cls, path: str, *, clock: Clock,
+             evdev_module: EvdevModule | None = None) -> EvdevDevice:
         """Open ``/dev/input/eventN`` with python-evdev (or an injected module)."""
-        mod = evdev_module if evdev_module is not None else load_evdev()
+        mod: EvdevModule = evdev_module if evdev_module is not None else load_evdev()
         try:
             dev = mod.InputDevice(path)
         except FileNotFoundError as exc:
@@ -139,22 +190,22 @@ class EvdevDevice:
 
     # --- state snapshots (open, and resync after SYN_DROPPED) ------------------------------
 
-    def _open_dev(self) -> Any:
+    def _open_dev(self) -> EvdevInputDevice:
         """The device object (the snapshots run only while it is open: :meth:`poll` checks)."""
         if self._dev is None:
             raise DeviceLost(f"evdev device {self.path} is closed")
         return self._dev
 
-    def _current_absinfo(self, code: int) -> Any:
+    def _current_absinfo(self, code: int) -> AbsInfo:
         dev = self._open_dev()
         if hasattr(dev, "absinfo"):
             try:
-                return dev.absinfo(code)
+                return cast(AbsInfo, dev.absinfo(code))
             except Exception:  # an older python-evdev: fall back to the capabilities
                 pass
         for c, info in dev.capabilities(absinfo=True).get(EV_ABS, []):
             if int(c) == code:
-                return info
+                return cast(AbsInfo, info)  # an EV_ABS capability: (code, AbsInfo)
         return self._absinfo[code]
 
     def _snapshot(self, *, initial: bool) -> list[InputEvent]:
@@ -207,7 +258,7 @@ class EvdevDevice:
         self.last_alive_s = self._clock.now()
         return out
 
-    def _translate(self, ev: Any) -> list[InputEvent]:
+    def _translate(self, ev: EvdevEvent) -> list[InputEvent]:
         type_, code, value = int(ev.type), int(ev.code), int(ev.value)
         if type_ == EV_SYN:
             if code == SYN_DROPPED:

@@ -42,7 +42,6 @@ import logging
 import os
 import select
 import sys
-from typing import Any
 
 from aopi_hw.teleop.devices import DeviceLost, InputEvent
 from rmp_can.clock import Clock
@@ -103,7 +102,7 @@ class TerminalKeys:
                  name: str = "keyboard") -> None:
         self.fd: int | None = sys.stdin.fileno() if fd is None else fd
         self.name = name
-        self._saved_tty: Any = None
+        self._saved_tty: list[int | list[bytes | int]] | None = None  # termios attributes
         self._tail = ""
         self._lost: DeviceLost | None = None
         if configure_tty and os.isatty(self.fd):

@@ -170,7 +170,7 @@ def _where(src: str, table: str | None, key: str) -> str:
     return f"{src}: [{table}] {key}" if table else f"{src}: {key}"
 
 
-def _check_keys(src: str, table: str | None, d: Mapping[str, Any],
+def _check_keys(src: str, table: str | None, d: Mapping[str, object],
                 allowed: set[str] | tuple[str, ...]) -> None:
     unknown = sorted(set(d) - set(allowed))
     if unknown:
@@ -179,14 +179,14 @@ def _check_keys(src: str, table: str | None, d: Mapping[str, Any],
                            f"allowed: {', '.join(sorted(allowed))}")
 
 
-def _table(src: str, d: Mapping[str, Any], key: str) -> Mapping[str, Any]:
+def _table(src: str, d: Mapping[str, object], key: str) -> Mapping[str, object]:
     v = d.get(key, {})
     if not isinstance(v, Mapping):
         raise MappingError(f"{src}: {key} must be a table ([{key}]), got {type(v).__name__}")
     return v
 
 
-def _index(src: str, table: str, key: str, v: Any, what: str) -> int:
+def _index(src: str, table: str, key: str, v: object, what: str) -> int:
     if isinstance(v, bool) or not isinstance(v, int):
         raise MappingError(f"{_where(src, table, key)}: expected an integer {what} number "
                            f"0..{MAX_INDEX}, got {v!r} ({type(v).__name__})")
@@ -196,7 +196,7 @@ def _index(src: str, table: str, key: str, v: Any, what: str) -> int:
     return v
 
 
-def _number(src: str, table: str, key: str, v: Any, lo: float, hi: float,
+def _number(src: str, table: str, key: str, v: object, lo: float, hi: float,
             lo_open: bool) -> float:
     if isinstance(v, bool) or not isinstance(v, (int, float)):
         raise MappingError(f"{_where(src, table, key)}: expected a number, got {v!r} "
@@ -209,14 +209,14 @@ def _number(src: str, table: str, key: str, v: Any, lo: float, hi: float,
     return f
 
 
-def _bool(src: str, table: str, key: str, v: Any) -> bool:
+def _bool(src: str, table: str, key: str, v: object) -> bool:
     if not isinstance(v, bool):
         raise MappingError(f"{_where(src, table, key)}: expected true or false, got {v!r} "
                            f"({type(v).__name__})")
     return v
 
 
-def _text(src: str, key: str, v: Any) -> str:
+def _text(src: str, key: str, v: object) -> str:
     if not isinstance(v, str):
         raise MappingError(f"{src}: {key} must be a string, got {v!r} ({type(v).__name__})")
     return v
@@ -232,7 +232,7 @@ def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-def mapping_from_dict(d: Mapping[str, Any], source: str = "<mapping>") -> PadMapping:
+def mapping_from_dict(d: Mapping[str, object], source: str = "<mapping>") -> PadMapping:
     """Validate a parsed mapping (the TOML file's content) and build a :class:`PadMapping`.
     A ``preset`` key starts from that shipped preset; the other keys override it."""
     src = source

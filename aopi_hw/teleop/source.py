@@ -57,6 +57,7 @@ from __future__ import annotations
 
 import logging
 import math
+from collections.abc import Mapping
 from typing import Any
 
 from aopi_hw.control.loop import SourceAction, TickInput
@@ -236,7 +237,7 @@ class TeleopSource:
                 requests.add(role)
         return requests
 
-    def _dense(self, d: dict[int, Any], n: int | None) -> list[Any]:
+    def _dense(self, d: Mapping[int, float], n: int | None) -> list[float]:
         size = max([n or 0] + [k + 1 for k in d])
         return [d.get(i, 0) for i in range(size)]
 

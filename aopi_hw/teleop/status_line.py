@@ -13,9 +13,12 @@ from __future__ import annotations
 import math
 import shutil
 from collections.abc import Callable
-from typing import Any, TextIO
+from typing import TYPE_CHECKING, TextIO
 
 from rmp_can.angles import wrap
+
+if TYPE_CHECKING:
+    from _typeshed import ConvertibleToFloat
 
 __all__ = ["format_status", "safety_text", "StatusLine"]
 
@@ -23,14 +26,14 @@ __all__ = ["format_status", "safety_text", "StatusLine"]
 _IDLE_REASONS = {"stop_requested:source:deadman_released", "stop_requested:source:not_armed"}
 
 
-def _f(x: Any, default: float = math.nan) -> float:
+def _f(x: ConvertibleToFloat, default: float = math.nan) -> float:
     try:
         return float(x)
     except (TypeError, ValueError):
         return default
 
 
-def safety_text(rec: Any, *, armed_seen: bool = True) -> str:
+def safety_text(rec: object, *, armed_seen: bool = True) -> str:
     """The safety state in a few words: ``ok``, ``not armed``, ``STOP estop`` ..."""
     reason: str | None = getattr(rec, "safety_reason", None)
     if not reason or reason == "limited":
@@ -44,7 +47,7 @@ def safety_text(rec: Any, *, armed_seen: bool = True) -> str:
     return "STOP " + reason
 
 
-def format_status(rec: Any, health: Any = None, *, points_stored: int | None = None,
+def format_status(rec: object, health: object = None, *, points_stored: int | None = None,
                   width: int = 80, keys: str | None = None, armed_seen: bool = True,
                   banner: str | None = None) -> str:
     """The status line for one tick record, at most ``width`` characters.
@@ -133,7 +136,7 @@ class StatusLine:
             return self.fixed_width
         return max(20, shutil.get_terminal_size((80, 24)).columns - 1)
 
-    def __call__(self, rec: Any, health: Any = None) -> None:
+    def __call__(self, rec: object, health: object = None) -> None:
         extra = getattr(rec, "extra", None) or {}
         if extra.get("enabled"):
             self.armed_seen = True
