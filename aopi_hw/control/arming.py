@@ -18,9 +18,12 @@ from collections.abc import Callable
 from enum import Enum
 from typing import Any, Protocol
 
-from aopi_hw.control.loop import ActionSource, SourceAction, TickInput
+import numpy as np
+
+from aopi_hw.control.loop import ActionSource, Driver, LoopState, SourceAction, TickInput
 from aopi_hw.control.safety import RobotCondition
 from aopi_hw.errors import DeviceLost
+from rmp_can.clock import Clock
 
 ARM_KEYS = frozenset({"\n", "\r"})
 STOP_KEYS = frozenset({" ", "s", "S"})
@@ -39,11 +42,18 @@ class Keys(Protocol):
     def read(self) -> list[str]: ...
 
 
+class ArmingDriver(Driver, Protocol):
+    """What arming uses of a driver: the loop's :class:`~aopi_hw.control.loop.Driver` and
+    ``clear_faults`` (:class:`rmp_can.driver.RMPDriver`)."""
+
+    def clear_faults(self) -> object: ...
+
+
 class _Tick:
     """What the status line of the hold phase shows (a TickRecord look-alike)."""
 
-    def __init__(self, t_s: float, state: Any, goal: tuple[float, float, float],
-                 reason: str | None, observation: Any) -> None:
+    def __init__(self, t_s: float, state: LoopState, goal: tuple[float, float, float],
+                 reason: str | None, observation: np.ndarray) -> None:
         self.t_s = t_s
         self.pose = (state.x_m, state.y_m, state.theta_rad)
         lw, rw = state.left_wheel_mps, state.right_wheel_mps
@@ -55,8 +65,9 @@ class _Tick:
         self.extra: dict[str, Any] = {}
 
 
-def hold_until_armed(driver: Any, clock: Any, keys: Keys, goal: tuple[float, float, float], *,
-                     on_status: Callable[[Any], None] | None = None,
+def hold_until_armed(driver: ArmingDriver, clock: Clock, keys: Keys,
+                     goal: tuple[float, float, float], *,
+                     on_status: Callable[[_Tick], None] | None = None,
                      on_refused: Callable[[str], None] | None = None,
                      period_s: float = 1.0 / 30.0, status_period_s: float = 0.25,
                      clear_faults: bool = False) -> bool:
@@ -128,7 +139,7 @@ class DeadmanGate:
     :class:`~aopi_hw.teleop.source.TeleopSource` whose answer is consulted each tick (its
     stop reasons — deadman released, input stale, pad lost — stop the robot at once)."""
 
-    def __init__(self, inner: ActionSource, pad: Any) -> None:
+    def __init__(self, inner: ActionSource, pad: ActionSource) -> None:
         self.inner, self.pad = inner, pad
         self.name = inner.name
         self.kind = getattr(inner, "kind", "execution")

@@ -313,7 +313,7 @@ class ControlLoop:
         if self._stop_reason is None:
             self._stop_reason = reason
 
-    def _warn(self, now_s: float, msg: str, *args: Any) -> None:
+    def _warn(self, now_s: float, msg: str, *args: object) -> None:
         if now_s - self._last_warn_s >= 1.0:
             self._last_warn_s = now_s
             log.warning(msg, *args)

@@ -26,7 +26,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 from enum import Enum
-from typing import Any, Protocol
+from typing import Protocol
 
 from rmp_can.limits import MotionLimits
 
@@ -63,7 +63,7 @@ class RobotState(Protocol):
     def estop_open(self) -> bool: ...
 
     @property
-    def sensor_faults(self) -> tuple[Any, ...]: ...
+    def sensor_faults(self) -> tuple[object, ...]: ...
 
     def is_stale(self, now_s: float) -> bool: ...
 

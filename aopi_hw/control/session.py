@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import itertools
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
@@ -24,6 +24,11 @@ from rmp_can.limits import MotionLimits
 log = logging.getLogger(__name__)
 
 if TYPE_CHECKING:
+    import argparse
+
+    import can
+
+    from aopi_hw.control.arming import Keys
     from virtual_rmp.node import VirtualRMP
 
 Pose = tuple[float, float, float]
@@ -36,7 +41,7 @@ class Steppable(Protocol):
     @property
     def now_s(self) -> float: ...
 
-    def step(self, until_s: float) -> Any: ...
+    def step(self, until_s: float) -> object: ...
 
 
 class SessionDriver(Driver, Protocol):
@@ -83,7 +88,7 @@ class Session:
     node: VirtualRMP | None = None
     limits: MotionLimits = field(default_factory=MotionLimits)
     #: the operator's console keys (arming, the stop key) on an armed robot; None in sim
-    keys: Any = None
+    keys: Keys | None = None
     #: the raw CAN log this session writes (``--can-log``), recorded in each run's meta
     can_log: str | None = None
     _closers: list[Callable[[], None]] = field(default_factory=list)
@@ -108,7 +113,8 @@ class Session:
         return get_profile(self.model).track_m
 
 
-def _tap(bus: Any, can_log: str | None, now: Callable[[], float] | None = None) -> Any:
+def _tap(bus: can.BusABC, can_log: str | None,
+         now: Callable[[], float] | None = None) -> can.BusABC:
     """``bus``, or ``bus`` with its raw traffic logged by python-can's ``can.Logger``.
     ``now`` stamps sent frames (lockstep: the emulator's time line, as received frames)."""
     if not can_log:
@@ -126,9 +132,11 @@ REALTIME_SIM_STALE_AFTER_S = 0.3
 
 
 def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
-             realtime: bool = False, faults: Any = None, stale_after_s: float | None = None,
-             warmup_s: float = 0.05, can_log: str | None = None,
-             limits: MotionLimits | None = None, **node_kwargs: Any) -> Session:
+             realtime: bool = False,
+             faults: Any = None,  # Any: a virtual_rmp.faults.FaultConfig, not importable here
+             stale_after_s: float | None = None, warmup_s: float = 0.05,
+             can_log: str | None = None, limits: MotionLimits | None = None,
+             **node_kwargs: Any) -> Session:  # Any: VirtualRMP's keywords, passed on unchanged
     """An emulated robot at the origin, ready (a status cycle already received).
     ``can_log``: also write the raw CAN traffic to this file (.log, .blf, .asc).
     ``limits``: the session's motion limits (driver, safety layer, teacher)."""
@@ -173,11 +181,25 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
     return s
 
 
-def _pose(gt: Any) -> Pose:
+class _Located(Protocol):
+    """A pose's fields (the emulator's :class:`virtual_rmp.dynamics.GroundTruth`)."""
+
+    @property
+    def x_m(self) -> float: ...
+
+    @property
+    def y_m(self) -> float: ...
+
+    @property
+    def theta_rad(self) -> float: ...
+
+
+def _pose(gt: _Located) -> Pose:
     return (float(gt.x_m), float(gt.y_m), float(gt.theta_rad))
 
 
-def open_robot(bus_args: Any, *, model: str = "rmp200", stale_after_s: float = 0.1,
+def open_robot(bus_args: argparse.Namespace | Mapping[str, object], *, model: str = "rmp200",
+               stale_after_s: float = 0.1,
                spin_s: float = 0.001, status_timeout_s: float = 2.0,
                can_log: str | None = None, limits: MotionLimits | None = None) -> Session:
     """A real robot over the buses the options name (see :mod:`rmp_can.bus`)."""

@@ -149,7 +149,7 @@ class Advice:
     """One piece of advice: operator ``op`` (0-8) with ``param`` on ``selection``."""
 
     op: int
-    param: Any
+    param: str | None          # a choice ('cw', 'ac', 'more', ...) or none
     selection: Selection
     rule: str
 
@@ -300,7 +300,7 @@ def _longest(runs: list[tuple[int, int]]) -> tuple[int, int] | None:
     return max(runs, key=lambda r: r[1] - r[0]) if runs else None
 
 
-Piece = tuple[int, Any, int, int]          # (op, param, start, end)
+Piece = tuple[int, str | None, int, int]   # (op, param, start, end)
 RuleFn = Callable[[ExecutionView, Features, Thresholds], "list[Piece]"]
 
 

@@ -26,12 +26,14 @@ from typing import Any
 import numpy as np
 
 from aopi_hw.control.episode import EpisodeResult, run_episode
-from aopi_hw.control.loop import TerminationRules
+from aopi_hw.control.loop import TerminationRules, TickRecord
 from aopi_hw.control.session import Session
 from aopi_hw.control.sources import PolicySource
 from aopi_hw.errors import AopiError, InvalidGoalError
 from aopi_hw.learning.observation import sample_goals
 from aopi_hw.learning.policy import LWLPolicy, Predictor
+from aopi_hw.store.dataset import Dataset
+from rmp_can.limits import MotionLimits
 
 log = logging.getLogger(__name__)
 
@@ -111,7 +113,7 @@ IDEAL_REALISM = SimRealism(0.0, 0.0, 0.0, 0.0)
 
 
 def open_experiment_sim(seed: int, model: str = "rmp200",
-                        realism: SimRealism = EXPERIMENT_REALISM) -> Any:
+                        realism: SimRealism = EXPERIMENT_REALISM) -> Session:
     """An emulated session (:func:`aopi_hw.control.session.open_sim`, lockstep) with ``realism``.
 
     The one place that wires realism into the emulator (``open_sim(realism=...)``, a
@@ -128,11 +130,12 @@ def open_experiment_sim(seed: int, model: str = "rmp200",
     return open_sim(seed=seed, model=model, realism=real)
 
 
-def record_synthetic_demonstrations(dataset: Any, goals: np.ndarray, seed: int, *,
+def record_synthetic_demonstrations(dataset: Dataset | None, goals: np.ndarray, seed: int, *,
                                     model: str = "rmp200", meta: dict[str, Any] | None = None,
                                     progress: Callable[[int, EpisodeResult], None] | None = None,
                                     realism: SimRealism = EXPERIMENT_REALISM,
-                                    limits: Any = None) -> list[EpisodeResult]:
+                                    limits: MotionLimits | None = None
+                                    ) -> list[EpisodeResult]:
     """The synthetic teacher drives a fresh emulated robot to each goal; each run is stored.
     ``limits``: the session's limits (teacher and safety layer; default MotionLimits())."""
     from aopi_hw.control.sources import SyntheticTeacher
@@ -230,10 +233,10 @@ class Evaluation:
 
 def evaluate_policy(policy: LWLPolicy | Predictor, goals: np.ndarray,
                     session_for: Callable[[int], Session], *,
-                    dataset: Any = None, rules: TerminationRules = EXECUTION_RULES,
-                    limits: Any = None, meta: dict[str, Any] | None = None,
+                    dataset: Dataset | None = None, rules: TerminationRules = EXECUTION_RULES,
+                    limits: MotionLimits | None = None, meta: dict[str, Any] | None = None,
                     progress: Callable[[int, EpisodeResult], None] | None = None,
-                    on_tick: Callable[[int, Any], None] | None = None) -> Evaluation:
+                    on_tick: Callable[[int, TickRecord], None] | None = None) -> Evaluation:
     """Execute ``policy`` to each goal (a fresh session from ``session_for(i)`` per goal).
     ``on_tick(i, tick_record)``: every tick of execution ``i`` (e.g. to plot the paths)."""
     episodes = []

@@ -54,6 +54,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from aopi_hw.advise.core import Advising
 from aopi_hw.advise.practice import ExecutionRequest, PracticeLoop
@@ -73,6 +74,7 @@ from aopi_hw.experiment.evaluation import (
 from aopi_hw.experiment.evaluation import test_goals as seeded_test_goals
 from aopi_hw.learning.derive import derive_policy
 from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
+from aopi_hw.learning.policy import LWLPolicy, Predictor
 from aopi_hw.learning.tuning import widths
 from aopi_hw.store.dataset import Dataset
 from aopi_hw.store.ending import RunStatus
@@ -227,7 +229,7 @@ class _Bench:
         self._goals.setflags(write=False)
         self._session_seed = session_seed
 
-    def holds(self, goal: Any) -> bool:
+    def holds(self, goal: ArrayLike) -> bool:
         g = np.asarray(goal, dtype=float).reshape(1, 3)
         return bool(np.any(np.all(np.isclose(self._goals, g, rtol=0, atol=1e-9), axis=1)))
 
@@ -237,7 +239,7 @@ class _Bench:
                 raise AopiError(f"goal {g.tolist()} is in the {self.name} set and may not be "
                                 "practised")
 
-    def evaluate(self, policy: Any) -> dict[str, Any]:
+    def evaluate(self, policy: LWLPolicy | Predictor) -> dict[str, Any]:
         """Execute ``policy`` on every goal (fresh emulated robot each); nothing recorded."""
         cfg = self.cfg
         ev = evaluate_policy(policy, self._goals,
@@ -256,7 +258,7 @@ class TestBench(_Bench):
     def __init__(self, seed: int, cfg: ProtocolConfig) -> None:
         super().__init__(seed, cfg, evaluation_goals(seed, cfg.n_test_goals), test_session_seed)
 
-    def is_test_goal(self, goal: Any) -> bool:
+    def is_test_goal(self, goal: ArrayLike) -> bool:
         return self.holds(goal)
 
 
@@ -339,7 +341,7 @@ class _Benches:
         self.test.assert_disjoint(goals)
         self.validation.assert_disjoint(goals)
 
-    def is_held_out(self, goal: Any) -> bool:
+    def is_held_out(self, goal: ArrayLike) -> bool:
         return self.test.is_test_goal(goal) or self.validation.holds(goal)
 
     def checkpoint(self, ds_path: Path) -> tuple[dict[str, Any], tuple[float, ...]]:
@@ -418,7 +420,7 @@ class _OrderedPracticeLoop(PracticeLoop):
     """The advising core's practice loop over goals given in the order to practise them
     (the protocol draws that order once, so every strategy meets the same goals in turn)."""
 
-    def __init__(self, *args: Any, **kwargs: Any) -> None:
+    def __init__(self, *args: Any, **kwargs: Any) -> None:  # Any: PracticeLoop's, passed on
         super().__init__(*args, **kwargs)
         self.order = list(range(len(self.order)))
 
@@ -617,6 +619,6 @@ def seed_dir(out: Path, seed: int) -> Path:
     return Path(out) / f"seed{seed}"
 
 
-def kernel_widths(sigma_inv: Any) -> list[float]:
+def kernel_widths(sigma_inv: ArrayLike) -> list[float]:
     """Kernel widths (m^2, rad, rad) of a Sigma^-1, for reports."""
     return [float(h) for h in widths(sigma_inv)]

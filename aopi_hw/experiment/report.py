@@ -20,13 +20,17 @@ import os
 import platform
 from collections.abc import Sequence
 from pathlib import Path
-from typing import Any
+from types import ModuleType
+from typing import TYPE_CHECKING, Any, cast
 
 import numpy as np
 
 from aopi_hw.experiment.evaluation import EXECUTION_RULES
 from aopi_hw.experiment.protocol import PAPER, STRATEGIES
 from aopi_hw.learning.tuning import WIDTH_BOUNDS
+
+if TYPE_CHECKING:
+    from matplotlib.figure import Figure
 
 __all__ = ["CLAIMS", "POLICIES", "aggregate", "interval", "machine", "write_figures",
            "write_outputs", "write_report"]
@@ -279,7 +283,7 @@ def _widths_table(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
 
 
 # ----------------------------------------------------------------------------- figures
-def _plt() -> Any:
+def _plt() -> ModuleType:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -398,7 +402,7 @@ def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]],
     return paths
 
 
-def _save(fig: Any, path: Path, plt: Any) -> Path:
+def _save(fig: Figure, path: Path, plt: ModuleType) -> Path:
     fig.savefig(path, format="png", metadata={"Software": None})
     plt.close(fig)
     return path
@@ -639,7 +643,7 @@ def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
     return path
 
 
-def _jsonable(x: Any) -> Any:
+def _jsonable(x: object) -> object:
     if isinstance(x, dict):
         return {str(k): _jsonable(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
@@ -661,9 +665,10 @@ def write_outputs(per_seed: Sequence[dict[str, Any]], config: dict[str, Any], ru
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     per_seed = sorted(per_seed, key=lambda r: r["seed"])
-    results: dict[str, Any] = _jsonable({"config": config, "seeds": [r["seed"] for r in per_seed],
-                         "paper": PAPER, "claims": [list(c) for c in CLAIMS],
-                         "summary": aggregate(per_seed), "per_seed": list(per_seed)})
+    results = cast("dict[str, Any]", _jsonable(  # a dict made JSON-able is a dict
+        {"config": config, "seeds": [r["seed"] for r in per_seed],
+         "paper": PAPER, "claims": [list(c) for c in CLAIMS],
+         "summary": aggregate(per_seed), "per_seed": list(per_seed)}))
     (out / "results.json").write_text(
         json.dumps(results, sort_keys=True, separators=(",", ":")) + "\n", encoding="utf-8")
     (out / "run.json").write_text(json.dumps(_jsonable(run), indent=1, sort_keys=True) + "\n",
@@ -686,7 +691,7 @@ def rewrite(outs: Path | Sequence[Path], dest: Path | None = None) -> Path:
     parts = [(json.loads((d / "results.json").read_text(encoding="utf-8")),
               json.loads((d / "run.json").read_text(encoding="utf-8"))) for d in dirs]
     results = parts[0][0]
-    per_seed: dict[int, Any] = {}
+    per_seed: dict[int, dict[str, Any]] = {}
     for res, _ in parts:
         if res["config"] != results["config"]:
             raise ValueError("cannot merge runs with different protocols: "

@@ -31,10 +31,13 @@ import uuid
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment.protocol import ProtocolConfig, run_baseline, run_chain, seed_dir
+
+if TYPE_CHECKING:
+    from distributed import Client
 
 #: The chains of a seed, the longest first (teleoperation runs the hybrid's fork too).
 CHAINS: tuple[str, ...] = ("teleoperation", "advised")
@@ -168,7 +171,7 @@ def run_local(seeds: Iterable[int], cfg: ProtocolConfig, out: Path,
     return col.results()
 
 
-def run_on(client: Any, seeds: Iterable[int], cfg: ProtocolConfig, out: Path,
+def run_on(client: Client, seeds: Iterable[int], cfg: ProtocolConfig, out: Path,
            on_done: Callable[[TaskOutput], None] | None = None) -> list[dict[str, Any]]:
     """Every task on the cluster of ``client`` (a ``distributed.Client``); files and records
     are collected here as the tasks finish, in any order. The workers need the same

@@ -57,7 +57,7 @@ import os
 import sqlite3
 from collections.abc import Iterable, Sequence
 from pathlib import Path
-from typing import Any, Literal
+from typing import TYPE_CHECKING, Any, Literal, Protocol
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -100,6 +100,9 @@ from aopi_hw.store.records import (
 )
 from aopi_hw.store.schema import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, legacy_views, now_utc
 
+if TYPE_CHECKING:
+    from aopi_hw.learning.operators import OperatorSpec, Segment
+
 __all__ = [
     "APPLICATION_ID",
     "MIGRATIONS",
@@ -122,6 +125,23 @@ _TRAINING_RUN = ("r.kind = 'demonstration' AND (r.status = 'complete' OR (r.kept
                  "r.status IN ('aborted', 'safety_stop', 'interrupted')))")
 #: Who closes a dead process's run (the provenance record's ``who``).
 RECOVERY_WHO = "aopi_hw (reopened after a crash)"
+#: One ``points`` row as written: run id, idx, then floats (None where not recorded) and the
+#: extra JSON text.
+_PointRow = tuple[int | float | str | None, ...]
+
+
+class SegmentPoints(Protocol):
+    """What :meth:`Dataset.add_advice` reads of the corrected points (a
+    :class:`~aopi_hw.learning.operators.Segment` or any object with these arrays)."""
+
+    @property
+    def observations(self) -> ArrayLike: ...
+
+    @property
+    def actions(self) -> ArrayLike: ...
+
+    @property
+    def poses(self) -> ArrayLike: ...
 
 
 def _now() -> str:
@@ -153,7 +173,7 @@ class RunRecorder:
         self.run_id = run_id
         self.commit_every = commit_every
         self._next_idx = 0
-        self._pending: list[tuple[Any, ...]] = []
+        self._pending: list[_PointRow] = []
         self._open = True
 
     @property
@@ -168,8 +188,8 @@ class RunRecorder:
 
     def _row(
         self, t_s: float, obs: ArrayLike, action: ArrayLike, pose: ArrayLike,
-        commanded: ArrayLike | None, measured: ArrayLike | None, extra: Any, idx: int,
-    ) -> tuple[Any, ...]:
+        commanded: ArrayLike | None, measured: ArrayLike | None, extra: object, idx: int,
+    ) -> _PointRow:
         if not (isinstance(t_s, (int, float, np.floating, np.integer))
                 and math.isfinite(float(t_s))):
             raise DatasetError(f"t_s must be a finite number of seconds, got {t_s!r}")
@@ -183,7 +203,8 @@ class RunRecorder:
 
     def append(
         self, t_s: float, obs: ArrayLike, action: ArrayLike, pose: ArrayLike,
-        commanded: ArrayLike | None = None, measured: ArrayLike | None = None, extra: Any = None,
+        commanded: ArrayLike | None = None, measured: ArrayLike | None = None,
+        extra: object = None,
     ) -> int:
         """Record one tick (committed now, or with its batch: ``commit_every``); returns its
         idx (0, 1, ...).
@@ -201,7 +222,8 @@ class RunRecorder:
             self.flush()
         return idx
 
-    def append_many(self, ticks: Iterable[Sequence[Any]]) -> list[int]:
+    def append_many(self, ticks: Iterable[Sequence[Any]]  # Any: a float, arrays, JSON, by place
+                    ) -> list[int]:
         """Record several ticks (tuples in :meth:`append`'s argument order) and commit them,
         with any still waiting, in one transaction."""
         if not self._open:
@@ -629,7 +651,7 @@ class Dataset(RunEdits):
             run_id = int(cur.lastrowid or 0)
         return RunRecorder(self, run_id, commit_every)
 
-    def _run_info(self, row: tuple[Any, ...]) -> RunInfo:
+    def _run_info(self, row: tuple[Any, ...]) -> RunInfo:  # Any: a sqlite3 row's columns
         final = None if row[18] is None else (row[18], row[19], row[20])
         return RunInfo(
             id=row[0], kind=row[1], teacher=row[2], goal=(row[3], row[4], row[5]),
@@ -703,7 +725,7 @@ class Dataset(RunEdits):
             extra=[None if r[15] is None else json.loads(r[15]) for r in rows],
         )
 
-    def run_segment(self, run_id: int) -> Any:
+    def run_segment(self, run_id: int) -> Segment:
         """A whole run as an :class:`aopi_hw.learning.operators.Segment` (for advice-operators)."""
         from aopi_hw.learning.operators import Segment
 
@@ -714,7 +736,8 @@ class Dataset(RunEdits):
 
     # ------------------------------------------------------------------ advice
     def add_advice(
-        self, run_id: int, op: Any, param: Any, start: int, end: int, segment_out: Any, advisor: str
+        self, run_id: int, op: OperatorSpec | int | str, param: object, start: int, end: int,
+        segment_out: SegmentPoints, advisor: str
     ) -> int:
         """Record advice and the points it synthesised, all or nothing; returns the advice id.
 
@@ -778,7 +801,8 @@ class Dataset(RunEdits):
             )
         return advice_id
 
-    def _refuse_duplicate(self, con: sqlite3.Connection, key: tuple[Any, ...]) -> None:
+    def _refuse_duplicate(self, con: sqlite3.Connection,
+                          key: tuple[int, int, str, int, int]) -> None:
         same = con.execute(
             "SELECT * FROM advice WHERE run_id = ? AND op_number = ? AND parameter_json = ?"
             " AND seg_start = ? AND seg_end = ? AND retracted_utc IS NULL", key).fetchone()
@@ -790,7 +814,7 @@ class Dataset(RunEdits):
                 f"{rec.advisor} at {rec.created_utc}); nothing added (undo #{rec.id} first "
                 "to give it again)")
 
-    def _advice(self, row: tuple[Any, ...]) -> AdviceRecord:
+    def _advice(self, row: tuple[Any, ...]) -> AdviceRecord:  # Any: a sqlite3 row's columns
         return AdviceRecord(row[0], row[1], row[2], row[3], json.loads(row[4]), row[5], row[6],
                             row[7], row[8], row[9])
 
@@ -871,7 +895,7 @@ class Dataset(RunEdits):
     )
 
     def _table(self, name: str, where: str | None = None, run_id: int | None = None
-               ) -> tuple[list[str], list[tuple[Any, ...]]]:
+               ) -> tuple[list[str], list[tuple[object, ...]]]:
         # name and where come from the fixed _EXPORT_TABLES, never from a caller
         if run_id is None:
             cur = self._c.execute(f"SELECT * FROM {name}")
@@ -931,7 +955,7 @@ class Dataset(RunEdits):
         return written
 
     @staticmethod
-    def _write_csv(path: Path, cols: Sequence[str], rows: Iterable[Sequence[Any]]) -> Path:
+    def _write_csv(path: Path, cols: Sequence[str], rows: Iterable[Sequence[object]]) -> Path:
         with open(path, "w", newline="", encoding="utf-8") as fh:
             w = csv.writer(fh)
             w.writerow(cols)

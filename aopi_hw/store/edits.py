@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import sqlite3
 from contextlib import AbstractContextManager
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.errors import DatasetError
 from aopi_hw.store.ending import EndReason, RunStatus
@@ -41,7 +41,7 @@ class RunEdits:
         return [RunChange(*r) for r in self._c.execute(sql + " ORDER BY id", args)]
 
     def _change(self, con: sqlite3.Connection, run_id: int, action: str, field: str,
-                old: Any, new: Any, who: str, reason: str) -> int:
+                old: object, new: object, who: str, reason: str) -> int:
         cur = con.execute(
             "INSERT INTO run_changes (run_id, action, field, old_value, new_value, who, reason,"
             " created_utc) VALUES (?,?,?,?,?,?,?,?)",

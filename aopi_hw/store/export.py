@@ -38,16 +38,26 @@ import math
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from aopi_hw.errors import AopiError
 from aopi_hw.store.dataset import Dataset, RunInfo, RunPoints
+
+if TYPE_CHECKING:
+    import can
+    from rosbags.interfaces import Connection
+    from rosbags.rosbag2 import StoragePlugin as BagStoragePlugin
+    from rosbags.rosbag2 import Writer as BagWriter
+    from rosbags.typesys.store import MsgType, Typestore
+
+#: How a message goes into the bag: role (topic), message type, time (ns), message.
+_Put = Callable[[str, str, int, object], None]
 
 __all__ = ["CAN_FRAME_MSG", "FORMATS", "ExportSummary", "export", "run_time_base_ns", "topics_for"]
 
@@ -166,9 +176,9 @@ class _staging:
 # ----------------------------------------------------------------------------- rosbag2
 @dataclass
 class _Rosbags:
-    Writer: Any
-    StoragePlugin: Any
-    typestore: Any
+    Writer: type[BagWriter]
+    StoragePlugin: type[BagStoragePlugin]
+    typestore: Typestore
 
 
 def _load_rosbags() -> _Rosbags:
@@ -183,13 +193,13 @@ def _load_rosbags() -> _Rosbags:
     return _Rosbags(Writer, StoragePlugin, store)
 
 
-def _stamp(ts: Any, ns: int) -> Any:
+def _stamp(ts: Typestore, ns: int) -> MsgType:
     return ts.types["builtin_interfaces/msg/Time"](sec=ns // 1_000_000_000,
                                                    nanosec=ns % 1_000_000_000)
 
 
-def _odometry(ts: Any, ns: int, frame: str, child: str, pose: np.ndarray,
-              twist: tuple[float, float]) -> Any:
+def _odometry(ts: Typestore, ns: int, frame: str, child: str, pose: np.ndarray,
+              twist: tuple[float, float]) -> MsgType:
     t = ts.types
     th = float(pose[2])
     return t["nav_msgs/msg/Odometry"](
@@ -205,7 +215,7 @@ def _odometry(ts: Any, ns: int, frame: str, child: str, pose: np.ndarray,
             twist=_twist(ts, twist), covariance=np.zeros(36, dtype=np.float64)))
 
 
-def _twist(ts: Any, vw: tuple[float, float]) -> Any:
+def _twist(ts: Typestore, vw: tuple[float, float]) -> MsgType:
     v3 = ts.types["geometry_msgs/msg/Vector3"]
     return ts.types["geometry_msgs/msg/Twist"](linear=v3(x=float(vw[0]), y=0.0, z=0.0),
                                                angular=v3(x=0.0, y=0.0, z=float(vw[1])))
@@ -237,16 +247,17 @@ def _write_bag(ds: Dataset, run_ids: list[int], path: Path, rb: _Rosbags,
         w.set_custom_data("aopi.dataset", str(ds.path))
 
 
-def _write_run(w: Any, ts: Any, info: RunInfo, pts: RunPoints, summary: ExportSummary) -> None:
+def _write_run(w: BagWriter, ts: Typestore, info: RunInfo, pts: RunPoints,
+               summary: ExportSummary) -> None:
     topics = topics_for(info.id)
     base = run_time_base_ns(info)
     n = len(pts.t_s)
     if n == 0:
         summary.notes.append(f"run {info.id} has no points: only its record is in the bag")
     times = [base + round(t * 1e9) for t in pts.t_s]
-    conns: dict[str, Any] = {}
+    conns: dict[str, Connection] = {}
 
-    def put(role: str, msgtype: str, ns: int, msg: Any) -> None:
+    def put(role: str, msgtype: str, ns: int, msg: object) -> None:
         if role not in conns:
             conns[role] = w.add_connection(topics[role], msgtype, typestore=ts)
         w.write(conns[role], ns, ts.serialize_cdr(msg, msgtype))
@@ -290,7 +301,7 @@ def _run_start_s(info: RunInfo) -> float | None:
     return float(v) if isinstance(v, (int, float)) else None
 
 
-def iter_can_log(path: Path) -> Iterator[Any]:
+def iter_can_log(path: Path) -> Iterator[can.Message]:
     """The frames of a python-can log (any format :class:`can.LogReader` reads)."""
     import can
 
@@ -303,7 +314,7 @@ def iter_can_log(path: Path) -> Iterator[Any]:
             stop()
 
 
-def _write_can(ts: Any, info: RunInfo, pts: RunPoints, base: int, put: Any,
+def _write_can(ts: Typestore, info: RunInfo, pts: RunPoints, base: int, put: _Put,
                summary: ExportSummary) -> None:
     path, problem = can_frames_of_run(info, pts)
     if problem is not None or path is None:
@@ -331,7 +342,7 @@ def _write_can(ts: Any, info: RunInfo, pts: RunPoints, base: int, put: Any,
                              "were left out")
 
 
-def can_frame_message(ts: Any, ns: int, msg: Any) -> Any:
+def can_frame_message(ts: Typestore, ns: int, msg: can.Message) -> MsgType:
     """A ``can_msgs/msg/Frame`` for a python-can message (``frame_id`` rx or tx)."""
     t = ts.types
     data = bytes(msg.data)[:8]

@@ -105,7 +105,7 @@ class RunPoints:
     poses: np.ndarray
     commanded: np.ndarray
     measured: np.ndarray
-    extra: list[Any]
+    extra: list[object]
 
 
 @dataclass(frozen=True)
@@ -116,7 +116,7 @@ class AdviceRecord:
     run_id: int
     op_number: int
     op_name: str
-    parameter: Any
+    parameter: object
     seg_start: int
     seg_end: int
     advisor: str
@@ -143,7 +143,7 @@ def _vec(x: ArrayLike | None, n: int, name: str, allow_none: bool = False) -> li
     # the right length needs no numpy round trip; the same floats as the general path
     tx: type = type(x)   # exact types: a subclass takes the general path
     if tx in (tuple, list):
-        seq = cast("Sequence[Any]", x)
+        seq = cast("Sequence[Any]", x)  # Any: elements of any kind, float() judges them
         vals: list[float] | None = None
         if len(seq) == n:
             try:

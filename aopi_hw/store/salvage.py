@@ -15,11 +15,14 @@ import logging
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any, cast
 
 from aopi_hw.errors import DatasetError
 from aopi_hw.store.files import close_later, file_key, hold, let_go, read_only_uri, wal_path
 from aopi_hw.store.schema import legacy_views, now_utc
+
+if TYPE_CHECKING:
+    from aopi_hw.store.dataset import Dataset
 
 log = logging.getLogger(__name__)
 
@@ -99,9 +102,9 @@ class _Reader:
                 lo = mid
         return hi
 
-    def rows(self) -> tuple[list[str], list[tuple[Any, ...]], int]:
+    def rows(self) -> tuple[list[str], list[tuple[object, ...]], int]:
         cols: list[str] = []
-        out: list[tuple[Any, ...]] = []
+        out: list[tuple[object, ...]] = []
         gaps, after = 0, -(1 << 62)
         while True:
             try:
@@ -144,17 +147,18 @@ def salvage(source: str | Path, destination: str | Path) -> SalvageReport:
         except (sqlite3.DatabaseError, ValueError) as exc:
             raise DatasetError(f"{src}: not even the schema is readable ({exc}); nothing to "
                                "salvage with aopi (try `sqlite3 FILE .recover`)") from exc
-        tables: dict[str, tuple[list[str], list[tuple[Any, ...]], int]] = {}
+        tables: dict[str, tuple[list[str], list[tuple[object, ...]], int]] = {}
         # the table's key column: not `key`, which is the file's (released in `finally`)
         for name, (key_col, parent) in _TABLES.items():
             cols: list[str] = []
-            rows: list[tuple[Any, ...]] = []
+            rows: list[tuple[object, ...]] = []
             gaps = 0
             try:
                 if parent is None or name in ("run_changes", "advice"):
                     cols, rows, gaps = _Reader(con, name, key_col).rows()
                 else:  # per parent: damage in one run's points does not cost the next run's
-                    for pid in sorted(r[0] for r in tables[parent[0]][1]):
+                    # a parent's id is its INTEGER PRIMARY KEY (the rowid): an int
+                    for pid in sorted(cast("int", r[0]) for r in tables[parent[0]][1]):
                         c, r, g = _Reader(con, name, key_col, (parent[1], pid)).rows()
                         cols, rows, gaps = c or cols, rows + r, gaps + g
             except sqlite3.DatabaseError as exc:  # e.g. the table's root page itself
@@ -177,11 +181,11 @@ def salvage(source: str | Path, destination: str | Path) -> SalvageReport:
     return report
 
 
-def _write_copy(out: Any, tables: dict[str, tuple[list[str], list[tuple[Any, ...]], int]],
+def _write_copy(out: Dataset, tables: dict[str, tuple[list[str], list[tuple[object, ...]], int]],
                 report: SalvageReport, src: Path) -> None:
     with out:
         with out._write(durable=True) as w:
-            ids: dict[str, set[int]] = {}
+            ids: dict[str, set[object]] = {}
             for name, (_key, parent) in _TABLES.items():
                 cols, rows, gaps = tables[name]
                 kept = rows
