@@ -39,7 +39,7 @@ from __future__ import annotations
 import logging
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, TypeAlias
+from typing import TYPE_CHECKING, TypeAlias
 
 import numpy as np
 
@@ -247,7 +247,7 @@ class Preview:
     dataset_version: int
     sigma_inv: np.ndarray | None = None
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         """Means over the segment, JSON-able (what the CLI prints)."""
         def mean(a: np.ndarray | None, k: int) -> float | None:
             return None if a is None else round(float(np.mean(a[:, k])), 6)

@@ -20,13 +20,14 @@ import threading
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Protocol
+from typing import TYPE_CHECKING, Protocol
 
 import numpy as np
 
 from aopi_hw.advise.core import AdviceError
 from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
 from aopi_hw.store.dataset import Dataset
+from aopi_hw.store.records import JSONDict
 
 if TYPE_CHECKING:
     from aopi_hw.control.loop import ControlLoop, TickRecord
@@ -65,7 +66,7 @@ class ExecutionRequest:
     index: int
     goal: Goal3
     policy: Predictor
-    policy_info: dict[str, Any]
+    policy_info: JSONDict
     dataset: Dataset
     on_loop: Callable[[ControlLoop], None]
     on_tick: Callable[[TickRecord], None] | None = None

@@ -19,7 +19,7 @@ import os
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -110,7 +110,7 @@ class RunSummary:
                    f"{SUCCESS_POSITION_M:g} m, e_theta < pi/2)")
         return out
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {"run_id": self.run_id, "kind": self.kind, "teacher": self.teacher,
                 "status": self.status, "goal": list(self.goal), "n_points": self.n_points,
                 "duration_s": self.duration_s,

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import argparse
 import os
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
@@ -50,7 +50,7 @@ def _dataset_path(args: argparse.Namespace) -> str:
     return str(args.dataset)
 
 
-def record_dict(rec: AdviceRecord) -> dict[str, Any]:
+def record_dict(rec: AdviceRecord) -> dict[str, object]:
     return {"id": rec.id, "run_id": rec.run_id, "op": rec.op_number, "op_name": rec.op_name,
             "param": rec.parameter, "segment": f"{rec.seg_start}:{rec.seg_end}",
             "n_points": rec.seg_end - rec.seg_start, "advisor": rec.advisor,

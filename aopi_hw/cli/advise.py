@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.cli.common import (
     add_limit_arguments,
@@ -25,6 +25,7 @@ from aopi_hw.cli.common import (
     limits_from_args,
 )
 from aopi_hw.errors import AopiError
+from aopi_hw.store.records import JSONDict
 from rmp_can.argtypes import int_range
 
 if TYPE_CHECKING:
@@ -82,7 +83,7 @@ def warn_if_demonstration(info: RunInfo) -> None:
               file=sys.stderr)
 
 
-def scripted_result(preview: Preview, advice_id: int | None) -> dict[str, Any]:
+def scripted_result(preview: Preview, advice_id: int | None) -> JSONDict:
     """The JSON of one scripted advice: its id, the summary and every synthesised point."""
     out = {"advice_id": advice_id, "committed": advice_id is not None, **preview.summary()}
     seg = preview.segment_out

@@ -10,11 +10,12 @@ import os
 import signal
 import sys
 from collections.abc import Callable, Iterator
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, cast
 
 from aopi_hw.control.arming import ArmMode
 from aopi_hw.errors import AopiError, InvalidGoalError
 from aopi_hw.learning.observation import check_workspace, parse_goal
+from aopi_hw.store.records import JSONDict
 from rmp_can.argtypes import int_range
 from rmp_can.limits import MotionLimits
 
@@ -121,7 +122,7 @@ def add_limit_arguments(p: argparse.ArgumentParser) -> None:
 
 def limits_from_args(args: argparse.Namespace) -> MotionLimits:
     """The session's :class:`~rmp_can.limits.MotionLimits` from the options (and file)."""
-    settings: dict[str, Any] = {}
+    settings: JSONDict = {}
     path = getattr(args, "limits", None)
     if path:
         import tomllib

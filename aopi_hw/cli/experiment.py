@@ -49,10 +49,11 @@ import time
 from collections.abc import Iterator
 from datetime import UTC, datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.cli.common import emit_json
 from aopi_hw.errors import AopiError
+from aopi_hw.store.records import JSONDict
 from rmp_can.argtypes import int_range, positive_seconds
 
 if TYPE_CHECKING:
@@ -153,7 +154,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
 def config_for(args: argparse.Namespace) -> ProtocolConfig:
     from aopi_hw.experiment.protocol import ProtocolConfig
 
-    kw: dict[str, Any] = dict(QUICK) if args.quick else {}
+    kw: JSONDict = dict(QUICK) if args.quick else {}
     for opt, key in (("budget", "budget"), ("eval_every", "eval_every"), ("patience", "patience"),
                      ("hybrid_demos", "hybrid_demos"), ("test_goals", "n_test_goals"),
                      ("validation_goals", "n_validation_goals"), ("demos", "n_demos")):
@@ -185,7 +186,7 @@ def _code_version() -> str | None:
     return res.stdout.strip() or None if res.returncode == 0 else None
 
 
-def preregistration(seeds: list[int], cfg: ProtocolConfig) -> dict[str, Any]:
+def preregistration(seeds: list[int], cfg: ProtocolConfig) -> dict[str, object]:
     """What is fixed before anything runs: seeds, protocol, the claims and how they are
     judged, the code."""
     from aopi_hw.experiment.report import CLAIMS
@@ -274,7 +275,7 @@ def cluster_client(scheduler: str | None, workers: int,
 
 
 def execute(seeds: list[int], cfg: ProtocolConfig, out: Path, client: Client | None = None,
-            progress: bool = True, cpu_s: dict[str, float] | None = None) -> list[dict[str, Any]]:
+            progress: bool = True, cpu_s: dict[str, float] | None = None) -> list[JSONDict]:
     """Every seed's baseline and its two chains (teleoperation with its hybrid fork; advised):
     in this process (``client`` None) or on the cluster of a ``distributed.Client``, writing
     the datasets under ``out/seedN/`` as tasks finish. Per-seed results, by seed.
@@ -364,7 +365,7 @@ def _argv() -> list[str]:
     return argv[1:] if argv and argv[0] == "experiment" else argv
 
 
-def _table(summary: dict[str, Any]) -> str:
+def _table(summary: JSONDict) -> str:
     from aopi_hw.experiment.protocol import PAPER
     from aopi_hw.experiment.report import LABELS, POLICIES
 

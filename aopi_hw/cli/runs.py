@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import argparse
 import sys
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.cli.common import dataset_argument, dataset_path, emit_json
 from aopi_hw.store.ending import RunStatus
@@ -43,7 +43,7 @@ def add_parser(sub: argparse._SubParsersAction[argparse.ArgumentParser]) -> None
     p.set_defaults(func=run)
 
 
-def run_dict(info: RunInfo, changes: list[RunChange]) -> dict[str, Any]:
+def run_dict(info: RunInfo, changes: list[RunChange]) -> dict[str, object]:
     """The JSON of one run (fields :data:`RUN_FIELDS`)."""
     return {
         "id": info.id, "kind": info.kind, "teacher": info.teacher, "status": info.status,

@@ -16,7 +16,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from enum import Enum
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -62,7 +62,7 @@ class _Tick:
         self.safety_reason = reason
         self.missed = 0
         self.stale = False
-        self.extra: dict[str, Any] = {}
+        self.extra: dict[str, object] = {}
 
 
 def hold_until_armed(driver: ArmingDriver, clock: Clock, keys: Keys,

@@ -31,7 +31,7 @@ import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, cast
+from typing import cast
 
 from aopi_hw.control.loop import (
     ActionSource,
@@ -93,7 +93,7 @@ class EpisodeResult:
         """The strict rule: ended at rest by its source, and the final pose inside the bounds."""
         return self.result.end.at_rest and self.end_pose_success
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {
             "run_id": self.run_id, "status": self.status, "source": self.source,
             "reason": self.result.reason, "end_reason": self.result.end.reason.value,
@@ -129,7 +129,7 @@ def status_for(end: RunEnd) -> RunStatus:
 def run_episode(session: Session, source: ActionSource, goal: tuple[float, float, float], *,
                 dataset: Dataset | None = None, teacher: Teacher | None = None,
                 rules: TerminationRules | None = None, limits: MotionLimits | None = None,
-                period_s: float = 1.0 / 30.0, meta: dict[str, Any] | None = None,
+                period_s: float = 1.0 / 30.0, meta: dict[str, object] | None = None,
                 on_status: Callable[[TickRecord, LoopHealth], None] | None = None,
                 on_loop: Callable[[ControlLoop], None] | None = None,
                 on_recorder: Callable[[RunRecorder], None] | None = None,
@@ -172,7 +172,7 @@ def run_episode(session: Session, source: ActionSource, goal: tuple[float, float
         if recorder is None or (record_if is not None and not record_if(rec)):
             return
         action = rec.measured if demo else rec.source_action
-        extra: dict[str, Any] = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
+        extra: dict[str, object] = {"late_ms": round(rec.lateness_s * 1e3, 3), "missed": rec.missed,
                  "safety": rec.safety_reason, "stale": rec.stale}
         if rec.extra:
             extra.update(rec.extra)

@@ -23,13 +23,14 @@ import logging
 import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
 from aopi_hw.control.safety import RobotCondition, RobotState, SafetyLayer, SafetyStop
 from aopi_hw.learning.observation import observe, pose_errors
 from aopi_hw.store.ending import EndReason, RunEnd
+from aopi_hw.store.records import JSONDict
 from rmp_can.clock import Clock
 from rmp_can.errors import TransportError
 from rmp_can.limits import MotionLimits
@@ -64,7 +65,7 @@ class SourceAction:
     linear_mps: float
     yaw_rate_radps: float
     done: str | None = None
-    extra: dict[str, Any] | None = None
+    extra: dict[str, object] | None = None
     stop_reason: str | None = None
 
 
@@ -139,7 +140,7 @@ class TickRecord:
     measured: tuple[float, float]
     safety_reason: str | None
     stale: bool
-    extra: dict[str, Any] | None = None
+    extra: dict[str, object] | None = None
     goal: tuple[float, float, float] = (0.0, 0.0, 0.0)
     stop_requested: str | None = None
     overrun_level: float = 0.0
@@ -221,7 +222,7 @@ class LoopHealth:
     lateness_s: list[float] = field(default_factory=list)
     work_s: list[float] = field(default_factory=list)
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> dict[str, object]:
         def pct(xs: list[float], q: float) -> float | None:
             return float(np.percentile(xs, q)) if xs else None
         return {
@@ -248,7 +249,7 @@ class RunResult:
     duration_s: float
     final_pose: tuple[float, float, float]
     goal: tuple[float, float, float]
-    health: dict[str, Any]
+    health: JSONDict
 
     @property
     def reason(self) -> str:

@@ -76,7 +76,7 @@ import logging
 import math
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any, Protocol
+from typing import Protocol
 
 import numpy as np
 
@@ -175,7 +175,7 @@ class Review:
     def rules(self) -> tuple[str, ...]:
         return tuple(self.rule.split("+"))
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {"run_id": self.run_id, "rule": self.rule, "poor": self.poor,
                 "advice": [{"op": a.op, "param": a.param, "segment": str(a.selection),
                             "rule": a.rule} for a in self.advice],

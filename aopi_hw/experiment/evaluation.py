@@ -21,7 +21,6 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from functools import partial
-from typing import Any
 
 import numpy as np
 
@@ -131,7 +130,7 @@ def open_experiment_sim(seed: int, model: str = "rmp200",
 
 
 def record_synthetic_demonstrations(dataset: Dataset | None, goals: np.ndarray, seed: int, *,
-                                    model: str = "rmp200", meta: dict[str, Any] | None = None,
+                                    model: str = "rmp200", meta: dict[str, object] | None = None,
                                     progress: Callable[[int, EpisodeResult], None] | None = None,
                                     realism: SimRealism = EXPERIMENT_REALISM,
                                     limits: MotionLimits | None = None
@@ -203,7 +202,7 @@ class Evaluation:
     def mean_heading_error_rad(self) -> float:
         return float(np.mean([e.heading_error_rad for e in self.episodes]))
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {"n_goals": len(self.episodes), "success_rate": self.success_rate,
                 "end_pose_success_rate": self.end_pose_success_rate,
                 "mean_position_error_m": self.mean_position_error_m,
@@ -234,7 +233,7 @@ class Evaluation:
 def evaluate_policy(policy: LWLPolicy | Predictor, goals: np.ndarray,
                     session_for: Callable[[int], Session], *,
                     dataset: Dataset | None = None, rules: TerminationRules = EXECUTION_RULES,
-                    limits: MotionLimits | None = None, meta: dict[str, Any] | None = None,
+                    limits: MotionLimits | None = None, meta: dict[str, object] | None = None,
                     progress: Callable[[int, EpisodeResult], None] | None = None,
                     on_tick: Callable[[int, TickRecord], None] | None = None) -> Evaluation:
     """Execute ``policy`` to each goal (a fresh session from ``session_for(i)`` per goal).

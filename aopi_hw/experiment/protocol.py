@@ -78,6 +78,7 @@ from aopi_hw.learning.policy import LWLPolicy, Predictor
 from aopi_hw.learning.tuning import widths
 from aopi_hw.store.dataset import Dataset
 from aopi_hw.store.ending import RunStatus
+from aopi_hw.store.records import JSONDict
 from rmp_can.limits import MotionLimits
 
 __all__ = [
@@ -101,7 +102,7 @@ STRATEGIES = ("advised", "hybrid", "teleoperation")
 
 #: The paper's numbers (section V and Fig. 5): test-set success and the
 #: executions contributing to the final datasets (9 baseline demonstrations included).
-PAPER: dict[str, dict[str, Any]] = {
+PAPER: dict[str, JSONDict] = {
     "baseline": {"success": 0.32, "executions": 9},
     "advised": {"success": 0.88, "executions": 69},
     "hybrid": {"success": 0.92, "executions": 68, "teleop_phase_demos": 23},
@@ -159,7 +160,7 @@ class ProtocolConfig:
         """Practice executions after which every strategy is checkpointed."""
         return sorted(set(range(0, self.budget + 1, self.eval_every)) | {self.budget})
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return asdict(self)
 
 
@@ -201,7 +202,7 @@ LIMITS = MotionLimits()
 
 
 # ----------------------------------------------------------------------------- goal benches
-def _record(ev: Evaluation) -> dict[str, Any]:
+def _record(ev: Evaluation) -> dict[str, object]:
     eps = ev.episodes
     return {
         "n_goals": len(eps),
@@ -239,7 +240,7 @@ class _Bench:
                 raise AopiError(f"goal {g.tolist()} is in the {self.name} set and may not be "
                                 "practised")
 
-    def evaluate(self, policy: LWLPolicy | Predictor) -> dict[str, Any]:
+    def evaluate(self, policy: LWLPolicy | Predictor) -> dict[str, object]:
         """Execute ``policy`` on every goal (fresh emulated robot each); nothing recorded."""
         cfg = self.cfg
         ev = evaluate_policy(policy, self._goals,
@@ -272,7 +273,7 @@ class ValidationBench(_Bench):
                          _validation_session_seed)
 
 
-def _dataset_size(ds: Dataset) -> dict[str, Any]:
+def _dataset_size(ds: Dataset) -> dict[str, object]:
     z, _, groups = ds.training_set()
     demos = ds.runs(kind="demonstration", status=RunStatus.COMPLETE)
     advice = ds.advice_list(include_retracted=False)
@@ -283,7 +284,7 @@ def _dataset_size(ds: Dataset) -> dict[str, Any]:
             "demo_points": int(np.sum(groups > 0)), "advice_points": int(np.sum(groups < 0))}
 
 
-def validation_score(cp: dict[str, Any]) -> tuple[float, float, float]:
+def validation_score(cp: JSONDict) -> tuple[float, float, float]:
     """Bigger is better: validation success, then minus the normalised error sum, then
     fewer points."""
     v = cp["validation"]
@@ -321,7 +322,7 @@ class _Effort:
     def copy(self) -> _Effort:
         return replace(self, ops=dict(self.ops), rules=dict(self.rules))
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {"reviews": self.reviews, "operator_applications": self.operator_applications,
                 "advised_points": self.advised_points,
                 "advised_executions": self.advised_executions,
@@ -344,7 +345,7 @@ class _Benches:
     def is_held_out(self, goal: ArrayLike) -> bool:
         return self.test.is_test_goal(goal) or self.validation.holds(goal)
 
-    def checkpoint(self, ds_path: Path) -> tuple[dict[str, Any], tuple[float, ...]]:
+    def checkpoint(self, ds_path: Path) -> tuple[JSONDict, tuple[float, ...]]:
         """Re-derive (Sigma^-1 re-tuned on the demonstrations) and execute the policy on the
         validation and test goals; the record and the Sigma^-1."""
         with Dataset.open(ds_path, create=False) as ds:
@@ -359,13 +360,13 @@ class _Benches:
 
 
 # ----------------------------------------------------------------------------- baseline
-def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, Any]:
+def run_baseline(seed: int, cfg: ProtocolConfig, out: Path) -> dict[str, object]:
     """Record the demonstrations into ``out/baseline.db``; checkpoint 0 of every strategy."""
     out.mkdir(parents=True, exist_ok=True)
     path = out / "baseline.db"
     if path.exists():
         raise AopiError(f"{path} exists; give an empty output directory")
-    demos: list[dict[str, Any]] = []
+    demos: list[JSONDict] = []
     with Dataset.open(path) as ds:
         for ep in record_synthetic_demonstrations(ds,
                                                   baseline_goals(seed, cfg.n_demos), seed,
@@ -394,11 +395,11 @@ class _StrategyState:
     name: str
     path: Path
     sigma_inv: tuple[float, ...]
-    checkpoints: list[dict[str, Any]]
+    checkpoints: list[JSONDict]
     improvements: int = 0
     practice_runs: int = 0
     effort: _Effort = field(default_factory=_Effort)
-    log: list[dict[str, Any]] = field(default_factory=list)
+    log: list[JSONDict] = field(default_factory=list)
     best: int = 0                 # index into checkpoints (validation)
     since_best: int = 0
     stop_reason: str = ""
@@ -408,7 +409,7 @@ class _StrategyState:
                               self.improvements, self.practice_runs, self.effort.copy(),
                               [dict(x) for x in self.log], self.best, self.since_best)
 
-    def result(self) -> dict[str, Any]:
+    def result(self) -> dict[str, object]:
         return {"strategy": self.name, "dataset": self.path.name, "stop_reason": self.stop_reason,
                 "improvements": self.improvements, "practice_runs": self.practice_runs,
                 "selected": self.best, "final": self.checkpoints[self.best],
@@ -434,7 +435,7 @@ class _Runner:
         self.on_progress = on_progress or (lambda msg: None)
         self.goals = practice_goals(seed, cfg.budget)
         benches.assert_disjoint(self.goals)
-        self._ends: dict[int, dict[str, Any]] = {}
+        self._ends: dict[int, JSONDict] = {}
 
     def cycles(self, st: _StrategyState, mode: str, *, until_demos: int | None = None) -> None:
         """Practice with ``mode`` ('advice' or 'teleop') from the strategy's next cycle until
@@ -528,7 +529,7 @@ class _Runner:
         return contributed
 
     def _demonstrate(self, ds: Dataset, goal: tuple[float, float, float], j: int,
-                     strategy: str) -> dict[str, Any]:
+                     strategy: str) -> JSONDict:
         from aopi_hw.control.episode import run_episode
         from aopi_hw.control.sources import SyntheticTeacher
 
@@ -553,7 +554,7 @@ class _Runner:
                          f"{100 * rec['validation']['success_rate']:.0f}%")
 
     @staticmethod
-    def _add_checkpoint(st: _StrategyState, rec: dict[str, Any]) -> None:
+    def _add_checkpoint(st: _StrategyState, rec: JSONDict) -> None:
         st.checkpoints.append(rec)
         if validation_score(rec) > validation_score(st.checkpoints[st.best]):
             st.best, st.since_best = len(st.checkpoints) - 1, 0
@@ -561,15 +562,15 @@ class _Runner:
             st.since_best += 1
 
 
-def _initial_state(name: str, baseline: dict[str, Any], out: Path) -> _StrategyState:
+def _initial_state(name: str, baseline: JSONDict, out: Path) -> _StrategyState:
     path = out / f"{name}.db"
     _copy_db(out / baseline["dataset"], path)
     return _StrategyState(name, path, tuple(baseline["sigma_inv"]), [dict(baseline["checkpoint"])])
 
 
-def run_chain(seed: int, chain: str, cfg: ProtocolConfig, out: Path, baseline: dict[str, Any],
+def run_chain(seed: int, chain: str, cfg: ProtocolConfig, out: Path, baseline: JSONDict,
               advisor: AdvisorLike | None = None,
-              on_progress: Callable[[str], None] | None = None) -> dict[str, dict[str, Any]]:
+              on_progress: Callable[[str], None] | None = None) -> dict[str, JSONDict]:
     """Run one chain of strategies for a seed: ``"advised"``, or ``"teleoperation"`` (which
     also forks and runs ``"hybrid"``). Returns {strategy: result}."""
     advisor = advisor or SyntheticAdvisor(seed=seed, jitter_points=cfg.jitter_points)
@@ -605,7 +606,7 @@ def run_chain(seed: int, chain: str, cfg: ProtocolConfig, out: Path, baseline: d
 
 
 def run_seed(seed: int, cfg: ProtocolConfig, out: Path,
-             on_progress: Callable[[str], None] | None = None) -> dict[str, Any]:
+             on_progress: Callable[[str], None] | None = None) -> dict[str, object]:
     """The whole experiment for one seed, sequentially (the CLI runs the pieces in parallel)."""
     out = Path(out)
     base = run_baseline(seed, cfg, out)

@@ -21,13 +21,14 @@ import platform
 from collections.abc import Sequence
 from pathlib import Path
 from types import ModuleType
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, cast
 
 import numpy as np
 
 from aopi_hw.experiment.evaluation import EXECUTION_RULES
 from aopi_hw.experiment.protocol import PAPER, STRATEGIES
 from aopi_hw.learning.tuning import WIDTH_BOUNDS
+from aopi_hw.store.records import JSONDict
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -103,7 +104,7 @@ _BIGGER_BETTER = {"success_rate", "end_pose_success_rate"}
 BOOTSTRAP_RESAMPLES = 10_000
 
 
-def interval(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> dict[str, Any]:
+def interval(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> dict[str, object]:
     """Mean, the two-sided t-interval of the mean (``lo``/``hi``) and the percentile
     bootstrap interval (``boot_lo``/``boot_hi``); None where one value cannot give them."""
     x = np.asarray(values, dtype=float)
@@ -123,18 +124,18 @@ def interval(values: Sequence[float] | np.ndarray, confidence: float = 0.95) -> 
             "boot_lo": float(np.quantile(boots, q)), "boot_hi": float(np.quantile(boots, 1 - q))}
 
 
-def _policy_cp(seed_res: dict[str, Any], policy: str, choice: str) -> dict[str, Any]:
+def _policy_cp(seed_res: JSONDict, policy: str, choice: str) -> JSONDict:
     """The checkpoint record of a policy (baseline: checkpoint 0)."""
-    cp: dict[str, Any] = (seed_res["baseline"]["checkpoint"] if policy == "baseline"
+    cp: JSONDict = (seed_res["baseline"]["checkpoint"] if policy == "baseline"
                           else seed_res[policy][choice])
     return cp
 
 
-def _value(cp: dict[str, Any], key: str, where: str) -> float:
+def _value(cp: JSONDict, key: str, where: str) -> float:
     return float(cp["test"][key] if where == "test" else cp[key])
 
 
-def _judge(kind: str, sign: int, margin: float, iv: dict[str, Any]) -> bool:
+def _judge(kind: str, sign: int, margin: float, iv: JSONDict) -> bool:
     lo, hi = iv["lo"], iv["hi"]
     if lo is None or hi is None:
         return False
@@ -148,7 +149,7 @@ def _judge(kind: str, sign: int, margin: float, iv: dict[str, Any]) -> bool:
     raise ValueError(kind)
 
 
-def _claims(diff: dict[str, Any], per_seed_diff: dict[str, Any]) -> list[dict[str, Any]]:
+def _claims(diff: JSONDict, per_seed_diff: JSONDict) -> list[JSONDict]:
     rows = []
     for cid, text, (a, b), key, kind, margin in CLAIMS:
         sign = 1 if key in _BIGGER_BETTER else -1
@@ -172,7 +173,7 @@ def _claims(diff: dict[str, Any], per_seed_diff: dict[str, Any]) -> list[dict[st
     return rows
 
 
-def _late_successes(cps: list[dict[str, Any]]) -> dict[str, Any]:
+def _late_successes(cps: list[JSONDict]) -> dict[str, object]:
     """Time-limit check: how many successes stopped in the last fifth of the time limit,
     and how many runs were cut by it (a longer limit could only change these)."""
     limit = EXECUTION_RULES.timeout_s
@@ -188,16 +189,16 @@ def _late_successes(cps: list[dict[str, Any]]) -> dict[str, Any]:
             "timeout_s": limit}
 
 
-def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def aggregate(per_seed: Sequence[JSONDict]) -> dict[str, object]:
     """Per policy and choice: each metric per seed and its intervals; paired differences;
     the claims; curves over the checkpoint schedule; bandwidths; effort; the time-limit
     check."""
-    out: dict[str, Any] = {"policies": {}, "differences": {}, "claims": {}, "curves": {},
+    out: JSONDict = {"policies": {}, "differences": {}, "claims": {}, "curves": {},
                            "widths": {}, "effort": {}, "time_limit": {}}
     for choice in CHOICES:
-        pol: dict[str, Any] = {}
+        pol: JSONDict = {}
         for p in POLICIES:
-            entry: dict[str, Any] = {}
+            entry: JSONDict = {}
             for key, _, where in METRICS:
                 vals = [_value(_policy_cp(r, p, choice), key, where) for r in per_seed]
                 entry[key] = {"per_seed": vals, **interval(vals)}
@@ -205,11 +206,11 @@ def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
             entry["validation_success_rate"] = {"per_seed": vals, **interval(vals)}
             pol[p] = entry
         out["policies"][choice] = pol
-        diffs: dict[str, Any] = {}
-        raw: dict[str, Any] = {}
+        diffs: JSONDict = {}
+        raw: JSONDict = {}
         for a, b in _PAIRS:
-            d: dict[str, Any] = {}
-            rd: dict[str, Any] = {}
+            d: JSONDict = {}
+            rd: JSONDict = {}
             for key, _, where in METRICS:
                 vals = [_value(_policy_cp(r, a, choice), key, where)
                         - _value(_policy_cp(r, b, choice), key, where) for r in per_seed]
@@ -226,7 +227,7 @@ def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
         curve = []
         for k in range(n_cp):
             cps = [r[s]["checkpoints"][k] for r in per_seed]
-            row: dict[str, Any] = {}
+            row: JSONDict = {}
             for key, _, where in METRICS:
                 row[key] = interval([_value(c, key, where) for c in cps])
             row["validation_success_rate"] = interval(
@@ -234,9 +235,9 @@ def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
             curve.append(row)
         out["curves"][s] = curve
         # effort up to the final and the last policy, and which rules/operators were used
-        eff: dict[str, Any] = {}
+        eff: JSONDict = {}
         for choice in CHOICES:
-            e: dict[str, Any] = {}
+            e: JSONDict = {}
             for key in ("reviews", "operator_applications", "advised_points", "teleop_demos",
                         "teleop_s"):
                 e[key] = interval([float(r[s][choice]["effort"][key]) for r in per_seed])
@@ -260,7 +261,7 @@ def aggregate(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _widths_table(per_seed: Sequence[dict[str, Any]]) -> dict[str, Any]:
+def _widths_table(per_seed: Sequence[JSONDict]) -> dict[str, object]:
     """Kernel widths (m^2, rad, rad) per seed: baseline, and each strategy's final and last
     policy; how many sit at a bound of :data:`WIDTH_BOUNDS`."""
     rows = []
@@ -294,13 +295,13 @@ def _plt() -> ModuleType:
     return plt
 
 
-def _err(iv: dict[str, Any], scale: float = 1.0) -> np.ndarray:
+def _err(iv: JSONDict, scale: float = 1.0) -> np.ndarray:
     if iv["lo"] is None:
         return np.zeros((2, 1))
     return scale * np.array([[iv["mean"] - iv["lo"]], [iv["hi"] - iv["mean"]]])
 
 
-def write_figures(summary: dict[str, Any], per_seed: Sequence[dict[str, Any]],
+def write_figures(summary: JSONDict, per_seed: Sequence[JSONDict],
                   out: Path) -> list[Path]:
     """fig5_success.png, fig6_final_errors.png, fig7_intermediate.png, fig8_dataset_size.png."""
     plt = _plt()
@@ -409,12 +410,12 @@ def _save(fig: Figure, path: Path, plt: ModuleType) -> Path:
 
 
 # ----------------------------------------------------------------------------- report
-def machine() -> dict[str, Any]:
+def machine() -> dict[str, object]:
     return {"platform": platform.platform(), "python": platform.python_version(),
             "processor": platform.processor() or platform.machine(), "cpu_count": os.cpu_count()}
 
 
-def _fmt(iv: dict[str, Any], scale: float = 1.0, digits: int = 2, unit: str = "") -> str:
+def _fmt(iv: JSONDict, scale: float = 1.0, digits: int = 2, unit: str = "") -> str:
     m = iv["mean"] * scale
     if iv.get("lo") is None:
         return f"{m:.{digits}f}{unit}"
@@ -429,7 +430,7 @@ def _claim_scale(metric: str) -> tuple[float, int, str]:
     return 1.0, 3, ""
 
 
-def _final_table(pol: dict[str, Any], with_paper: bool) -> list[str]:
+def _final_table(pol: JSONDict, with_paper: bool) -> list[str]:
     head = ("| policy | success (strict) | success (end pose) | e_xy (m) | e_theta (rad) "
             "| executions in D | points in D | practice executions |")
     if with_paper:
@@ -450,8 +451,8 @@ def _final_table(pol: dict[str, Any], with_paper: bool) -> list[str]:
     return lines
 
 
-def _claims_table(claims_final: list[dict[str, Any]],
-                 claims_last: list[dict[str, Any]]) -> list[str]:
+def _claims_table(claims_final: list[JSONDict],
+                 claims_last: list[JSONDict]) -> list[str]:
     lines = ["| | claim | final policies: holds | mean difference [95% t] {bootstrap} "
              "| seeds better/equal/worse "
              "| holds without any one seed | last policies: holds | mean difference [95% t] |",
@@ -459,7 +460,7 @@ def _claims_table(claims_final: list[dict[str, Any]],
     for c, cl in zip(claims_final, claims_last, strict=True):  # both one row per CLAIMS entry
         sc, dg, unit = _claim_scale(c["metric"])
 
-        def cell(x: dict[str, Any], boot: bool,
+        def cell(x: JSONDict, boot: bool,
                  sc: float = sc, dg: int = dg, unit: str = unit) -> str:
             s = _fmt({"mean": x["mean"], "lo": x["lo"], "hi": x["hi"]}, sc, dg, unit)
             if boot and x["boot_lo"] is not None:
@@ -473,7 +474,7 @@ def _claims_table(claims_final: list[dict[str, Any]],
     return lines
 
 
-def _verdict(final: list[dict[str, Any]], last: list[dict[str, Any]]) -> list[str]:
+def _verdict(final: list[JSONDict], last: list[JSONDict]) -> list[str]:
     """The claims in plain words: which hold, which do not, on both choices of policy."""
     lines = []
     for title, rows in (("final (validation-selected) policies", final),
@@ -493,7 +494,7 @@ def _verdict(final: list[dict[str, Any]], last: list[dict[str, Any]]) -> list[st
     return lines
 
 
-def write_report(results: dict[str, Any], run: dict[str, Any], out: Path,
+def write_report(results: JSONDict, run: JSONDict, out: Path,
                  figures: Sequence[Path]) -> Path:
     """``report.md``: paper beside ours, paired differences, the claims, curves, bandwidths,
     effort, per-seed numbers, the time-limit check and how it was made."""
@@ -659,13 +660,13 @@ def _jsonable(x: object) -> object:
     return x
 
 
-def write_outputs(per_seed: Sequence[dict[str, Any]], config: dict[str, Any], run: dict[str, Any],
-                  out: Path, *, figures: bool = True) -> dict[str, Any]:
+def write_outputs(per_seed: Sequence[JSONDict], config: JSONDict, run: JSONDict,
+                  out: Path, *, figures: bool = True) -> JSONDict:
     """Write results.json, run.json, the figures and report.md into ``out``; the results."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     per_seed = sorted(per_seed, key=lambda r: r["seed"])
-    results = cast("dict[str, Any]", _jsonable(  # a dict made JSON-able is a dict
+    results = cast("JSONDict", _jsonable(  # a dict made JSON-able is a dict
         {"config": config, "seeds": [r["seed"] for r in per_seed],
          "paper": PAPER, "claims": [list(c) for c in CLAIMS],
          "summary": aggregate(per_seed), "per_seed": list(per_seed)}))
@@ -691,7 +692,7 @@ def rewrite(outs: Path | Sequence[Path], dest: Path | None = None) -> Path:
     parts = [(json.loads((d / "results.json").read_text(encoding="utf-8")),
               json.loads((d / "run.json").read_text(encoding="utf-8"))) for d in dirs]
     results = parts[0][0]
-    per_seed: dict[int, dict[str, Any]] = {}
+    per_seed: dict[int, JSONDict] = {}
     for res, _ in parts:
         if res["config"] != results["config"]:
             raise ValueError("cannot merge runs with different protocols: "

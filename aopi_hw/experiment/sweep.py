@@ -31,10 +31,11 @@ import uuid
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 from aopi_hw.errors import AopiError
 from aopi_hw.experiment.protocol import ProtocolConfig, run_baseline, run_chain, seed_dir
+from aopi_hw.store.records import JSONDict
 
 if TYPE_CHECKING:
     from distributed import Client
@@ -77,7 +78,7 @@ class TaskOutput:
 
     seed: int
     task: str                   # "baseline" or a chain in CHAINS
-    record: dict[str, Any]      # the baseline record, or {strategy: result} of a chain
+    record: JSONDict      # the baseline record, or {strategy: result} of a chain
     cpu_s: float
     files: dict[str, bytes]
     host: str = field(default_factory=socket.gethostname)
@@ -126,7 +127,7 @@ class _Collector:
     def __init__(self, out: Path, on_done: Callable[[TaskOutput], None] | None) -> None:
         self.out = Path(out)
         self.on_done = on_done
-        self.by_seed: dict[int, dict[str, Any]] = {}
+        self.by_seed: dict[int, JSONDict] = {}
 
     def add(self, o: TaskOutput) -> None:
         if o.code != code_fingerprint():
@@ -151,12 +152,12 @@ class _Collector:
         if self.on_done is not None:
             self.on_done(o)
 
-    def results(self) -> list[dict[str, Any]]:
+    def results(self) -> list[JSONDict]:
         return [self.by_seed[s] for s in sorted(self.by_seed)]
 
 
 def run_local(seeds: Iterable[int], cfg: ProtocolConfig, out: Path,
-              on_done: Callable[[TaskOutput], None] | None = None) -> list[dict[str, Any]]:
+              on_done: Callable[[TaskOutput], None] | None = None) -> list[JSONDict]:
     """Every task in this process, one after the other (baselines, then the chains).
     Per-seed records, by seed; ``on_done`` is called with each finished task."""
     seeds = list(seeds)
@@ -172,7 +173,7 @@ def run_local(seeds: Iterable[int], cfg: ProtocolConfig, out: Path,
 
 
 def run_on(client: Client, seeds: Iterable[int], cfg: ProtocolConfig, out: Path,
-           on_done: Callable[[TaskOutput], None] | None = None) -> list[dict[str, Any]]:
+           on_done: Callable[[TaskOutput], None] | None = None) -> list[JSONDict]:
     """Every task on the cluster of ``client`` (a ``distributed.Client``); files and records
     are collected here as the tasks finish, in any order. The workers need the same
     aopi-hw installed (they import the tasks from it), nothing else of this machine."""

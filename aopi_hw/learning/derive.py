@@ -40,7 +40,7 @@ class DerivedPolicy:
     n_groups: int
     scheme: TuningScheme | None = None
 
-    def describe(self) -> dict[str, Any]:
+    def describe(self) -> dict[str, Any]:  # Any: a JSON document (as store.records.JSONDict)
         """JSON-able: sizes, Sigma^-1 (1/m^4, 1/rad^2, 1/rad^2) and the kernel widths
         h = 1/sqrt(Sigma^-1) (m^2, rad, rad), and how they were tuned."""
         d: dict[str, Any] = {"n_points": self.n_points, "n_groups": self.n_groups,

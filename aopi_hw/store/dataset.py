@@ -622,7 +622,7 @@ class Dataset(RunEdits):
         *,
         software_version: str = __version__,
         notes: str = "",
-        meta: dict[str, Any] | None = None,
+        meta: dict[str, object] | None = None,
         commit_every: int | None = 1,
     ) -> RunRecorder:
         """Start recording a run; returns its :class:`RunRecorder` (status 'recording').

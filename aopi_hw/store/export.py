@@ -42,7 +42,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -102,7 +102,7 @@ class ExportSummary:
         out.extend(f"note: {n}" for n in self.notes)
         return out
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {"format": self.format, "path": str(self.path), "run_ids": self.run_ids,
                 "files": [str(f) for f in self.files], "messages": self.messages,
                 "notes": self.notes}

@@ -22,7 +22,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Literal
+from typing import Literal
 
 from aopi_hw.errors import (
     DamagedDatasetError,
@@ -30,6 +30,7 @@ from aopi_hw.errors import (
     ForeignDatabaseError,
     SchemaVersionError,
 )
+from aopi_hw.store.records import JSONDict
 from aopi_hw.store.schema import APPLICATION_ID, SCHEMA_VERSION
 
 log = logging.getLogger(__name__)
@@ -271,14 +272,14 @@ def _start_ticks(pid: int) -> int | None:
         return None
 
 
-def writer_identity() -> dict[str, Any]:
+def writer_identity() -> dict[str, object]:
     """Who is recording: pid, host, boot id and process start (stored with a run)."""
     pid = os.getpid()
     return {"pid": pid, "host": socket.gethostname(), "boot_id": _boot_id(),
             "start_ticks": _start_ticks(pid)}
 
 
-def writer_alive(writer: dict[str, Any] | None) -> bool | None:
+def writer_alive(writer: JSONDict | None) -> bool | None:
     """Whether the process that recorded a run still runs: True, False, or None when it
     cannot be told (it ran on another host). A run without a writer record (schema 1) is
     taken as not alive."""

@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, cast, overload
+from typing import Any, Literal, TypeAlias, cast, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -14,6 +14,9 @@ from numpy.typing import ArrayLike
 from aopi_hw.errors import DatasetError
 from aopi_hw.store.ending import EndReason, RunEnd, RunStatus
 
+#: A JSON document (a run's meta, results.json, a command's --json output): its values are of
+#: any JSON shape, read by key where they are used.
+JSONDict: TypeAlias = dict[str, Any]  # Any: JSON values
 #: What a run is, and who drove it.
 RunKind = Literal["demonstration", "execution"]
 Teacher = Literal["synthetic", "human", "policy"]
@@ -44,7 +47,7 @@ class RunInfo:
     ended_utc: str | None
     status: RunStatus
     notes: str
-    meta: dict[str, Any]
+    meta: JSONDict
     n_points: int
     end_reason: str | None = None
     end_detail: str | None = None
@@ -56,7 +59,7 @@ class RunInfo:
     end_pose_success: bool | None = None
     kept: bool = False
     in_training: bool = False
-    writer: dict[str, Any] | None = None
+    writer: JSONDict | None = None
 
     @property
     def end(self) -> RunEnd | None:
@@ -84,7 +87,7 @@ class RunChange:
     reason: str
     created_utc: str
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {"id": self.id, "run_id": self.run_id, "action": self.action, "field": self.field,
                 "old": self.old_value, "new": self.new_value, "who": self.who,
                 "reason": self.reason, "created_utc": self.created_utc}

@@ -15,7 +15,7 @@ import logging
 import sqlite3
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, cast
+from typing import TYPE_CHECKING, cast
 
 from aopi_hw.errors import DatasetError
 from aopi_hw.store.files import close_later, file_key, hold, let_go, read_only_uri, wal_path
@@ -57,7 +57,7 @@ class SalvageReport:
         """True when nothing was skipped."""
         return not (any(self.gaps.values()) or any(self.orphans.values()) or self.unreadable)
 
-    def to_dict(self) -> dict[str, Any]:
+    def to_dict(self) -> dict[str, object]:
         return {"source": self.source, "destination": self.destination, "copied": self.copied,
                 "gaps": self.gaps, "orphans": self.orphans, "unreadable_tables": self.unreadable,
                 "complete": self.complete}

@@ -222,7 +222,8 @@ def _text(src: str, key: str, v: object) -> str:
     return v
 
 
-def _merge(base: Mapping[str, Any], over: Mapping[str, Any]) -> dict[str, Any]:
+def _merge(base: Mapping[str, Any],  # Any: TOML tables
+           over: Mapping[str, Any]) -> dict[str, object]:
     out = dict(base)
     for k, v in over.items():
         if isinstance(v, Mapping) and isinstance(out.get(k), Mapping):
@@ -260,7 +261,7 @@ def mapping_from_dict(d: Mapping[str, object], source: str = "<mapping>") -> Pad
     ang_ax = _index(src, "axes", "angular", axes["angular"], "axis")
     if lin_ax == ang_ax:
         raise MappingError(f"{src}: [axes] linear and angular are both axis {lin_ax}")
-    kw: dict[str, Any] = dict(
+    kw: dict[str, Any] = dict(  # Any: PadMapping's keyword arguments, each checked above
         linear_axis=lin_ax, angular_axis=ang_ax,
         invert_linear=_bool(src, "axes", "invert_linear", axes.get("invert_linear", False)),
         invert_angular=_bool(src, "axes", "invert_angular", axes.get("invert_angular", False)),
@@ -321,7 +322,7 @@ def preset_text(name: str) -> str:
     return resources.files("aopi_hw.teleop").joinpath(f"presets/{name}.toml").read_text("utf-8")
 
 
-def _preset_dict(name: str, src: str | None = None) -> dict[str, Any]:
+def _preset_dict(name: str, src: str | None = None) -> dict[str, object]:
     try:
         text = preset_text(name)
     except MappingError as exc:

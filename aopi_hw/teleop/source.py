@@ -58,7 +58,6 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Mapping
-from typing import Any
 
 from aopi_hw.control.loop import SourceAction, TickInput
 from aopi_hw.teleop.devices import DeviceLost, InputDevice, InputEvent
@@ -260,7 +259,7 @@ class TeleopSource:
         zero_reason = self._zero_reason(done)
         num_axes = getattr(self.device, "num_axes", None)
         num_buttons = getattr(self.device, "num_buttons", None)
-        extra: dict[str, Any] = {
+        extra: dict[str, object] = {
             "axes": [float(v) for v in self._dense(self._axes, num_axes)],
             "buttons": [int(bool(v)) for v in self._dense(self._buttons, num_buttons)],
             "deadman": self.deadman,
