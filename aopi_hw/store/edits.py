@@ -1,6 +1,8 @@
 """Editing runs after the fact, never silently: discard, restore, relabel, keep.
 
-A mixin of :class:`aopi_hw.store.dataset.Dataset` (kept apart so each module stays readable).
+A base of :class:`aopi_hw.store.dataset.Dataset` (kept apart so each module stays readable),
+over :class:`~aopi_hw.store.runs.RunStore`, whose status change and provenance record
+(``_set_status``, ``_change``) it uses.
 Every change updates the run's row and adds a :class:`~aopi_hw.store.records.RunChange`
 to ``run_changes`` (who, when, why, old and new value) in the same durable transaction;
 nothing is ever deleted. A refused change (already discarded, nothing to change, still
@@ -9,14 +11,10 @@ recording) is refused before anything is written.
 
 from __future__ import annotations
 
-import sqlite3
-from contextlib import AbstractContextManager
-from typing import TYPE_CHECKING
-
 from aopi_hw.errors import DatasetError
 from aopi_hw.store.ending import EndReason, RunStatus
-from aopi_hw.store.records import RunChange, RunInfo, RunKind, Teacher
-from aopi_hw.store.schema import now_utc
+from aopi_hw.store.records import RunChange, RunKind, Teacher
+from aopi_hw.store.runs import RunStore
 
 _KINDS = ("demonstration", "execution")
 _TEACHERS = ("synthetic", "human", "policy")
@@ -24,14 +22,8 @@ _TEACHERS = ("synthetic", "human", "policy")
 KEEPABLE = (RunStatus.ABORTED, RunStatus.SAFETY_STOP, RunStatus.INTERRUPTED)
 
 
-class RunEdits:
+class RunEdits(RunStore):
     """The run-editing methods of :class:`~aopi_hw.store.dataset.Dataset`."""
-
-    if TYPE_CHECKING:  # provided by Dataset
-        @property
-        def _c(self) -> sqlite3.Connection: ...
-        def run(self, run_id: int) -> RunInfo: ...
-        def _write(self, durable: bool) -> AbstractContextManager[sqlite3.Connection]: ...
 
     def run_changes(self, run_id: int | None = None) -> list[RunChange]:
         """The provenance records (of one run), oldest first."""
@@ -39,24 +31,6 @@ class RunEdits:
         if run_id is not None:
             sql, args = sql + " WHERE run_id = ?", [run_id]
         return [RunChange(*r) for r in self._c.execute(sql + " ORDER BY id", args)]
-
-    def _change(self, con: sqlite3.Connection, run_id: int, action: str, field: str,
-                old: object, new: object, who: str, reason: str) -> int:
-        cur = con.execute(
-            "INSERT INTO run_changes (run_id, action, field, old_value, new_value, who, reason,"
-            " created_utc) VALUES (?,?,?,?,?,?,?,?)",
-            (run_id, action, field, None if old is None else str(old),
-             None if new is None else str(new), who, reason, now_utc()))
-        return int(cur.lastrowid or 0)
-
-    def _set_status(self, run_id: int, old: str, new: str, *, action: str, who: str,
-                    reason: str) -> None:
-        with self._write(durable=True) as con:
-            cur = con.execute("UPDATE runs SET status = ?, ended_utc = coalesce(ended_utc, ?)"
-                              " WHERE id = ? AND status = ?", (new, now_utc(), run_id, old))
-            if cur.rowcount != 1:
-                raise DatasetError(f"run {run_id} changed while it was being edited; try again")
-            self._change(con, run_id, action, "status", old, new, who, reason)
 
     @staticmethod
     def _who(who: str) -> str:

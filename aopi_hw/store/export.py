@@ -1,8 +1,8 @@
 """Runs out of the dataset in the field's formats: CSV, NumPy and ROS 2 bags (MCAP storage).
 
 - ``csv``: a directory of ``runs.csv``, ``points.csv``, ``advice.csv``, ``advice_points.csv``
-  (and ``training_set.csv`` for a whole dataset), from :meth:`Dataset.export_csv`.
-- ``npz``: one NumPy file, from :meth:`Dataset.export_npz` (loads with ``allow_pickle=False``).
+  (and ``training_set.csv`` for a whole dataset), from :func:`export_csv`.
+- ``npz``: one NumPy file, from :func:`export_npz` (loads with ``allow_pickle=False``).
 - ``rosbag2``: a bag directory (``metadata.yaml`` + one ``.mcap`` file) written with the
   ``rosbags`` library, so it opens in Foxglove and replays with ``ros2 bag play``. Per run
   ``N``, on the run's own time line (t = 0 at the run's ``created_utc``):
@@ -32,13 +32,14 @@ written under a temporary name beside ``out`` and renamed into place at the end;
 
 from __future__ import annotations
 
+import csv
 import json
 import logging
 import math
 import os
 import shutil
 import tempfile
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from dataclasses import dataclass, field
 from datetime import datetime
 from pathlib import Path
@@ -59,7 +60,8 @@ if TYPE_CHECKING:
 #: How a message goes into the bag: role (topic), message type, time (ns), message.
 _Put = Callable[[str, str, int, object], None]
 
-__all__ = ["CAN_FRAME_MSG", "FORMATS", "ExportSummary", "export", "run_time_base_ns", "topics_for"]
+__all__ = ["CAN_FRAME_MSG", "FORMATS", "ExportSummary", "export", "export_csv", "export_npz",
+           "run_time_base_ns", "topics_for"]
 
 log = logging.getLogger(__name__)
 
@@ -138,14 +140,98 @@ def export(ds: Dataset, fmt: str, out: str | os.PathLike[str], run_id: int | Non
     with _staging(out_path, directory=fmt != "npz") as tmp:
         summary = ExportSummary(fmt, out_path, run_ids)
         if fmt == "csv":
-            files = ds.export_csv(tmp, run_id=run_id)
+            files = export_csv(ds, tmp, run_id)
             summary.files = [out_path / f.name for f in files]
         elif fmt == "npz":
-            ds.export_npz(tmp, run_id=run_id)
+            export_npz(ds, tmp, run_id)
             summary.files = [out_path]
         else:
             _write_bag(ds, run_ids, tmp, writer, summary)
     return summary
+
+
+# ----------------------------------------------------------------------------- csv and npz
+#: (table, SQL filter for one run) of the exported tables, in export order.
+_EXPORT_TABLES: tuple[tuple[str, str], ...] = (
+    ("runs", "id = ?"),
+    ("points", "run_id = ?"),
+    ("advice", "run_id = ?"),
+    ("advice_points", "advice_id IN (SELECT id FROM advice WHERE run_id = ?)"),
+    ("run_changes", "run_id = ?"),
+)
+
+
+def _table(ds: Dataset, name: str, where: str | None = None, run_id: int | None = None
+           ) -> tuple[list[str], list[tuple[object, ...]]]:
+    # name and where come from the fixed _EXPORT_TABLES, never from a caller
+    if run_id is None:
+        cur = ds._c.execute(f"SELECT * FROM {name}")
+    else:
+        cur = ds._c.execute(f"SELECT * FROM {name} WHERE {where}", (int(run_id),))
+    return [d[0] for d in cur.description], cur.fetchall()
+
+
+def export_npz(ds: Dataset, path: str | os.PathLike[str], run_id: int | None = None) -> Path:
+    """Write every table of ``ds`` plus D to ``path`` (.npz; loads with ``allow_pickle=False``).
+
+    Keys are ``<table>.<column>`` (text columns as unicode arrays, NULL -> NaN or '') and
+    ``train.Z``, ``train.A``, ``train.groups``. With ``run_id``: only that run's rows
+    (its ``runs`` row, its points, its advice and their points, its provenance) and no
+    ``train.*`` keys.
+    """
+    if run_id is not None:
+        ds.run(run_id)
+    arrays: dict[str, np.ndarray] = {}
+    for name, where in _EXPORT_TABLES:
+        cols, rows = _table(ds, name, where, run_id)
+        for j, col in enumerate(cols):
+            vals = [r[j] for r in rows]
+            if any(isinstance(v, str) for v in vals):
+                arrays[f"{name}.{col}"] = np.array(["" if v is None else v for v in vals],
+                                                   dtype=np.str_)
+            else:
+                arrays[f"{name}.{col}"] = np.array([np.nan if v is None else v for v in vals],
+                                                   dtype=float)
+    if run_id is None:
+        z, a, g = ds.training_set()
+        arrays.update({"train.Z": z, "train.A": a, "train.groups": g})
+    out = Path(path)
+    with open(out, "wb") as fh:
+        np.savez(fh, **arrays)  # type: ignore[arg-type]
+    return out
+
+
+def export_csv(ds: Dataset, directory: str | os.PathLike[str],
+               run_id: int | None = None) -> list[Path]:
+    """Write ``runs.csv``, ``points.csv``, ``advice.csv``, ``advice_points.csv``,
+    ``run_changes.csv`` (provenance) and ``training_set.csv`` (z0, z1, z2, v_mps, w_radps,
+    group) of ``ds`` into ``directory``.
+    With ``run_id``: the same files (same columns) holding only that run's rows, and no
+    ``training_set.csv``."""
+    if run_id is not None:
+        ds.run(run_id)
+    d = Path(directory)
+    d.mkdir(parents=True, exist_ok=True)
+    written = []
+    for name, where in _EXPORT_TABLES:
+        cols, rows = _table(ds, name, where, run_id)
+        written.append(_write_csv(d / f"{name}.csv", cols, rows))
+    if run_id is None:
+        z, a, g = ds.training_set()
+        rows2 = [(*z[i].tolist(), *a[i].tolist(), int(g[i])) for i in range(len(g))]
+        written.append(_write_csv(d / "training_set.csv",
+                                  ["z0", "z1", "z2", "v_mps", "w_radps", "group"], rows2))
+    return written
+
+
+def _write_csv(path: Path, cols: Sequence[str], rows: Iterable[Sequence[object]]) -> Path:
+    with open(path, "w", newline="", encoding="utf-8") as fh:
+        w = csv.writer(fh)
+        w.writerow(cols)
+        for r in rows:
+            w.writerow(["" if v is None else (repr(v) if isinstance(v, float) else v)
+                        for v in r])
+    return path
 
 
 # ----------------------------------------------------------------------------- staging

@@ -26,6 +26,7 @@ from aopi_hw.learning.operators import apply
 from aopi_hw.store import files as dataset_files
 from aopi_hw.store.dataset import SCHEMA_VERSION, Dataset
 from aopi_hw.store.ending import EndReason, RunEnd
+from aopi_hw.store.export import export_csv, export_npz
 from aopi_hw.store.salvage import salvage
 from aopi_hw.store.schema import MIGRATIONS
 
@@ -396,8 +397,8 @@ def test_the_same_advice_twice_is_refused_naming_the_first(db):
 def test_run_changes_are_exported(db, tmp_path):
     with Dataset.open(db) as ds:
         ds.discard(1, who="ana", reason="x")
-        files = ds.export_csv(tmp_path / "csv")
-        npz = ds.export_npz(tmp_path / "d.npz")
+        files = export_csv(ds, tmp_path / "csv")
+        npz = export_npz(ds, tmp_path / "d.npz")
     text = (tmp_path / "csv" / "run_changes.csv").read_text()
     assert "discard" in text and "ana" in text and any(p.name == "run_changes.csv" for p in files)
     with np.load(npz, allow_pickle=False) as f:

@@ -16,6 +16,7 @@ from aopi_hw.errors import DatasetError, ForeignDatabaseError, SchemaVersionErro
 from aopi_hw.learning.operators import apply, get
 from aopi_hw.learning.policy import PolicyCache
 from aopi_hw.store.dataset import APPLICATION_ID, MIGRATIONS, SCHEMA_VERSION, Dataset
+from aopi_hw.store.export import export_csv, export_npz
 
 REPO = Path(__file__).resolve().parents[2]
 
@@ -327,8 +328,8 @@ def test_exports(tmp_path):
         record(ds, n=4)
         execution = record(ds, kind="execution", n=5).run_id
         ds.add_advice(execution, 8, None, 0, 2, apply(8, ds.run_segment(execution), 0, 2), "carol")
-        npz = ds.export_npz(tmp_path / "d.npz")
-        files = ds.export_csv(tmp_path / "csv")
+        npz = export_npz(ds, tmp_path / "d.npz")
+        files = export_csv(ds, tmp_path / "csv")
     with np.load(npz, allow_pickle=False) as f:
         assert f["train.Z"].shape == (6, 3)
         np.testing.assert_array_equal(f["train.A"][4:], np.zeros((2, 2)))
