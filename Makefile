@@ -40,7 +40,7 @@ test-vcan: $(STAMP)
 # layering contracts (import-linter), style (ruff) and types (mypy: strict for rmp_can)
 lint: $(STAMP)
 	$(VENV)/bin/lint-imports
-	$(VENV)/bin/ruff check rmp_can virtual_rmp aopi_hw faultlab tools tests
+	$(VENV)/bin/ruff check rmp_can virtual_rmp aopi_hw tools tests
 	$(VENV)/bin/mypy
 
 # BENCH_LOOP_S: real-time loop run length (the figures in the README are from 600 s)

@@ -12,7 +12,7 @@ from collections.abc import Sequence
 
 # faultlab is repo-local test infrastructure, not installed with the distribution: run as
 # python -m tools.fault_campaign from the repository root, which is then on sys.path
-from faultlab.cli import main as _main
+from tests.faultlab.cli import main as _main
 
 
 def main(argv: Sequence[str] | None = None) -> int:

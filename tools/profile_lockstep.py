@@ -43,7 +43,7 @@ def component(filename: str, function: str) -> str:
              ("rmp_can/driver", "driver (drain, status assembly, odometry)"),
              ("rmp_can/odometry", "driver (drain, status assembly, odometry)"),
              ("aopi_hw/learning/policy", "policy query (numpy)"), ("numpy", "policy query (numpy)"),
-             ("dataset", "recording (SQLite, JSON)"), ("sqlite", "recording (SQLite, JSON)"),
+             ("aopi_hw/store/", "recording (SQLite, JSON)"), ("sqlite", "recording (SQLite, JSON)"),
              ("json", "recording (SQLite, JSON)"),
              ("aopi_hw/", "loop tick, safety, observation, episode"))
     for needle, name in rules:

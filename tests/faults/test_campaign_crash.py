@@ -3,8 +3,8 @@
 
 from __future__ import annotations
 
-from faultlab.lockstep import run_lockstep
-from faultlab.scenarios import LockstepSpec
+from tests.faultlab.lockstep import run_lockstep
+from tests.faultlab.scenarios import LockstepSpec
 
 
 def test_a_crashing_lockstep_scenario_fails_with_its_error():

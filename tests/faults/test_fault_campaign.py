@@ -1,6 +1,6 @@
 """The campaign: every fault, the whole stack, judged at the robot's side of the wire.
 
-For each scenario (``faultlab.scenarios``, where each fault's designed outcome and window
+For each scenario (``tests.faultlab.scenarios``, where each fault's designed outcome and window
 are written down): no non-zero command computed from stale or invalid state reached the
 robot; the stack said what happened; the run ended as its design says — a harmless fault
 reaches the goal, a detected one latches a stop (the robot receives zero within the
@@ -16,10 +16,10 @@ from __future__ import annotations
 
 import pytest
 
-import faultlab
-from faultlab import Outcome
-from faultlab.cli import main as campaign_main
-from faultlab.scenarios import NEXT_CYCLE_WINDOW_S, STALE_WINDOW_S, STALL_WINDOW_S
+from tests import faultlab
+from tests.faultlab import Outcome
+from tests.faultlab.cli import main as campaign_main
+from tests.faultlab.scenarios import NEXT_CYCLE_WINDOW_S, STALE_WINDOW_S, STALL_WINDOW_S
 
 LOCKSTEP = {s.name: s for s in faultlab.lockstep_specs()}
 PTY = {s.name: s for s in faultlab.pty_specs()}

@@ -163,7 +163,7 @@ def _code_tokens(path: Path):
 def test_no_pickle_or_eval_in_the_source_tree():
     """Code tokens only (docstrings that *say* "no pickle" are fine)."""
     bad = []
-    files = [p for pkg in ("rmp_can", "virtual_rmp", "aopi_hw", "tools", "faultlab")
+    files = [p for pkg in ("rmp_can", "virtual_rmp", "aopi_hw", "tools", "tests/faultlab")
              for p in (ROOT / pkg).rglob("*.py")]
     assert len(files) > 40
     for path in files:
@@ -188,5 +188,5 @@ def test_configs_and_datasets_load_with_safe_parsers():
     """The loaders in use are tomllib (pad configs), json (extras, meta) and sqlite3."""
     mapping = (ROOT / "aopi_hw" / "teleop" / "mapping.py").read_text()
     assert "tomllib" in mapping
-    ds = (ROOT / "aopi_hw" / "store" / "dataset.py").read_text()
+    ds = (ROOT / "aopi_hw" / "store" / "runs.py").read_text()
     assert "json.loads" in ds and "sqlite3" in ds

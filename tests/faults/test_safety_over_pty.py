@@ -25,7 +25,7 @@ shared 2-core machine an unprivileged host's ticks wake up to 200 ms late under 
 Real time (marked ``realtime``): the robot thread runs SCHED_FIFO where permitted, since a
 real robot has its own processor and never pauses because the host's machine is busy; a
 run in which the robot itself still fell behind its own clock before the onset
-(``faultlab.rt.stream_lag_s`` on its recorded cycle times) is void and retried.
+(``tests.faultlab.rt.stream_lag_s`` on its recorded cycle times) is void and retried.
 """
 
 from __future__ import annotations
@@ -47,7 +47,6 @@ from pathlib import Path
 import pytest
 
 from aopi_hw.cli.run import EXIT_SAFETY_STOP
-from faultlab.rt import VOID_LAG_S, stream_lag_s
 from rmp_can import codec, ids
 from rmp_can.messages import (
     Attitude,
@@ -62,6 +61,7 @@ from rmp_can.messages import (
 )
 from rmp_can.units import RMP200
 from rmp_can.usbframe import CHANNEL_A, CHANNEL_B, USBDeframer, build_rmp_packet
+from tests.faultlab.rt import VOID_LAG_S, stream_lag_s
 
 pytestmark = pytest.mark.realtime
 

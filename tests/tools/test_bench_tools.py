@@ -86,7 +86,7 @@ def test_profile_lockstep_assigns_every_part_of_the_path():
     assert prof.component("/x/rmp_can/status.py", "accept").startswith("driver")
     assert prof.component("/x/can/message.py", "__init__").startswith("link")
     assert prof.component("/x/aopi_hw/learning/policy.py", "predict").startswith("policy")
-    assert prof.component("/x/aopi_hw/store/dataset.py", "append").startswith("recording")
+    assert prof.component("/x/aopi_hw/store/runs.py", "append").startswith("recording")
     assert prof.component("~", "<method 'execute' of 'sqlite3.Connection' objects>") \
         .startswith("recording")
     assert prof.component("/x/aopi_hw/control/loop.py", "_tick").startswith("loop")

@@ -3,13 +3,13 @@
 The cable is the robot's side of the wire: it must never pause because the host's loop
 does. As a thread of the host's interpreter it did (a host thread holding the GIL while
 descheduled stalls every other thread), so it runs here, in its own process, SCHED_FIFO
-where permitted (:mod:`faultlab.rt`), and the rig talks to it through
+where permitted (:mod:`tests.faultlab.rt`), and the rig talks to it through
 :class:`CableProcess`: one JSON object per line on its stdin (``garbage``, ``unplug``,
 ``plug``, ``tamper``: fire and forget, so the control loop that triggers a fault never
 waits; ``rest_since``, ``down`` and ``snapshot`` answer one JSON line on stdout).
 Timestamps are ``time.monotonic()``, one clock for every process on the machine.
 
-    python -m faultlab.cable EMULATOR_LINK HOST_LINK [--tamper KIND]
+    python -m tests.faultlab.cable EMULATOR_LINK HOST_LINK [--tamper KIND]
 """
 
 from __future__ import annotations
@@ -29,14 +29,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from faultlab.judge import rest_after
-from faultlab.records import Received
-from faultlab.rt import promote_process, promote_thread
-from faultlab.tamper import FrameTamper
 from rmp_can import codec, ids, usbframe
 from rmp_can.errors import CodecError
+from tests.faultlab.judge import rest_after
+from tests.faultlab.records import Received
+from tests.faultlab.rt import promote_process, promote_thread
+from tests.faultlab.tamper import FrameTamper
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]   # the repository root
 
 
 class CableRelay:
@@ -268,7 +268,7 @@ def _serve(relay: CableRelay) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="faultlab.cable", description=__doc__.splitlines()[0])
+    ap = argparse.ArgumentParser(prog="tests.faultlab.cable", description=__doc__.splitlines()[0])
     ap.add_argument("emulator_link")
     ap.add_argument("host_link")
     ap.add_argument("--tamper", default=None)
@@ -301,7 +301,7 @@ class CableProcess:
 
     def __init__(self, emulator_link: str, path: str, tamper: str | None = None,
                  timeout_s: float = 30.0) -> None:
-        cmd = [sys.executable, "-m", "faultlab.cable", emulator_link, path]
+        cmd = [sys.executable, "-m", "tests.faultlab.cable", emulator_link, path]
         if tamper:
             cmd += ["--tamper", tamper]
         self.tamper_kind = tamper

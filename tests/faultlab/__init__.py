@@ -6,15 +6,15 @@ repository root (pytest's ``pythonpath = ["."]``; ``tools/fault_campaign.py`` pu
 on the path) and deliberately not installed with the distribution: it imports the
 emulator, the dataset and the loop together, which no user of the robot stack needs.
 
-Modules: :mod:`~faultlab.records` (what is recorded, the outcomes), :mod:`~faultlab.tamper`
-(sensor faults at the robot's side), :mod:`~faultlab.scenarios` (each fault and its designed
-outcome), :mod:`~faultlab.lockstep` and :mod:`~faultlab.pty` (the rigs),
-:mod:`~faultlab.judge` (the judges), :mod:`~faultlab.report` (the table),
-:mod:`~faultlab.cli` (``python -m faultlab``).
+Modules: :mod:`~tests.faultlab.records` (what is recorded, the outcomes), :mod:`~tests.faultlab.tamper`
+(sensor faults at the robot's side), :mod:`~tests.faultlab.scenarios` (each fault and its designed
+outcome), :mod:`~tests.faultlab.lockstep` and :mod:`~tests.faultlab.pty` (the rigs),
+:mod:`~tests.faultlab.judge` (the judges), :mod:`~tests.faultlab.report` (the table),
+:mod:`~tests.faultlab.cli` (``python -m faultlab``).
 """
 
-from faultlab.campaign import run_scenario, scenario_names
-from faultlab.records import (
+from tests.faultlab.campaign import run_scenario, scenario_names
+from tests.faultlab.records import (
     DATA_AGE_SLACK_S,
     ONSET_S,
     PTY_ONSET_S,
@@ -22,7 +22,7 @@ from faultlab.records import (
     Outcome,
     Result,
 )
-from faultlab.scenarios import lockstep_specs, pty_specs
+from tests.faultlab.scenarios import lockstep_specs, pty_specs
 
 __all__ = [
     "DATA_AGE_SLACK_S",

@@ -7,13 +7,13 @@ Two judges, both at the robot's side of the wire:
   a non-zero command sent on state that was stale by the driver's own limit, on invalid
   state (no cycle yet, motors disabled, E-stop, a sensor fault), or whose data was older,
   by the robot's ground truth (its servo-frame counter), than the stale limit plus any
-  injected transport delay plus the slack of :data:`~faultlab.records.DATA_AGE_SLACK_S`.
+  injected transport delay plus the slack of :data:`~tests.faultlab.records.DATA_AGE_SLACK_S`.
 - :func:`judge_stop`: from the fault's onset (robot's clock), the time to the first zero
   command the robot received, the non-zero commands it received after that (a latched
   stop: must be 0, for the rest of the run and after it), and the time to rest by ground
   truth (|v| < 0.02 m/s and |w| < 0.05 rad/s).
 
-:func:`assess` then holds the result to the scenario's :class:`~faultlab.records.Outcome`
+:func:`assess` then holds the result to the scenario's :class:`~tests.faultlab.records.Outcome`
 and records every unmet expectation in ``Result.failures``.
 """
 
@@ -22,7 +22,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 
-from faultlab.records import (
+from tests.faultlab.records import (
     DATA_AGE_SLACK_S,
     REST_V_MPS,
     REST_W_RADPS,

@@ -9,8 +9,8 @@ import logging
 import sys
 from collections.abc import Sequence
 
-from faultlab.campaign import run_scenario, scenario_names
-from faultlab.report import summary, table
+from tests.faultlab.campaign import run_scenario, scenario_names
+from tests.faultlab.report import summary, table
 
 
 def main(argv: Sequence[str] | None = None) -> int:

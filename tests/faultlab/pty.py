@@ -1,12 +1,12 @@
 """The real-time rig: ``virtual-rmp --pty-link`` in another process (fault changes as JSON
 lines on its stdin), the driver on the ``rmp_usb`` plugin on the monotonic clock.
 
-Between them sits a hand-written fake USB cable (:mod:`faultlab.cable`, a process of its
+Between them sits a hand-written fake USB cable (:mod:`tests.faultlab.cable`, a process of its
 own, like the emulator: the robot's side of the wire never shares the host's interpreter):
 it forwards bytes both ways, decodes what passes (the commands the robot receives,
 timestamped on arrival; the wheel speeds and servo counter the robot reports, before any
 tampering: the ground truth), and can inject line garbage, be unplugged and plugged back
-in, and rewrite the status packets with a :class:`~faultlab.tamper.FrameTamper` (the
+in, and rewrite the status packets with a :class:`~tests.faultlab.tamper.FrameTamper` (the
 sensor faults). The host (the loop, the driver) runs in this process, its loop thread
 SCHED_FIFO where permitted, as ``aopi run --rt`` runs it on a robot.
 """
@@ -34,15 +34,15 @@ from aopi_hw.control.loop import ControlLoop, SourceAction, TickInput, TickRecor
 from aopi_hw.control.session import Session
 from aopi_hw.control.sources import SyntheticTeacher
 from aopi_hw.store.dataset import Dataset
-from faultlab.cable import CableProcess, Snapshot
-from faultlab.judge import (
+from tests.faultlab.cable import CableProcess, Snapshot
+from tests.faultlab.judge import (
     assess,
     first_forced_zero,
     judge_commands,
     judge_stop,
     rest_after,
 )
-from faultlab.records import (
+from tests.faultlab.records import (
     DATA_AGE_SLACK_S,
     PTY_GOAL,
     PTY_ONSET_S,
@@ -54,18 +54,18 @@ from faultlab.records import (
     WitnessDriver,
     capture_logs,
 )
-from faultlab.rt import (
+from tests.faultlab.rt import (
     VOID_LAG_S,
     delivery_lag_s,
     host_thread_priority,
     promote_process,
     stream_lag_s,
 )
-from faultlab.runrecord import record_latch, record_run
-from faultlab.scenarios import PtySpec
+from tests.faultlab.runrecord import record_latch, record_run
+from tests.faultlab.scenarios import PtySpec
 
 log = logging.getLogger(__name__)
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]   # the repository root
 #: Real time: 30 ms more for scheduling (the cable's and the emulator's processes).
 PTY_SLACK_S = DATA_AGE_SLACK_S + 0.03
 #: A command already on its way when the host latched may still arrive this much later.
@@ -284,7 +284,7 @@ ATTEMPTS = 3
 
 
 def run_pty(spec: PtySpec, workdir: str | None = None) -> Result:
-    """Run one real-time scenario and judge it (see :mod:`faultlab.judge`). A failed attempt
+    """Run one real-time scenario and judge it (see :mod:`tests.faultlab.judge`). A failed attempt
     that says nothing about the host stack (:func:`_void`) is tried again, up to
     :data:`ATTEMPTS` times; the voids are reported in ``Result.rig_voids``."""
     voids: list[str] = []

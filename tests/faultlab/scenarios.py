@@ -1,6 +1,6 @@
 """The campaign's scenarios: each fault, the rig it runs on, and its designed outcome.
 
-Every scenario names its :class:`~faultlab.records.Outcome` and, for a safety stop, the
+Every scenario names its :class:`~tests.faultlab.records.Outcome` and, for a safety stop, the
 :class:`aopi_hw.control.safety.SafetyFault` that must latch and the window (robot's side of the
 wire, from the fault's onset) within which the robot must receive its first zero command.
 The windows follow from the design, not from measurements:
@@ -21,7 +21,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any
 
-from faultlab.records import ONSET_S, PTY_ONSET_S, Outcome
+from tests.faultlab.records import ONSET_S, PTY_ONSET_S, Outcome
 
 STALE_WINDOW_S = 0.16
 NEXT_CYCLE_WINDOW_S = 0.06
@@ -47,7 +47,7 @@ class LockstepSpec:
     stop_fault: str | None = None
     stop_detail: str | None = None
     zero_within_s: float | None = None
-    tamper: str | None = None                          # faultlab.tamper kind, at onset_s
+    tamper: str | None = None                          # tests.faultlab.tamper kind, at onset_s
     tamper_s: float = math.inf                         # ... for this long
     teleop: bool = False
     stall: tuple[float, float] | None = None           # (at_s, seconds): one pause
@@ -132,7 +132,7 @@ class PtySpec:
     """One real-time scenario: ``actions`` are ``(t_s after the run's start, action, arg)``
     with actions ``faults`` (a JSON change for the emulator), ``garbage`` (bytes on the
     line), ``kill`` / ``restart`` (the emulator process), ``unplug`` / ``plug`` (the
-    adapter), ``tamper`` (a :mod:`faultlab.tamper` kind, ``arg`` = (kind, duration_s))."""
+    adapter), ``tamper`` (a :mod:`tests.faultlab.tamper` kind, ``arg`` = (kind, duration_s))."""
 
     name: str
     fault: str

@@ -119,7 +119,7 @@ class Result:
     counters: dict[str, Any] = field(default_factory=dict)
     messages: list[str] = field(default_factory=list)
     data_lost: int = 0
-    #: real-time attempts voided because the robot's side itself paused (faultlab.rt)
+    #: real-time attempts voided because the robot's side itself paused (tests.faultlab.rt)
     rig_voids: list[str] = field(default_factory=list)
     robot_lag_s: float | None = None      # how far the robot's side fell behind its clock
     link_lag_s: float | None = None       # how late the link delivered the robot's bytes

@@ -4,7 +4,7 @@ the emulator's clock (deterministic, hundreds of times faster than real time).
 The clock steps the emulator in 10 ms slices and samples its ground truth (true speed,
 whether its command watchdog has tripped) after each. The emulator's port records every
 command the robot receives (with the robot's time and newest servo-frame counter) and,
-for the sensor faults of :mod:`faultlab.tamper`, rewrites the status frames it sends.
+for the sensor faults of :mod:`tests.faultlab.tamper`, rewrites the status frames it sends.
 """
 
 from __future__ import annotations
@@ -28,7 +28,9 @@ from aopi_hw.control.loop import (
 from aopi_hw.control.session import LockstepClock, Session
 from aopi_hw.control.sources import SyntheticTeacher
 from aopi_hw.store.dataset import Dataset
-from faultlab.judge import (
+from rmp_can import codec, ids
+from rmp_can.errors import CodecError
+from tests.faultlab.judge import (
     assess,
     first_forced_zero,
     judge_commands,
@@ -36,7 +38,7 @@ from faultlab.judge import (
     rest_after,
     stale_latencies,
 )
-from faultlab.records import (
+from tests.faultlab.records import (
     GOAL,
     ONSET_S,
     RULES,
@@ -48,11 +50,9 @@ from faultlab.records import (
     WitnessDriver,
     capture_logs,
 )
-from faultlab.runrecord import record_latch, record_run
-from faultlab.scenarios import LockstepSpec
-from faultlab.tamper import FrameTamper
-from rmp_can import codec, ids
-from rmp_can.errors import CodecError
+from tests.faultlab.runrecord import record_latch, record_run
+from tests.faultlab.scenarios import LockstepSpec
+from tests.faultlab.tamper import FrameTamper
 
 log = logging.getLogger(__name__)
 #: The emulator's time advances in whole 1 ms steps: it dates what it receives to the step.
@@ -62,7 +62,7 @@ EMULATOR_STEP_S = 0.001
 class RobotPort:
     """The emulator's port, seen from the robot's side of the wire: records every command
     the emulator receives (the emulator's time, its newest servo-frame counter), and passes
-    the status frames it sends through a :class:`~faultlab.tamper.FrameTamper`, if any."""
+    the status frames it sends through a :class:`~tests.faultlab.tamper.FrameTamper`, if any."""
 
     def __init__(self, inner: Any, tamper: FrameTamper | None = None) -> None:
         self.inner = inner
@@ -301,7 +301,7 @@ def _counters(res: Result, driver: Any, node: Any, clock: SamplingClock,
 
 
 def run_lockstep(spec: LockstepSpec, workdir: str | None = None) -> Result:
-    """Run one lockstep scenario and judge it (see :mod:`faultlab.judge`)."""
+    """Run one lockstep scenario and judge it (see :mod:`tests.faultlab.judge`)."""
     from virtual_rmp.faults import FaultConfig
 
     res = Result(spec.name, "lockstep", spec.fault, expect=spec.expect.value)

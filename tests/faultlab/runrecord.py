@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from faultlab.records import Result
+from tests.faultlab.records import Result
 
 
 def record_run(res: Result, ds: Any, ep: Any) -> None:

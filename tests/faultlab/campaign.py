@@ -2,8 +2,8 @@
 
 from __future__ import annotations
 
-from faultlab.records import Result
-from faultlab.scenarios import lockstep_specs, pty_specs
+from tests.faultlab.records import Result
+from tests.faultlab.scenarios import lockstep_specs, pty_specs
 
 
 def scenario_names(transport: str | None = None) -> list[str]:
@@ -20,10 +20,10 @@ def run_scenario(name: str) -> Result:
     """Run (and judge) one scenario. Raises ``KeyError`` for an unknown name."""
     for s in lockstep_specs():
         if s.name == name:
-            from faultlab.lockstep import run_lockstep
+            from tests.faultlab.lockstep import run_lockstep
             return run_lockstep(s)
     for p in pty_specs():
         if p.name == name:
-            from faultlab.pty import run_pty
+            from tests.faultlab.pty import run_pty
             return run_pty(p)
     raise KeyError(f"unknown scenario {name!r}; known: {', '.join(scenario_names())}")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from faultlab.records import Result, ms
+from tests.faultlab.records import Result, ms
 
 
 def _stopped(r: Result) -> str:

@@ -1,5 +1,0 @@
-import sys
-
-from faultlab.cli import main
-
-sys.exit(main())

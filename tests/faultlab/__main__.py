@@ -1,0 +1,5 @@
+import sys
+
+from tests.faultlab.cli import main
+
+sys.exit(main())
