@@ -21,7 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from rmp_can.angles import wrap as wrap_angle  # re-exported: the exact wrap onto (-pi, pi]
+from rmp_can.angles import wrap  # the exact wrap onto (-pi, pi]
 from rmp_can.messages import RESET_FORE_AFT, RESET_LEFT_WHEEL, RESET_RIGHT_WHEEL, RESET_YAW
 from rmp_can.units import DEFAULT_PROFILE, ModelProfile, counter_delta32
 
@@ -86,7 +86,7 @@ class Odometry:
             self.y_m += d * math.sin(mid)
         if dth:
             th += dth
-            self.theta_rad = th if -math.pi < th <= math.pi else wrap_angle(th)
+            self.theta_rad = th if -math.pi < th <= math.pi else wrap(th)
         self.updates += 1
 
     @property
@@ -131,4 +131,4 @@ class IntegratorOffsets:
         return hardware_ok
 
 
-__all__ = ["IntegratorOffsets", "Odometry", "Pose", "wrap_angle"]
+__all__ = ["IntegratorOffsets", "Odometry", "Pose"]

@@ -28,9 +28,10 @@ from typing import Any
 import numpy as np
 import scipy
 
-from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals, wrap_angle
+from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
 from aopi_hw.learning.policy import LWLPolicy
 from aopi_hw.learning.tuning import cv_error, tune_sigma_inv
+from rmp_can.angles import wrap_array
 from tools.benchio import emit
 
 TICK_S = 1.0 / 30.0
@@ -51,8 +52,8 @@ def synthetic_demonstrations(rng: np.random.Generator,
     for _ in range(POINTS_PER_RUN):
         # observe() per run, vectorised over runs (each run has its own goal)
         xv, yv = goals[:, 0] - pose[:, 0], goals[:, 1] - pose[:, 1]
-        z = np.column_stack([xv * xv + yv * yv, wrap_angle(np.arctan2(yv, xv) - pose[:, 2]),
-                             wrap_angle(goals[:, 2] - pose[:, 2])])
+        z = np.column_stack([xv * xv + yv * yv, wrap_array(np.arctan2(yv, xv) - pose[:, 2]),
+                             wrap_array(goals[:, 2] - pose[:, 2])])
         dist = np.sqrt(z[:, 0])
         v = np.clip(0.5 * gains[:, 0] * dist, 0.0, 0.8) * np.cos(z[:, 1]).clip(0.0)
         near = dist < 0.3

@@ -81,8 +81,8 @@ from typing import Protocol
 import numpy as np
 
 from aopi_hw.advise.core import Advising, Execution, Selection
-from aopi_hw.learning.observation import wrap_angle
 from aopi_hw.learning.operators import OPERATORS
+from rmp_can.angles import wrap_array
 
 __all__ = [
     "Advice",
@@ -134,13 +134,13 @@ class ExecutionView:
     @property
     def heading_error_rad(self) -> np.ndarray:
         """Signed wrap(goal heading - heading) per point (rad; > 0: should turn ccw)."""
-        return np.asarray(wrap_angle(self.goal[2] - self.path[:, 2]), dtype=float)
+        return wrap_array(self.goal[2] - self.path[:, 2])
 
     @property
     def bearing_rad(self) -> np.ndarray:
         """Where the goal lies as seen from the robot (rad, 0 = straight ahead, > 0 left)."""
         dx, dy = self.goal[0] - self.path[:, 0], self.goal[1] - self.path[:, 1]
-        return np.asarray(wrap_angle(np.arctan2(dy, dx) - self.path[:, 2]), dtype=float)
+        return wrap_array(np.arctan2(dy, dx) - self.path[:, 2])
 
 
 # ----------------------------------------------------------------------------- what is said
@@ -276,7 +276,7 @@ def features(view: ExecutionView, th: Thresholds) -> Features:
     dt = float(np.median(np.diff(view.times_s))) if n > 1 else 1.0 / 30.0
     near_moving = float(np.sum((d < th.near_m) & ~still) * dt)
     steps = np.hypot(np.diff(view.path[:, 0]), np.diff(view.path[:, 1]))
-    turn = np.abs(np.asarray(wrap_angle(np.diff(view.path[:, 2])), dtype=float))
+    turn = np.abs(wrap_array(np.diff(view.path[:, 2])))
     k_min = int(np.argmin(d))
     bearing = view.bearing_rad
     return Features(n, d, eth, bearing, v, w, still, float(d[-1]), float(eth[-1]), bool(stopped),
@@ -416,7 +416,7 @@ def _wide_turn(view: ExecutionView, f: Features, th: Thresholds) -> list[Piece]:
 
 def _tight_turn(view: ExecutionView, f: Features, th: Thresholds) -> list[Piece]:
     radius = np.abs(f.v) / np.maximum(np.abs(f.w), 1e-9)
-    dpsi = np.asarray(wrap_angle(np.diff(view.path[:, 2])), dtype=float)
+    dpsi = wrap_array(np.diff(view.path[:, 2]))
     dpsi = np.concatenate([dpsi, [0.0]])
     for sign in (1.0, -1.0):
         mask = ((f.d > th.near_m) & (np.abs(f.v) > th.still_mps) & (radius < th.loop_radius_m)

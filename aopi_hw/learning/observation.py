@@ -31,7 +31,6 @@ __all__ = [
     "WORKSPACE_LIMIT_M",
     "check_workspace",
     "Goal",
-    "wrap_angle",
     "observe",
     "observe_batch",
     "parse_goal",
@@ -74,18 +73,6 @@ def check_workspace(goal: Goal | ArrayLike, where: str = "goal") -> Goal:
                 f"{WORKSPACE_LIMIT_M:g} m, |theta| <= 2 pi rad; the paper's goals lie in "
                 f"x [-0.33, 4.5] m, y [-4.0, 0.17] m)")
     return g
-
-
-def wrap_angle(a: ArrayLike) -> np.ndarray | float:
-    """Wrap angle(s) ``a`` (rad, any finite value) to the half-open interval (-pi, pi].
-
-    Vectorised over numpy arrays; a Python/numpy scalar in gives a Python float out.
-    ``wrap_angle(pi) == pi`` and ``wrap_angle(-pi) == pi``.
-    """
-    r = wrap_array(a)  # (a + pi) mod 2 pi - pi: the bits of wrap_mod (rmp_can.angles)
-    if r.ndim == 0:
-        return float(r)
-    return r
 
 
 @dataclass(frozen=True)
@@ -173,8 +160,8 @@ def observe_batch(poses: ArrayLike, goal: Goal | ArrayLike) -> np.ndarray:
     yv = g[1] - p[:, 1]
     d2 = xv * xv + yv * yv
     at_goal = d2 < AT_GOAL_EPS_M * AT_GOAL_EPS_M
-    bearing = np.where(at_goal, 0.0, wrap_angle(np.arctan2(yv, xv) - p[:, 2]))
-    heading = wrap_angle(g[2] - p[:, 2])
+    bearing = np.where(at_goal, 0.0, wrap_array(np.arctan2(yv, xv) - p[:, 2]))
+    heading = wrap_array(g[2] - p[:, 2])
     return np.column_stack([d2, np.asarray(bearing, dtype=float), np.asarray(heading, dtype=float)])
 
 

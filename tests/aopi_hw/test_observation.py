@@ -18,8 +18,8 @@ from aopi_hw.learning.observation import (
     observe_batch,
     parse_goal,
     sample_goals,
-    wrap_angle,
 )
+from rmp_can.angles import wrap_array, wrap_mod
 
 PI = math.pi
 
@@ -28,20 +28,21 @@ PI = math.pi
     "a, expected",
     [(0.0, 0.0), (0.5, 0.5), (PI, PI), (-PI, PI), (3 * PI, PI), (-3 * PI / 2, PI / 2), (2 * PI, 0.0), (7.0, 7.0 - 2 * PI)],
 )
-def test_wrap_angle_scalars(a: float, expected: float) -> None:
-    out = wrap_angle(a)
+def test_wrap_mod_scalars(a: float, expected: float) -> None:
+    """The modulo wrap the observation uses (rmp_can.angles.wrap_mod)."""
+    out = wrap_mod(a)
     assert isinstance(out, float)
     assert out == pytest.approx(expected, abs=1e-12)
 
 
-def test_wrap_angle_vectorised() -> None:
+def test_wrap_array_vectorised() -> None:
     a = np.array([-PI, PI, 0.25, -4.0])
-    np.testing.assert_allclose(wrap_angle(a), [PI, PI, 0.25, -4.0 + 2 * PI], atol=1e-12)
+    np.testing.assert_allclose(wrap_array(a), [PI, PI, 0.25, -4.0 + 2 * PI], atol=1e-12)
 
 
 @given(st.floats(min_value=-1e4, max_value=1e4, allow_nan=False))
-def test_wrap_angle_range_and_equivalence(a: float) -> None:
-    w = wrap_angle(a)
+def test_wrap_mod_range_and_equivalence(a: float) -> None:
+    w = wrap_mod(a)
     assert -PI < w <= PI
     assert math.cos(w) == pytest.approx(math.cos(a), abs=1e-9)
     assert math.sin(w) == pytest.approx(math.sin(a), abs=1e-9)
@@ -55,7 +56,7 @@ def test_observe_hand_values() -> None:
     np.testing.assert_allclose(z, [1.0, PI, PI], atol=1e-12)
     # Heading error wraps: thetag - theta = 3 - (-3) = 6 rad -> 6 - 2 pi.
     z = observe([1.0, 1.0, -3.0], [1.0, 2.0, 3.0])
-    np.testing.assert_allclose(z, [1.0, wrap_angle(PI / 2 + 3.0), 6.0 - 2 * PI], atol=1e-12)
+    np.testing.assert_allclose(z, [1.0, wrap_mod(PI / 2 + 3.0), 6.0 - 2 * PI], atol=1e-12)
     # CCW-positive: goal to the robot's left gives a positive bearing.
     assert observe([0.0, 0.0, 0.0], [0.0, 1.0, 0.0])[1] == pytest.approx(PI / 2)
 

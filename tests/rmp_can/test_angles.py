@@ -205,14 +205,17 @@ def test_the_display_wraps_are_reconciled_to_the_convention() -> None:
 
 
 def test_the_old_names_are_the_new_helpers() -> None:
+    """One name per algorithm (issue 27): ``wrap`` (exact) and ``wrap_mod``/``wrap_array``
+    (modulo), imported from rmp_can.angles; no module re-exports one as ``wrap_angle``."""
     from aopi_hw.control import sources
-    from aopi_hw.learning import observation, policy
+    from aopi_hw.learning import observation, policy, tuning
     from rmp_can import odometry
 
-    assert odometry.wrap_angle is wrap
+    assert odometry.wrap is wrap
     assert policy.wrap is wrap and policy.wrap_array is wrap_array
     assert observation.wrap_mod is wrap_mod and sources.wrap_mod is wrap_mod
-    # the two old _wrap_scalar (policy: remainder; observation: mod) are gone by that name
+    assert observation.wrap_array is wrap_array and tuning.wrap_array is wrap_array
+    # the two old _wrap_scalar (policy: remainder; observation: mod) are gone by that name,
+    # and so are the two wrap_angle (odometry: exact; observation: modulo)
     assert not hasattr(policy, "_wrap_scalar") and not hasattr(observation, "_wrap_scalar")
-    assert isinstance(observation.wrap_angle(1.0), float)
-    assert isinstance(observation.wrap_angle([1.0, 2.0]), np.ndarray)
+    assert not hasattr(odometry, "wrap_angle") and not hasattr(observation, "wrap_angle")

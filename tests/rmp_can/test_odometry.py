@@ -7,7 +7,8 @@ import math
 from hypothesis import given
 from hypothesis import strategies as st
 
-from rmp_can.odometry import IntegratorOffsets, Odometry, wrap_angle
+from rmp_can.angles import wrap as wrap_angle
+from rmp_can.odometry import IntegratorOffsets, Odometry
 from rmp_can.units import RMP200, wrap_int32
 
 KD = RMP200.displacement_counts_per_m
