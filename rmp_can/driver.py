@@ -24,7 +24,7 @@ from __future__ import annotations
 import logging
 import math
 from collections.abc import Sequence
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from typing import Any, Protocol, runtime_checkable
 
 import can
@@ -132,8 +132,10 @@ class RMPDriver:
         self.owns_bus = owns_bus
         self.max_frames_per_poll = int(max_frames_per_poll)
         p = self.profile
-        self._max_v = min(self.limits.max_linear_mps, p.max_linear_mps)
-        self._max_w = min(self.limits.max_yaw_rate_radps, p.max_yaw_rate_radps)
+        # what the wire may carry: the session's limits within the model's full scale
+        self._wire_limits = replace(
+            self.limits, max_linear_mps=min(self.limits.max_linear_mps, p.max_linear_mps),
+            max_yaw_rate_radps=min(self.limits.max_yaw_rate_radps, p.max_yaw_rate_radps))
         self.status = StatusAssembler(p, stale_after_s=self.stale_after_s,
                                       plausibility=plausibility)
         self.last_command: Command | None = None
@@ -378,12 +380,12 @@ class RMPDriver:
     @property
     def max_linear_mps(self) -> float:
         """Effective speed limit: the smaller of the driver limit and the protocol range."""
-        return self._max_v
+        return self._wire_limits.max_linear_mps
 
     @property
     def max_yaw_rate_radps(self) -> float:
         """Effective turn-rate limit: the smaller of the driver limit and the protocol range."""
-        return self._max_w
+        return self._wire_limits.max_yaw_rate_radps
 
     def make_velocity_command(self, linear_mps: float, yaw_rate_radps: float) -> Command:
         """Pure builder behind :meth:`send_velocity`: clamp to the limits, then encode-ready
@@ -398,9 +400,8 @@ class RMPDriver:
         if not (math.isfinite(v) and math.isfinite(w)):
             raise CommandRangeError(f"refusing a non-finite velocity command ({v!r} m/s, "
                                     f"{w!r} rad/s); nothing was sent")
-        mv, mw = self._max_v, self._max_w
-        v = mv if v > mv else -mv if v < -mv else v
-        w = mw if w > mw else -mw if w < -mw else w
+        v, w = self._wire_limits.clamp(v, w)
+        mv, mw = self._wire_limits.max_linear_mps, self._wire_limits.max_yaw_rate_radps
         cmd = codec.make_velocity_command(v, w, self.profile)
         # rounding to counts must not carry a clamped value past the limit on the wire
         p = self.profile

@@ -65,6 +65,15 @@ class MotionLimits:
                     f"be commanded ({most:.2f} at full scale)")
         return limits
 
+    def clamp(self, linear_mps: float, yaw_rate_radps: float) -> tuple[float, float]:
+        """``(v, w)`` with ``|v| <= max_linear_mps`` and ``|w| <= max_yaw_rate_radps`` (finite
+        inputs): the one clamp of a velocity command, the safety layer's and the driver's (the
+        advice-operators clip whole segments to the same two numbers)."""
+        mv, mw = self.max_linear_mps, self.max_yaw_rate_radps
+        v = mv if linear_mps > mv else -mv if linear_mps < -mv else linear_mps
+        w = mw if yaw_rate_radps > mw else -mw if yaw_rate_radps < -mw else yaw_rate_radps
+        return v, w
+
     def to_dict(self) -> dict[str, Any]:
         return {f.name: getattr(self, f.name) for f in fields(self)}
 

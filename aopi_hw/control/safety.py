@@ -180,8 +180,7 @@ class SafetyLayer:
                                f"the source asked for ({linear_mps!r}, {yaw_rate_radps!r})",
                                now_s)
         lim = self.limits
-        v = _clamp(float(linear_mps), lim.max_linear_mps)
-        w = _clamp(float(yaw_rate_radps), lim.max_yaw_rate_radps)
+        v, w = lim.clamp(float(linear_mps), float(yaw_rate_radps))
         limited = v != linear_mps or w != yaw_rate_radps
         dt = self.period_s if dt_s is None else max(float(dt_s), 0.0)
         dv_max, dw_max = lim.max_linear_accel_mps2 * dt, lim.max_yaw_accel_radps2 * dt

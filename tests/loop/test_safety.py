@@ -57,3 +57,32 @@ def test_stop_request_stops_and_a_fault_beside_it_still_latches():
 def test_limits_validate(bad):
     with pytest.raises(ValueError):
         MotionLimits(max_linear_mps=bad)
+
+
+def test_one_clamp_for_the_safety_layer_the_driver_and_the_operators():
+    """MotionLimits.clamp is the clamp of a velocity command: the safety layer's decision, the
+    driver's wire command and the operators' clip agree at and beyond the limits."""
+    import numpy as np
+
+    from aopi_hw.learning.operators import clip_actions
+    from rmp_can.driver import RMPDriver
+    from rmp_can.link import make_link_pair
+
+    lim = MotionLimits(0.8, 0.6, 100.0, 100.0)
+    host, far = make_link_pair()
+    drv = RMPDriver(host, limits=lim)
+    try:
+        for v, w in ((2.0, -3.0), (-0.9, 0.61), (0.3, -0.2), (0.8, -0.6)):
+            want = lim.clamp(v, w)
+            assert want == (max(-0.8, min(0.8, v)), max(-0.6, min(0.6, w)))
+            s = SafetyLayer(lim, period_s=1.0)
+            d = s.filter(v, w, OK)
+            assert (d.linear_mps, d.yaw_rate_radps) == want
+            np.testing.assert_array_equal(clip_actions(np.array([[v, w]]), lim)[0], want)
+            cmd = drv.make_velocity_command(v, w)
+            assert abs(cmd.velocity_counts) / drv.profile.velocity_cmd_counts_per_mps <= 0.8
+            assert abs(cmd.turn_counts) / drv.profile.turn_cmd_counts_per_radps <= 0.6
+    finally:
+        drv.close()
+        host.shutdown()
+        far.shutdown()
