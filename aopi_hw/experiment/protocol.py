@@ -75,7 +75,6 @@ from aopi_hw.experiment.evaluation import test_goals as seeded_test_goals
 from aopi_hw.learning.derive import derive_policy
 from aopi_hw.learning.observation import PAPER_GOAL_BOUNDS, sample_goals
 from aopi_hw.learning.policy import LWLPolicy, Predictor
-from aopi_hw.learning.tuning import widths
 from aopi_hw.store.dataset import Dataset
 from aopi_hw.store.ending import RunStatus
 from aopi_hw.store.records import JSONDict
@@ -618,8 +617,3 @@ def run_seed(seed: int, cfg: ProtocolConfig, out: Path,
 
 def seed_dir(out: Path, seed: int) -> Path:
     return Path(out) / f"seed{seed}"
-
-
-def kernel_widths(sigma_inv: ArrayLike) -> list[float]:
-    """Kernel widths (m^2, rad, rad) of a Sigma^-1, for reports."""
-    return [float(h) for h in widths(sigma_inv)]

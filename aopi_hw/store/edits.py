@@ -13,11 +13,9 @@ from __future__ import annotations
 
 from aopi_hw.errors import DatasetError
 from aopi_hw.store.ending import EndReason, RunStatus
-from aopi_hw.store.records import RunChange, RunKind, Teacher
+from aopi_hw.store.records import RUN_KINDS, TEACHERS, RunChange, RunKind, Teacher
 from aopi_hw.store.runs import RunStore
 
-_KINDS = ("demonstration", "execution")
-_TEACHERS = ("synthetic", "human", "policy")
 #: Unfinished statuses whose demonstration points the user may keep in D.
 KEEPABLE = (RunStatus.ABORTED, RunStatus.SAFETY_STOP, RunStatus.INTERRUPTED)
 
@@ -90,10 +88,10 @@ class RunEdits(RunStore):
         who = self._who(who)
         if info.status == RunStatus.RECORDING:
             raise DatasetError(f"run {run_id} is still recording; relabel it once it has ended")
-        if kind is not None and kind not in _KINDS:
-            raise DatasetError(f"run kind must be one of {_KINDS}, got {kind!r}")
-        if teacher is not None and teacher not in _TEACHERS:
-            raise DatasetError(f"teacher must be one of {_TEACHERS}, got {teacher!r}")
+        if kind is not None and kind not in RUN_KINDS:
+            raise DatasetError(f"run kind must be one of {RUN_KINDS}, got {kind!r}")
+        if teacher is not None and teacher not in TEACHERS:
+            raise DatasetError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
         if kept and info.status not in KEEPABLE:
             raise DatasetError(
                 f"run {run_id} is {info.status}: only an {', '.join(KEEPABLE[:-1])} or "

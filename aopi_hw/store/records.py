@@ -6,7 +6,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any, Literal, TypeAlias, cast, overload
+from typing import Any, Literal, TypeAlias, cast, get_args, overload
 
 import numpy as np
 from numpy.typing import ArrayLike
@@ -20,6 +20,9 @@ JSONDict: TypeAlias = dict[str, Any]  # Any: JSON values
 #: What a run is, and who drove it.
 RunKind = Literal["demonstration", "execution"]
 Teacher = Literal["synthetic", "human", "policy"]
+#: Their values, as the dataset checks them (the schema's CHECKs name the same).
+RUN_KINDS: tuple[str, ...] = get_args(RunKind)
+TEACHERS: tuple[str, ...] = get_args(Teacher)
 
 __all__ = ["AdviceRecord", "RunChange", "RunInfo", "RunPoints"]
 

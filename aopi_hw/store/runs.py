@@ -27,6 +27,8 @@ from aopi_hw.store.connection import DatasetFile, _now
 from aopi_hw.store.ending import END_STATUSES, RunEnd, RunStatus
 from aopi_hw.store.files import writer_alive, writer_identity
 from aopi_hw.store.records import (
+    RUN_KINDS,
+    TEACHERS,
     RunInfo,
     RunKind,
     RunPoints,
@@ -42,8 +44,6 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 
-_KINDS = ("demonstration", "execution")
-_TEACHERS = ("synthetic", "human", "policy")
 #: How a recorder may end a run ('interrupted' is only set on reopening after a crash).
 _TRAINING_RUN = ("r.kind = 'demonstration' AND (r.status = 'complete' OR (r.kept = 1 AND "
                  "r.status IN ('aborted', 'safety_stop', 'interrupted')))")
@@ -231,10 +231,10 @@ class RunStore(DatasetFile):
         ``commit_every``: ticks per commit (1, the default: every tick; None: at the end).
         """
         _check_commit_every(commit_every)
-        if kind not in _KINDS:
-            raise DatasetError(f"run kind must be one of {_KINDS}, got {kind!r}")
-        if teacher not in _TEACHERS:
-            raise DatasetError(f"teacher must be one of {_TEACHERS}, got {teacher!r}")
+        if kind not in RUN_KINDS:
+            raise DatasetError(f"run kind must be one of {RUN_KINDS}, got {kind!r}")
+        if teacher not in TEACHERS:
+            raise DatasetError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
         if not isinstance(model, str) or not model:
             raise DatasetError(f"robot model must be a non-empty string, got {model!r}")
         g = _vec(goal, 3, "goal")

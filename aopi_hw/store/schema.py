@@ -25,6 +25,7 @@ from datetime import UTC, datetime
 
 from aopi_hw import __version__
 from aopi_hw.store.ending import RunStatus
+from aopi_hw.store.records import RUN_KINDS, TEACHERS
 
 __all__ = ["APPLICATION_ID", "MIGRATIONS", "SCHEMA_VERSION", "legacy_views",
            "now_utc"]
@@ -103,13 +104,14 @@ def _sql_in(values: Iterable[str]) -> str:
     return ", ".join("'" + v.replace("'", "''") + "'" for v in values)
 
 
-# The schema-2 runs table. Its status CHECK is generated from RunStatus, so a status added
-# to the enum without a migration fails every write of it (tests/aopi_hw pins the set).
+# The schema-2 runs table. Its kind, teacher and status CHECKs are generated from RunKind,
+# Teacher and RunStatus, so a value added to one of them without a migration fails every write
+# of it (tests/aopi_hw/test_vocabulary.py pins the sets).
 _RUNS_V2 = f"""
 CREATE TABLE runs (
     id INTEGER PRIMARY KEY,
-    kind TEXT NOT NULL CHECK (kind IN ('demonstration', 'execution')),
-    teacher TEXT NOT NULL CHECK (teacher IN ('synthetic', 'human', 'policy')),
+    kind TEXT NOT NULL CHECK (kind IN ({_sql_in(RUN_KINDS)})),
+    teacher TEXT NOT NULL CHECK (teacher IN ({_sql_in(TEACHERS)})),
     goal_x_m REAL NOT NULL, goal_y_m REAL NOT NULL, goal_theta_rad REAL NOT NULL,
     start_x_m REAL NOT NULL, start_y_m REAL NOT NULL, start_theta_rad REAL NOT NULL,
     robot_model TEXT NOT NULL,

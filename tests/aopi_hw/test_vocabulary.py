@@ -10,15 +10,16 @@ import pytest
 
 from aopi_hw.store.dataset import Dataset
 from aopi_hw.store.ending import END_STATUSES, RunStatus
+from aopi_hw.store.records import RUN_KINDS, TEACHERS
 
 
-def _check_values(path) -> set[str]:
+def _check_values(path, column: str = "status") -> set[str]:
     con = sqlite3.connect(path)
     try:
         (sql,) = con.execute("SELECT sql FROM sqlite_master WHERE name = 'runs'").fetchone()
     finally:
         con.close()
-    listed = re.search(r"status IN \(([^)]*)\)", sql).group(1)
+    listed = re.search(rf"{column} IN \(([^)]*)\)", sql).group(1)
     return {v.strip().strip("'") for v in listed.split(",")}
 
 
@@ -27,6 +28,8 @@ def test_the_status_check_is_the_enum(tmp_path):
     with Dataset.open(path):
         pass
     assert _check_values(path) == {s.value for s in RunStatus}
+    assert _check_values(path, "kind") == set(RUN_KINDS)
+    assert _check_values(path, "teacher") == set(TEACHERS)
     # a status outside the enum cannot be written, even by hand
     con = sqlite3.connect(path)
     with pytest.raises(sqlite3.IntegrityError):
