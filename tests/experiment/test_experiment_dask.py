@@ -7,7 +7,6 @@ from __future__ import annotations
 
 import json
 import socket
-import time
 
 import pytest
 
@@ -102,26 +101,32 @@ def _closed_port() -> int:
         return s.getsockname()[1]  # nothing listens there once the socket is closed
 
 
-def test_an_unreachable_scheduler_is_one_line_soon(tmp_path, capsys) -> None:
+def test_an_unreachable_scheduler_is_one_line_after_the_connect_timeout(tmp_path, capsys) -> None:
+    """How soon is dask's to keep (a real-time claim, not judged here); the command waits
+    --connect-timeout, says so in one line, and writes nothing."""
     out = tmp_path / "out"
     address = f"tcp://127.0.0.1:{_closed_port()}"
-    t0 = time.monotonic()
     rc = main(["experiment", *MINI, "--scheduler", address, "--connect-timeout", "2",
                "--out", str(out)])
-    took = time.monotonic() - t0
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 1 and took < 15
+    assert rc == 1
     assert len(err) == 1 and "Traceback" not in err[0], err
-    assert address in err[0] and "no dask scheduler answered" in err[0]
+    assert address in err[0] and "no dask scheduler answered" in err[0] and "2 s" in err[0]
     assert not out.exists()  # nothing written
 
 
-def test_an_address_dask_cannot_use_is_refused_at_once(tmp_path, capsys) -> None:
-    t0 = time.monotonic()
+def test_an_address_dask_cannot_use_is_refused_before_connecting(tmp_path, capsys,
+                                                                monkeypatch) -> None:
+    import distributed
+
+    def no_connection(*args, **kwargs):
+        raise AssertionError("a connection was attempted")
+
+    monkeypatch.setattr(distributed, "Client", no_connection)
     rc = main(["experiment", *MINI, "--scheduler", "foo://127.0.0.1:1", "--out",
                str(tmp_path / "out")])
     err = capsys.readouterr().err.strip().splitlines()
-    assert rc == 1 and time.monotonic() - t0 < 5
+    assert rc == 1
     assert len(err) == 1 and "unknown address scheme" in err[0]
     assert not (tmp_path / "out").exists()
 
