@@ -261,14 +261,16 @@ def _log_name(args: argparse.Namespace, i: int) -> str | None:
 
 @contextlib.contextmanager
 def stop_on_signals(get_loop: Callable[[], ControlLoop | None]) -> Iterator[None]:
-    """SIGINT/SIGTERM ask the running loop for a zero command and a clean exit."""
+    """SIGINT, SIGTERM, SIGHUP (the terminal or ssh session lost) and SIGQUIT ask the running
+    loop for a zero command and a clean exit: the run is closed with the signal as its end."""
     def handler(signum: int, _frame: FrameType | None) -> None:
         loop = get_loop()
         if loop is not None:
             loop.request_stop(signal.Signals(signum).name)
         else:
             raise KeyboardInterrupt
-    old = {s: signal.signal(s, handler) for s in (signal.SIGINT, signal.SIGTERM)}
+    old = {s: signal.signal(s, handler)
+           for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGQUIT)}
     try:
         yield
     finally:
