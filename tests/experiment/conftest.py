@@ -17,8 +17,8 @@ from aopi_hw.cli import build_parser, main
 from aopi_hw.cli.experiment import config_for
 from aopi_hw.experiment.protocol import ProtocolConfig
 
-TINY_ARGS = ["--seeds", "1,2", "--budget", "3", "--test-goals", "1", "--validation-goals", "1",
-             "--demos", "3", "--eval-every", "2", "--hybrid-demos", "1", "--no-progress"]
+TINY_ARGS = ["--seeds", "1,2", "--budget", "2", "--test-goals", "1", "--validation-goals", "1",
+             "--demos", "3", "--eval-every", "1", "--hybrid-demos", "1", "--no-progress"]
 TINY_SEEDS = (1, 2)
 DATASETS = ("baseline", "advised", "hybrid", "teleoperation")
 

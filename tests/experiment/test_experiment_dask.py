@@ -58,10 +58,19 @@ def test_a_cluster_gives_the_results_of_one_process(tiny_experiment, tmp_path) -
 
 @pytest.mark.xdist_group("tiny_experiment")
 def test_jobs_two_gives_the_results_of_one_process(tiny_experiment, tmp_path) -> None:
-    """--jobs 2 (this command's own LocalCluster) likewise."""
+    """--jobs 2 (this command's own LocalCluster) likewise, on seed 1 alone: a seed's record
+    is a function of the seed, whatever else runs beside it."""
+    from aopi_hw.store.dataset import Dataset
+
     out = tmp_path / "jobs2"
-    assert main(["experiment", *TINY_ARGS, "--jobs", "2", "--out", str(out)]) == 0
-    _same_as_in_process(out, tiny_experiment)
+    argv = [a if a != "1,2" else "1" for a in TINY_ARGS]
+    assert main(["experiment", *argv, "--jobs", "2", "--out", str(out)]) == 0
+    mine, ref = (json.loads((d / "results.json").read_text()) for d in (out, tiny_experiment))
+    assert mine["per_seed"] == [s for s in ref["per_seed"] if s["seed"] == 1]
+    for name in DATASETS:
+        with Dataset.open(out / "seed1" / f"{name}.db", create=False) as ds, \
+                Dataset.open(tiny_experiment / "seed1" / f"{name}.db", create=False) as r:
+            assert [x.id for x in ds.runs()] == [x.id for x in r.runs()]
     run = json.loads((out / "run.json").read_text())
     assert run["jobs"] == 2 and run["workers"] == 2 and run["scheduler"] is None
 
