@@ -26,7 +26,7 @@ Checks and safety:
 * Sound or not: every open runs ``PRAGMA quick_check`` within
   :data:`~aopi_hw.store.files.CHECK_BUDGET_S`; a damaged file raises
   :class:`~aopi_hw.errors.DamagedDatasetError` (its message says how to save what is
-  readable: :meth:`Dataset.salvage`) and is never written.
+  readable: :func:`aopi_hw.store.salvage.salvage`, `aopi salvage`) and is never written.
 * WAL mode while written, every write one transaction. Points are committed per tick with
   ``synchronous=NORMAL``: in WAL mode a committed transaction survives a crash of the process
   (SIGKILL included); only a power cut may lose the last few ticks. A recorder may commit
@@ -38,7 +38,8 @@ Checks and safety:
   -wal/-shm files.
 * Crashes: a run records the process recording it (pid, host, boot, process start); a run
   still ``recording`` whose process is gone is closed as ``interrupted`` on the next open for
-  writing: its points stay, listed, outside D unless kept (:meth:`Dataset.keep`).
+  writing: its points stay, listed, outside D unless kept (``Dataset.relabel(..., kept=True)``,
+  ``aopi relabel --keep``).
 * Nothing is deleted: discarding, restoring, relabelling and keeping a run change its row and
   add a :class:`RunChange` (who, when, why, old and new value) to ``run_changes``.
 * No pickle, no eval: extra data is JSON text.
