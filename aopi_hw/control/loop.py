@@ -79,11 +79,8 @@ class ActionSource(Protocol):
     def act(self, tick: TickInput) -> SourceAction: ...
 
 
-class LoopState(RobotState, Protocol):
-    """What the loop reads of a robot state (:class:`rmp_can.status.RMPState`)."""
-
-    @property
-    def t_s(self) -> float | None: ...
+class Located(Protocol):
+    """A pose's fields: a robot state's odometry, the emulator's ground truth."""
 
     @property
     def x_m(self) -> float: ...
@@ -93,6 +90,13 @@ class LoopState(RobotState, Protocol):
 
     @property
     def theta_rad(self) -> float: ...
+
+
+class LoopState(RobotState, Located, Protocol):
+    """What the loop reads of a robot state (:class:`rmp_can.status.RMPState`)."""
+
+    @property
+    def t_s(self) -> float | None: ...
 
     @property
     def left_wheel_mps(self) -> float: ...

@@ -17,7 +17,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Protocol
 
-from aopi_hw.control.loop import Driver
+from aopi_hw.control.loop import Driver, Located
 from rmp_can.clock import Clock, MonotonicClock
 from rmp_can.limits import MotionLimits
 
@@ -181,20 +181,8 @@ def open_sim(*, seed: int = 0, model: str = "rmp200", mode: str = "balance",
     return s
 
 
-class _Located(Protocol):
-    """A pose's fields (the emulator's :class:`virtual_rmp.dynamics.GroundTruth`)."""
-
-    @property
-    def x_m(self) -> float: ...
-
-    @property
-    def y_m(self) -> float: ...
-
-    @property
-    def theta_rad(self) -> float: ...
-
-
-def _pose(gt: _Located) -> Pose:
+def _pose(gt: Located) -> Pose:
+    """The emulator's ground truth (:class:`virtual_rmp.dynamics.GroundTruth`) as a pose."""
     return (float(gt.x_m), float(gt.y_m), float(gt.theta_rad))
 
 
