@@ -60,7 +60,7 @@ _CONTROLLER_DETAILS: tuple[tuple[int, str], ...] = (
 )
 
 DEFAULT_MAX_FRAMES_PER_POLL = 2000
-__all__ = ["DEFAULT_MAX_FRAMES_PER_POLL", "MotionLimits", "FrameBatchBus", "RESET_SETTLE_S",
+__all__ = ["DEFAULT_MAX_FRAMES_PER_POLL", "FrameBatchBus", "RESET_SETTLE_S",
            "RESET_TOLERANCE", "RESTART_MIN_BACKSTEP", "RMPDriver", "RMPState",
            "describe_error_frame"]
 

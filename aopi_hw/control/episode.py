@@ -114,7 +114,6 @@ _ABORTING_REASONS = frozenset({EndReason.STOP_REQUESTED, EndReason.OVERRUN,
                                EndReason.SOURCE_ERROR, EndReason.TRANSPORT_ERROR})
 
 
-
 def status_for(end: RunEnd) -> RunStatus:
     """The dataset status of a run that ended so."""
     if end.reason is EndReason.SAFETY_STOP:

@@ -41,7 +41,7 @@ demonstrations would always be the best teacher). So, as a person does:
 
 Speed and acceleration limits come from a limits object (attributes ``max_linear_mps``,
 ``max_yaw_rate_radps``, ``max_linear_accel_mps2``, ``max_yaw_accel_radps2``; the session's
-:class:`~aopi_hw.control.safety.MotionLimits` by default): a person teaching drives at a fraction
+:class:`~rmp_can.limits.MotionLimits` by default): a person teaching drives at a fraction
 of them (``speed_fraction``, ``yaw_fraction``, ``accel_fraction``).
 """
 

@@ -12,12 +12,9 @@ recording) is refused before anything is written.
 from __future__ import annotations
 
 from aopi_hw.errors import DatasetError
-from aopi_hw.store.ending import EndReason, RunStatus
+from aopi_hw.store.ending import KEEPABLE_STATUSES, EndReason, RunStatus
 from aopi_hw.store.records import RUN_KINDS, TEACHERS, RunChange, RunKind, Teacher
 from aopi_hw.store.runs import RunStore
-
-#: Unfinished statuses whose demonstration points the user may keep in D.
-KEEPABLE = (RunStatus.ABORTED, RunStatus.SAFETY_STOP, RunStatus.INTERRUPTED)
 
 
 class RunEdits(RunStore):
@@ -92,10 +89,10 @@ class RunEdits(RunStore):
             raise DatasetError(f"run kind must be one of {RUN_KINDS}, got {kind!r}")
         if teacher is not None and teacher not in TEACHERS:
             raise DatasetError(f"teacher must be one of {TEACHERS}, got {teacher!r}")
-        if kept and info.status not in KEEPABLE:
+        if kept and info.status not in KEEPABLE_STATUSES:
             raise DatasetError(
-                f"run {run_id} is {info.status}: only an {', '.join(KEEPABLE[:-1])} or "
-                f"{KEEPABLE[-1]} run can be kept in D"
+                f"run {run_id} is {info.status}: only an {', '.join(KEEPABLE_STATUSES[:-1])} or "
+                f"{KEEPABLE_STATUSES[-1]} run can be kept in D"
                 + (" (undo the discard: aopi discard --undo)"
                    if info.status == RunStatus.DISCARDED else ""))
         kept_new = None if kept is None else int(kept)

@@ -43,6 +43,8 @@ class RunStatus(StrEnum):
 #: The statuses a run may be finished with (by its writer, or by recovery).
 END_STATUSES = (RunStatus.COMPLETE, RunStatus.DISCARDED, RunStatus.ABORTED,
                 RunStatus.SAFETY_STOP)
+#: Unfinished statuses whose demonstration points the user may keep in D.
+KEEPABLE_STATUSES = (RunStatus.ABORTED, RunStatus.SAFETY_STOP, RunStatus.INTERRUPTED)
 
 
 #: Reasons that mean "the source brought the robot to rest" (the strict success rule).

@@ -24,7 +24,7 @@ from numpy.typing import ArrayLike
 from aopi_hw import __version__
 from aopi_hw.errors import DatasetError
 from aopi_hw.store.connection import DatasetFile, _now
-from aopi_hw.store.ending import END_STATUSES, RunEnd, RunStatus
+from aopi_hw.store.ending import END_STATUSES, KEEPABLE_STATUSES, RunEnd, RunStatus
 from aopi_hw.store.files import writer_alive, writer_identity
 from aopi_hw.store.records import (
     RUN_KINDS,
@@ -37,16 +37,17 @@ from aopi_hw.store.records import (
     _opt_error,
     _vec,
 )
-from aopi_hw.store.schema import now_utc
+from aopi_hw.store.schema import now_utc, sql_in
 
 if TYPE_CHECKING:
     from aopi_hw.learning.operators import Segment
 
 log = logging.getLogger(__name__)
 
-#: How a recorder may end a run ('interrupted' is only set on reopening after a crash).
-_TRAINING_RUN = ("r.kind = 'demonstration' AND (r.status = 'complete' OR (r.kept = 1 AND "
-                 "r.status IN ('aborted', 'safety_stop', 'interrupted')))")
+#: The runs whose points are in D (an SQL condition on ``runs r``): complete demonstrations,
+#: and unfinished ones the user chose to keep.
+_TRAINING_RUN = (f"r.kind = 'demonstration' AND (r.status = '{RunStatus.COMPLETE}' OR "
+                 f"(r.kept = 1 AND r.status IN ({sql_in(KEEPABLE_STATUSES)})))")
 #: Who closes a dead process's run (the provenance record's ``who``).
 RECOVERY_WHO = "aopi_hw (reopened after a crash)"
 #: One ``points`` row as written: run id, idx, then floats (None where not recorded) and the

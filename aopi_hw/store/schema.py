@@ -99,7 +99,7 @@ _V1_RUN_COLUMNS = ("id, kind, teacher, goal_x_m, goal_y_m, goal_theta_rad, start
                    "status, notes, meta_json")
 
 
-def _sql_in(values: Iterable[str]) -> str:
+def sql_in(values: Iterable[str]) -> str:
     """``'a', 'b', ...``: the values as an SQL list (for a CHECK ... IN (...))."""
     return ", ".join("'" + v.replace("'", "''") + "'" for v in values)
 
@@ -110,15 +110,15 @@ def _sql_in(values: Iterable[str]) -> str:
 _RUNS_V2 = f"""
 CREATE TABLE runs (
     id INTEGER PRIMARY KEY,
-    kind TEXT NOT NULL CHECK (kind IN ({_sql_in(RUN_KINDS)})),
-    teacher TEXT NOT NULL CHECK (teacher IN ({_sql_in(TEACHERS)})),
+    kind TEXT NOT NULL CHECK (kind IN ({sql_in(RUN_KINDS)})),
+    teacher TEXT NOT NULL CHECK (teacher IN ({sql_in(TEACHERS)})),
     goal_x_m REAL NOT NULL, goal_y_m REAL NOT NULL, goal_theta_rad REAL NOT NULL,
     start_x_m REAL NOT NULL, start_y_m REAL NOT NULL, start_theta_rad REAL NOT NULL,
     robot_model TEXT NOT NULL,
     software_version TEXT NOT NULL,
     created_utc TEXT NOT NULL,
     ended_utc TEXT,
-    status TEXT NOT NULL CHECK (status IN ({_sql_in(RunStatus)})),
+    status TEXT NOT NULL CHECK (status IN ({sql_in(RunStatus)})),
     notes TEXT NOT NULL DEFAULT '',
     meta_json TEXT NOT NULL DEFAULT '{{}}',
     end_reason TEXT,
